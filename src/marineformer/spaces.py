@@ -1,0 +1,71 @@
+"""Observation and action layout shared by the envs, the networks and the ROS codecs.
+
+One observation is a dict of float32 arrays (a leading ``num_envs`` axis in the
+vector env):
+
+========  ==================  =====  ===============================================
+key       shape               frame  content
+========  ==================  =====  ===============================================
+ego       (9,)                world  p_x, p_y, V_ego_x, V_ego_y (= V_cf + V_steer, m/s),
+                                     g_x, g_y (goal), v (steering speed), cos θ, sin θ
+so        (N, 2)              USV    per sonar beam: range to the first static surface
+                                     (m, ``sonar_range`` when no return), hit flag (1/0).
+                                     Beam b points at θ + (-fov/2 + b·fov/(N-1)).
+ao        (M, 4 + 2K + 1)     USV    closest-first tracked obstacles: x, y (relative
+                                     position), vx, vy (obstacle velocity), K predicted
+                                     relative positions x_k = x + k·dt·vx (k = 1..K),
+                                     radius. Zero rows where the mask is 0.
+ao_mask   (M,)                -      1.0 for a tracked obstacle, 0.0 for an empty slot
+cf        (G, G, 2)           USV    flow (u, v) in the USV axes at cell (i, j) whose
+                                     centre is ((i+½)·E/G − E/2, (j+½)·E/G − E/2) in
+                                     the USV frame (i along the heading, j to its left)
+========  ==================  =====  ===============================================
+
+USV frame: origin at the USV, x along the heading θ, y to its left (REP-103).
+Action: (Δv, Δθ) in m/s and rad, each clipped to ±``max_delta_v`` / ±``max_delta_theta``.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from marineformer.config import EnvConfig
+
+__all__ = ["EGO_DIM", "OBS_KEYS", "observation_space", "action_space", "obs_shapes"]
+
+EGO_DIM = 9
+OBS_KEYS = ("ego", "so", "ao", "ao_mask", "cf")
+
+
+def obs_shapes(cfg: EnvConfig) -> dict[str, tuple[int, ...]]:
+    s = cfg.sensors
+    return {
+        "ego": (EGO_DIM,),
+        "so": (s.n_beams, 2),
+        "ao": (s.max_tracked, s.ao_features),
+        "ao_mask": (s.max_tracked,),
+        "cf": (s.flow_grid, s.flow_grid, 2),
+    }
+
+
+def observation_space(cfg: EnvConfig) -> gym.spaces.Dict:
+    shapes = obs_shapes(cfg)
+    bounded = {"ao_mask": (0.0, 1.0)}
+    return gym.spaces.Dict(
+        {
+            k: gym.spaces.Box(
+                low=bounded.get(k, (-np.inf, np.inf))[0],
+                high=bounded.get(k, (-np.inf, np.inf))[1],
+                shape=shp,
+                dtype=np.float32,
+            )
+            for k, shp in shapes.items()
+        }
+    )
+
+
+def action_space(cfg: EnvConfig) -> gym.spaces.Box:
+    w = cfg.world
+    high = np.array([w.max_delta_v, w.max_delta_theta], dtype=np.float32)
+    return gym.spaces.Box(low=-high, high=high, dtype=np.float32)

@@ -21,3 +21,14 @@ def load_policy(path: Any, **kwargs: Any) -> Any:
     from marineformer.policy import load_policy as _load
 
     return _load(path, **kwargs)
+
+
+def _register_envs() -> None:
+    import gymnasium as gym
+
+    for env_id, test_set in (("MarineNav-Test1-v0", "test-1"), ("MarineNav-Test2-v0", "test-2")):
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point="marineformer.env:MarineNavEnv", kwargs={"test_set": test_set})
+
+
+_register_envs()

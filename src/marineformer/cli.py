@@ -1,0 +1,51 @@
+"""``marineformer`` command line: eval, plot-episode, bench, train, bag-eval.
+
+Each subcommand lives in the module that implements it; that module exposes
+``register_cli(subparsers)`` which adds its parser and sets ``func``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+__all__ = ["main", "build_parser"]
+
+_COMMAND_MODULES = (
+    "marineformer.evaluation",
+    "marineformer.plots",
+    "marineformer.bench",
+    "marineformer.training",
+    "marineformer.bag_eval",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="marineformer", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in _COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        mod.register_cli(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from marineformer.errors import MarineFormerError
+
+    try:
+        return int(args.func(args) or 0)
+    except MarineFormerError as exc:
+        print(f"marineformer {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,107 @@
+"""Single (scalar) Gymnasium MarineNav environment.
+
+A one-slot :class:`~marineformer.world.World`: the same compiled kernels as
+:class:`~marineformer.vector_env.MarineNavVectorEnv`, so the two produce
+identical trajectories from the same scene. Registered as
+``MarineNav-Test1-v0`` and ``MarineNav-Test2-v0`` (the obstacle densities of
+the two fixed test sets).
+
+``reset(seed=s)`` draws the scene from ``default_rng(s)``; ``reset(options={"episode": k})``
+loads episode ``k`` of the env's test set (equivalently,
+``reset(seed=episode_seed(test_set, k))``); ``options={"scene": scene}`` loads a
+given :class:`~marineformer.scenes.Scene`. Spaces, reward and episode end are as
+documented in :mod:`marineformer.vector_env` without the batch axis.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from marineformer.config import EnvConfig, env_config_for
+from marineformer.errors import ActionError
+from marineformer.flow import flow_at
+from marineformer.scenes import Scene, episode_seed, generate_scene
+from marineformer.spaces import action_space, obs_shapes, observation_space
+from marineformer.vector_env import check_actions
+from marineformer.world import COLLISION, OUTCOME_NAMES, SUCCESS, TIMEOUT, World
+
+__all__ = ["MarineNavEnv"]
+
+
+class MarineNavEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self, cfg: EnvConfig | None = None, test_set: str = "test-2", render_mode: str | None = None
+    ) -> None:
+        self.cfg = (cfg if cfg is not None else env_config_for(test_set)).validate()
+        self.test_set = test_set
+        self.render_mode = render_mode
+        self.world = World(self.cfg, 1)
+        self.observation_space = observation_space(self.cfg)
+        self.action_space = action_space(self.cfg)
+        self._obs = {k: np.zeros((1, *s), np.float32) for k, s in obs_shapes(self.cfg).items()}
+        self._live = np.ones(1, np.bool_)
+        self._done = True
+        self.scene: Scene | None = None
+        self.trajectory: list[np.ndarray] = []
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        options = options or {}
+        if "episode" in options:
+            seed = episode_seed(self.test_set, int(options["episode"]))
+        super().reset(seed=seed)
+        scene = options.get("scene")
+        if scene is None:
+            scene = generate_scene(self.cfg, self.np_random)
+        self.scene = scene
+        self.world.load(0, scene)
+        self._done = False
+        self.trajectory = [self.world.usv_pos[0].copy()]
+        self.world.observe(self._live, self._obs)
+        return self._single_obs(), {"outcome": OUTCOME_NAMES[0]}
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._done:
+            raise ActionError("step() called on a finished episode: call reset() first")
+        a = check_actions(np.asarray(action).reshape(1, -1) if np.ndim(action) == 1 else action, 1)
+        w = self.world
+        w.step(a, self._live)
+        w.observe(self._live, self._obs)
+        out = int(w.outcome[0])
+        terminated = out in (SUCCESS, COLLISION)
+        truncated = out == TIMEOUT
+        self._done = terminated or truncated
+        self.trajectory.append(w.usv_pos[0].copy())
+        info = {
+            "outcome": OUTCOME_NAMES[out],
+            "is_success": out == SUCCESS,
+            "path_length": float(w.path_len[0]),
+            "steps": int(w.steps[0]),
+        }
+        return self._single_obs(), float(w.reward[0]), terminated, truncated, info
+
+    def _single_obs(self) -> dict[str, np.ndarray]:
+        return {k: v[0].copy() for k, v in self._obs.items()}
+
+    # -- access for the ROS simulator and plots --------------------------------------
+    def world_state(self) -> dict[str, np.ndarray]:
+        return self.world.state(0)
+
+    def flow_at(self, points: np.ndarray) -> np.ndarray:
+        """Flow (m/s, world frame) at world points (..., 2) in the current scene."""
+        w = self.world
+        return flow_at(points, w.flow_u[0], w.vort_pos[0], w.vort_str[0], w.src_pos[0], w.src_str[0],
+                       self.cfg.flow.core_radius)
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        if self.render_mode != "rgb_array" or self.scene is None:
+            return None
+        from marineformer.plots import render_frame
+
+        return render_frame(self)

@@ -1,0 +1,179 @@
+"""Sensors (SPEC §5): sonar (sensor I), obstacle tracker (sensor II), flow grid.
+
+All kernels work on one environment's arrays and are numba-compiled; the
+world kernel calls them per environment. Frames: the USV frame has its origin
+at the USV, x along the heading θ and y to its left; a world vector w maps to
+the USV frame as (cos θ·w_x + sin θ·w_y, −sin θ·w_x + cos θ·w_y).
+
+- Sonar: ``n_beams`` rays evenly over [−fov/2, +fov/2] of the heading; each
+  returns the distance (m) to the first *static* (submerged) obstacle surface
+  within ``sonar_range``; no return → range = ``sonar_range`` and hit flag 0. A
+  USV inside an obstacle reads 0 on every beam.
+- Tracker: the *dynamic* (above-water) obstacles whose surface is within
+  ``tracker_range`` of the USV centre, closest first, up to ``max_tracked``:
+  relative position, obstacle velocity and K constant-velocity predictions
+  x + k·dt·v (k = 1..K), all in the USV frame, then the radius.
+- Flow grid: ``G×G`` cells over ``extent×extent`` m centred on the USV, cell
+  (i, j) at ((i+½)·E/G − E/2, (j+½)·E/G − E/2) in the USV frame, i along the
+  heading, flow vectors rotated into the USV axes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from marineformer.flow import flow_at_point
+
+__all__ = ["sonar_scan", "tracked_indices", "tracker_features", "flow_grid"]
+
+
+@numba.njit(cache=True)
+def sonar_scan(
+    px: float,
+    py: float,
+    theta: float,
+    so_pos: np.ndarray,
+    so_r: np.ndarray,
+    n_static: int,
+    n_beams: int,
+    fov: float,
+    max_range: float,
+    out: np.ndarray,
+) -> None:
+    """Fill ``out`` (n_beams, 2) with (range m, hit flag) per beam."""
+    for b in range(n_beams):
+        if n_beams > 1:
+            ang = theta - 0.5 * fov + b * fov / (n_beams - 1)
+        else:
+            ang = theta
+        dx = math.cos(ang)
+        dy = math.sin(ang)
+        best = max_range
+        hit = 0.0
+        for k in range(n_static):
+            fx = px - so_pos[k, 0]
+            fy = py - so_pos[k, 1]
+            c = fx * fx + fy * fy - so_r[k] * so_r[k]
+            if c <= 0.0:  # inside the obstacle
+                best = 0.0
+                hit = 1.0
+                break
+            bb = fx * dx + fy * dy
+            disc = bb * bb - c
+            if disc < 0.0 or bb > 0.0:  # misses, or the circle is behind the sensor
+                continue
+            t = -bb - math.sqrt(disc)
+            if t <= best:
+                best = t
+                hit = 1.0
+        out[b, 0] = best
+        out[b, 1] = hit
+
+
+@numba.njit(cache=True)
+def tracked_indices(
+    px: float,
+    py: float,
+    ao_pos: np.ndarray,
+    ao_r: np.ndarray,
+    ao_active: np.ndarray,
+    max_range: float,
+    max_tracked: int,
+    out_idx: np.ndarray,
+) -> int:
+    """Indices of tracked dynamic obstacles, closest surface first; returns the count."""
+    n = ao_pos.shape[0]
+    dists = np.empty(n)
+    count = 0
+    for j in range(n):
+        if not ao_active[j]:
+            continue
+        dx = ao_pos[j, 0] - px
+        dy = ao_pos[j, 1] - py
+        d = math.sqrt(dx * dx + dy * dy) - ao_r[j]
+        if d > max_range:
+            continue
+        # insertion into the sorted prefix (n ≤ 64)
+        pos = count
+        while pos > 0 and dists[pos - 1] > d:
+            dists[pos] = dists[pos - 1]
+            if pos < max_tracked:
+                out_idx[pos] = out_idx[pos - 1]
+            pos -= 1
+        dists[pos] = d
+        if pos < max_tracked:
+            out_idx[pos] = j
+        count += 1
+    return min(count, max_tracked)
+
+
+@numba.njit(cache=True)
+def tracker_features(
+    px: float,
+    py: float,
+    theta: float,
+    ao_pos: np.ndarray,
+    ao_vel: np.ndarray,
+    ao_r: np.ndarray,
+    idx: np.ndarray,
+    count: int,
+    n_pred: int,
+    dt: float,
+    out: np.ndarray,
+    out_mask: np.ndarray,
+) -> None:
+    """Fill ``out`` (M, 4 + 2K + 1) and ``out_mask`` (M,) for the ``count`` tracked obstacles."""
+    c = math.cos(theta)
+    s = math.sin(theta)
+    out[:] = 0.0
+    out_mask[:] = 0.0
+    for m in range(count):
+        j = idx[m]
+        wx = ao_pos[j, 0] - px
+        wy = ao_pos[j, 1] - py
+        rx = c * wx + s * wy
+        ry = -s * wx + c * wy
+        vx = c * ao_vel[j, 0] + s * ao_vel[j, 1]
+        vy = -s * ao_vel[j, 0] + c * ao_vel[j, 1]
+        out[m, 0] = rx
+        out[m, 1] = ry
+        out[m, 2] = vx
+        out[m, 3] = vy
+        for k in range(n_pred):
+            out[m, 4 + 2 * k] = rx + (k + 1) * dt * vx
+            out[m, 5 + 2 * k] = ry + (k + 1) * dt * vy
+        out[m, 4 + 2 * n_pred] = ao_r[j]
+        out_mask[m] = 1.0
+
+
+@numba.njit(cache=True)
+def flow_grid(
+    px: float,
+    py: float,
+    theta: float,
+    uniform: np.ndarray,
+    vort_pos: np.ndarray,
+    vort_str: np.ndarray,
+    src_pos: np.ndarray,
+    src_str: np.ndarray,
+    core_sq: float,
+    grid: int,
+    extent: float,
+    out: np.ndarray,
+) -> None:
+    """Fill ``out`` (G, G, 2) with the flow in USV axes on the USV-centred grid."""
+    c = math.cos(theta)
+    s = math.sin(theta)
+    cell = extent / grid
+    for i in range(grid):
+        lx = (i + 0.5) * cell - 0.5 * extent
+        for j in range(grid):
+            ly = (j + 0.5) * cell - 0.5 * extent
+            wx = px + c * lx - s * ly
+            wy = py + s * lx + c * ly
+            u, v = flow_at_point(wx, wy, uniform, vort_pos, vort_str, src_pos, src_str, core_sq)
+            out[i, j, 0] = c * u + s * v
+            out[i, j, 1] = -s * u + c * v

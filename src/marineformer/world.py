@@ -1,0 +1,547 @@
+"""Batched world state and the numba kernels that step and observe it.
+
+:class:`World` keeps the state of ``num_envs`` environments in ``(num_envs, …)``
+float64 arrays and steps all of them in one compiled call. The scalar env and
+the vector env are both thin layers over it, so their physics cannot drift.
+
+One control step of an environment (dt = 0.25 s, SPEC §1–2, §4):
+
+1. the action (Δv, Δθ) is clipped to its limits; v ← clip(v + Δv, 0, v_max),
+   θ ← wrap(θ + Δθ);
+2. the USV moves p ← p + dt·(V_cf(p) + v·[cos θ, sin θ]) (``substeps`` equal
+   Euler sub-steps when configured, with the flow re-evaluated at each);
+3. every dynamic obstacle picks a new goal on arrival, or with probability p
+   every ``goal_switch_period``; all of them then move with one shared ORCA
+   step (RVO2 semantics) among themselves and the static polygons, from the
+   state at the start of the step; they ignore the USV and the current;
+4. collision (centre distance < r_usv + r_o with any obstacle) terminates with
+   failure, otherwise reaching the goal (‖p − g‖ < d_tgt) terminates with
+   success, otherwise the step limit truncates;
+5. the reward (:mod:`marineformer.reward`) is computed on the new state.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from marineformer import orca
+from marineformer.config import EnvConfig
+from marineformer.reward import RewardParams, reward_params, reward_terms
+from marineformer.scenes import Scene
+from marineformer.sensors import flow_grid, sonar_scan, tracked_indices, tracker_features
+from marineformer.flow import flow_at_point
+
+__all__ = ["World", "OUTCOME_NAMES", "RUNNING", "SUCCESS", "COLLISION", "TIMEOUT"]
+
+RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
+OUTCOME_NAMES = {RUNNING: "running", SUCCESS: "success", COLLISION: "collision", TIMEOUT: "timeout"}
+
+
+class WorldParams(NamedTuple):
+    dt: float
+    usv_radius: float
+    v_max: float
+    dv_max: float
+    dth_max: float
+    goal_tol: float
+    max_steps: int
+    substeps: int
+    core_sq: float
+    arena_half: float
+    ao_goal_tol: float
+    switch_steps: int
+    switch_prob: float
+    ao_goal_clear: float
+    neighbor_dist: float
+    max_neighbors: int
+    time_horizon: float
+    time_horizon_obst: float
+    n_beams: int
+    sonar_fov: float
+    sonar_range: float
+    max_tracked: int
+    tracker_range: float
+    n_pred: int
+    grid: int
+    extent: float
+
+
+def world_params(cfg: EnvConfig) -> WorldParams:
+    w, f, o, s = cfg.world, cfg.flow, cfg.obstacles, cfg.sensors
+    return WorldParams(
+        float(w.dt),
+        float(w.usv_radius),
+        float(w.max_steer_speed),
+        float(w.max_delta_v),
+        float(w.max_delta_theta),
+        float(w.goal_tolerance),
+        int(w.max_steps),
+        int(w.substeps),
+        float(f.core_radius) ** 2,
+        float(w.arena_half),
+        float(o.dynamic_goal_tolerance),
+        max(1, int(round(o.goal_switch_period / w.dt))),
+        float(o.goal_switch_prob),
+        float(o.dynamic_radius + o.dynamic_static_clearance),
+        float(o.orca.neighbor_dist),
+        int(o.orca.max_neighbors),
+        float(o.orca.time_horizon),
+        float(o.orca.time_horizon_obst),
+        int(s.n_beams),
+        float(s.sonar_fov),
+        float(s.sonar_range),
+        int(s.max_tracked),
+        float(s.tracker_range),
+        int(s.n_predictions),
+        int(s.flow_grid),
+        float(s.flow_extent),
+    )
+
+
+# --- counter-based random numbers for in-episode events (no generator state to carry) ---
+@numba.njit(cache=True, inline="always")
+def _splitmix(x: np.uint64) -> np.uint64:
+    x = x + np.uint64(0x9E3779B97F4A7C15)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+@numba.njit(cache=True, inline="always")
+def _uniform01(key: np.uint64, step: int, j: int, salt: int) -> float:
+    h = _splitmix(key ^ _splitmix(np.uint64(step) * np.uint64(0x100000001B3) + np.uint64(j * 64 + salt)))
+    return float(h >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(cache=True)
+def _new_ao_goal(
+    wp: WorldParams, key: np.uint64, step: int, j: int, so_pos: np.ndarray, so_r: np.ndarray, n_static: int
+) -> tuple[float, float]:
+    gx = 0.0
+    gy = 0.0
+    for attempt in range(32):
+        gx = (2.0 * _uniform01(key, step, j, 1 + 2 * attempt) - 1.0) * wp.arena_half
+        gy = (2.0 * _uniform01(key, step, j, 2 + 2 * attempt) - 1.0) * wp.arena_half
+        free = True
+        for i in range(n_static):
+            dx = gx - so_pos[i, 0]
+            dy = gy - so_pos[i, 1]
+            if math.sqrt(dx * dx + dy * dy) - so_r[i] < wp.ao_goal_clear:
+                free = False
+                break
+        if free:
+            break
+    return gx, gy
+
+
+@numba.njit(cache=True)
+def _step_kernel(
+    wp: WorldParams,
+    rp: RewardParams,
+    actions: np.ndarray,
+    live: np.ndarray,
+    usv_pos: np.ndarray,
+    usv_theta: np.ndarray,
+    usv_v: np.ndarray,
+    goal: np.ndarray,
+    steps: np.ndarray,
+    path_len: np.ndarray,
+    ep_return: np.ndarray,
+    flow_u: np.ndarray,
+    vort_pos: np.ndarray,
+    vort_str: np.ndarray,
+    src_pos: np.ndarray,
+    src_str: np.ndarray,
+    so_pos: np.ndarray,
+    so_r: np.ndarray,
+    n_static: np.ndarray,
+    ob_point: np.ndarray,
+    ob_dir: np.ndarray,
+    ob_next: np.ndarray,
+    ob_prev: np.ndarray,
+    ob_convex: np.ndarray,
+    n_ob: np.ndarray,
+    ao_pos: np.ndarray,
+    ao_vel: np.ndarray,
+    ao_goal: np.ndarray,
+    ao_speed: np.ndarray,
+    ao_r: np.ndarray,
+    ao_active: np.ndarray,
+    key: np.ndarray,
+    out_reward: np.ndarray,
+    out_outcome: np.ndarray,
+) -> None:
+    n_ao = ao_pos.shape[1]
+    pref = np.empty((n_ao, 2))
+    new_vel = np.empty((n_ao, 2))
+    tracked = np.empty(wp.max_tracked, dtype=np.int64)
+    for e in range(actions.shape[0]):
+        out_reward[e] = 0.0
+        out_outcome[e] = RUNNING
+        if not live[e]:
+            continue
+        # 1. USV command
+        dv = min(max(actions[e, 0], -wp.dv_max), wp.dv_max)
+        dth = min(max(actions[e, 1], -wp.dth_max), wp.dth_max)
+        v = min(max(usv_v[e] + dv, 0.0), wp.v_max)
+        th = usv_theta[e] + dth
+        th = math.atan2(math.sin(th), math.cos(th))
+        usv_v[e] = v
+        usv_theta[e] = th
+        c = math.cos(th)
+        s = math.sin(th)
+        # 2. USV position (explicit Euler, optional sub-steps)
+        x0 = usv_pos[e, 0]
+        y0 = usv_pos[e, 1]
+        x = x0
+        y = y0
+        h = wp.dt / wp.substeps
+        for _ in range(wp.substeps):
+            u, w = flow_at_point(x, y, flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], wp.core_sq)
+            x += h * (u + v * c)
+            y += h * (w + v * s)
+        usv_pos[e, 0] = x
+        usv_pos[e, 1] = y
+        path_len[e] += math.sqrt((x - x0) ** 2 + (y - y0) ** 2)
+        d_prev = math.sqrt((x0 - goal[e, 0]) ** 2 + (y0 - goal[e, 1]) ** 2)
+        d_now = math.sqrt((x - goal[e, 0]) ** 2 + (y - goal[e, 1]) ** 2)
+        t = steps[e]
+        # 3. dynamic obstacles: goal switches, then one shared ORCA step
+        k_env = np.uint64(key[e])
+        switch_tick = (t + 1) % wp.switch_steps == 0
+        for j in range(n_ao):
+            if not ao_active[e, j]:
+                pref[j, 0] = 0.0
+                pref[j, 1] = 0.0
+                continue
+            gx = ao_goal[e, j, 0] - ao_pos[e, j, 0]
+            gy = ao_goal[e, j, 1] - ao_pos[e, j, 1]
+            arrived = gx * gx + gy * gy < wp.ao_goal_tol * wp.ao_goal_tol
+            if arrived or (switch_tick and _uniform01(k_env, t, j, 0) < wp.switch_prob):
+                nx, ny = _new_ao_goal(wp, k_env, t, j, so_pos[e], so_r[e], n_static[e])
+                ao_goal[e, j, 0] = nx
+                ao_goal[e, j, 1] = ny
+            gx = ao_goal[e, j, 0] - ao_pos[e, j, 0]
+            gy = ao_goal[e, j, 1] - ao_pos[e, j, 1]
+            dist = math.sqrt(gx * gx + gy * gy)
+            sp = min(ao_speed[e, j], dist / wp.dt)  # do not overshoot the goal in one step
+            if dist > 1e-12:
+                pref[j, 0] = gx / dist * sp
+                pref[j, 1] = gy / dist * sp
+            else:
+                pref[j, 0] = 0.0
+                pref[j, 1] = 0.0
+        orca.orca_new_velocities(
+            ao_pos[e],
+            ao_vel[e],
+            pref,
+            ao_r[e],
+            ao_speed[e],
+            ao_active[e],
+            ob_point[e, : n_ob[e]],
+            ob_dir[e, : n_ob[e]],
+            ob_next[e, : n_ob[e]],
+            ob_prev[e, : n_ob[e]],
+            ob_convex[e, : n_ob[e]],
+            wp.neighbor_dist,
+            wp.max_neighbors,
+            wp.time_horizon,
+            wp.time_horizon_obst,
+            wp.dt,
+            new_vel,
+        )
+        for j in range(n_ao):
+            if ao_active[e, j]:
+                ao_vel[e, j, 0] = new_vel[j, 0]
+                ao_vel[e, j, 1] = new_vel[j, 1]
+                ao_pos[e, j, 0] += wp.dt * new_vel[j, 0]
+                ao_pos[e, j, 1] += wp.dt * new_vel[j, 1]
+        steps[e] = t + 1
+        # 4. events on the new state
+        collided = False
+        for i in range(n_static[e]):
+            lim = wp.usv_radius + so_r[e, i]
+            if (x - so_pos[e, i, 0]) ** 2 + (y - so_pos[e, i, 1]) ** 2 < lim * lim:
+                collided = True
+                break
+        if not collided:
+            for j in range(n_ao):
+                if ao_active[e, j]:
+                    lim = wp.usv_radius + ao_r[e, j]
+                    if (x - ao_pos[e, j, 0]) ** 2 + (y - ao_pos[e, j, 1]) ** 2 < lim * lim:
+                        collided = True
+                        break
+        reached = (not collided) and d_now < wp.goal_tol
+        # 5. reward on the new state (USV ground velocity after the move)
+        u, w = flow_at_point(x, y, flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], wp.core_sq)
+        n_tr = tracked_indices(x, y, ao_pos[e], ao_r[e], ao_active[e], wp.tracker_range, wp.max_tracked, tracked)
+        r = reward_terms(
+            rp,
+            collided,
+            reached,
+            d_prev,
+            d_now,
+            x,
+            y,
+            u + v * c,
+            w + v * s,
+            ao_pos[e],
+            ao_vel[e],
+            ao_r[e],
+            tracked,
+            n_tr,
+            so_pos[e],
+            so_r[e],
+            n_static[e],
+        )[0]
+        out_reward[e] = r
+        ep_return[e] += r
+        if collided:
+            out_outcome[e] = COLLISION
+        elif reached:
+            out_outcome[e] = SUCCESS
+        elif t + 1 >= wp.max_steps:
+            out_outcome[e] = TIMEOUT
+
+
+@numba.njit(cache=True)
+def _observe_kernel(
+    wp: WorldParams,
+    mask: np.ndarray,
+    usv_pos: np.ndarray,
+    usv_theta: np.ndarray,
+    usv_v: np.ndarray,
+    goal: np.ndarray,
+    flow_u: np.ndarray,
+    vort_pos: np.ndarray,
+    vort_str: np.ndarray,
+    src_pos: np.ndarray,
+    src_str: np.ndarray,
+    so_pos: np.ndarray,
+    so_r: np.ndarray,
+    n_static: np.ndarray,
+    ao_pos: np.ndarray,
+    ao_vel: np.ndarray,
+    ao_r: np.ndarray,
+    ao_active: np.ndarray,
+    o_ego: np.ndarray,
+    o_so: np.ndarray,
+    o_ao: np.ndarray,
+    o_mask: np.ndarray,
+    o_cf: np.ndarray,
+) -> None:
+    tracked = np.empty(wp.max_tracked, dtype=np.int64)
+    for e in range(mask.shape[0]):
+        if not mask[e]:
+            continue
+        x = usv_pos[e, 0]
+        y = usv_pos[e, 1]
+        th = usv_theta[e]
+        v = usv_v[e]
+        c = math.cos(th)
+        s = math.sin(th)
+        u, w = flow_at_point(x, y, flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], wp.core_sq)
+        o_ego[e, 0] = x
+        o_ego[e, 1] = y
+        o_ego[e, 2] = u + v * c
+        o_ego[e, 3] = w + v * s
+        o_ego[e, 4] = goal[e, 0]
+        o_ego[e, 5] = goal[e, 1]
+        o_ego[e, 6] = v
+        o_ego[e, 7] = c
+        o_ego[e, 8] = s
+        sonar_scan(x, y, th, so_pos[e], so_r[e], n_static[e], wp.n_beams, wp.sonar_fov, wp.sonar_range, o_so[e])
+        n_tr = tracked_indices(x, y, ao_pos[e], ao_r[e], ao_active[e], wp.tracker_range, wp.max_tracked, tracked)
+        tracker_features(x, y, th, ao_pos[e], ao_vel[e], ao_r[e], tracked, n_tr, wp.n_pred, wp.dt, o_ao[e], o_mask[e])
+        flow_grid(
+            x,
+            y,
+            th,
+            flow_u[e],
+            vort_pos[e],
+            vort_str[e],
+            src_pos[e],
+            src_str[e],
+            wp.core_sq,
+            wp.grid,
+            wp.extent,
+            o_cf[e],
+        )
+
+
+class World:
+    """State of ``num_envs`` environments and the compiled step / observe calls."""
+
+    def __init__(self, cfg: EnvConfig, num_envs: int) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.num_envs = E = int(num_envs)
+        self.wp = world_params(cfg)
+        self.rp = reward_params(cfg)
+        f, o = cfg.flow, cfg.obstacles
+        S, N, sides = o.n_static, o.max_dynamic, o.orca.polygon_sides
+        self.usv_pos = np.zeros((E, 2))
+        self.usv_theta = np.zeros(E)
+        self.usv_v = np.zeros(E)
+        self.goal = np.zeros((E, 2))
+        self.steps = np.zeros(E, np.int64)
+        self.path_len = np.zeros(E)
+        self.ep_return = np.zeros(E)
+        self.flow_u = np.zeros((E, 2))
+        self.vort_pos = np.zeros((E, f.n_vortices, 2))
+        self.vort_str = np.zeros((E, f.n_vortices))
+        self.src_pos = np.zeros((E, f.n_sources, 2))
+        self.src_str = np.zeros((E, f.n_sources))
+        self.so_pos = np.zeros((E, S, 2))
+        self.so_r = np.zeros((E, S))
+        self.n_static = np.zeros(E, np.int64)
+        V = S * sides
+        self.ob_point = np.zeros((E, V, 2))
+        self.ob_dir = np.zeros((E, V, 2))
+        self.ob_next = np.zeros((E, V), np.int64)
+        self.ob_prev = np.zeros((E, V), np.int64)
+        self.ob_convex = np.zeros((E, V), np.bool_)
+        self.n_ob = np.zeros(E, np.int64)
+        self.ao_pos = np.zeros((E, N, 2))
+        self.ao_vel = np.zeros((E, N, 2))
+        self.ao_goal = np.zeros((E, N, 2))
+        self.ao_speed = np.ones((E, N))
+        self.ao_r = np.full((E, N), o.dynamic_radius)
+        self.ao_active = np.zeros((E, N), np.bool_)
+        self.key = np.zeros(E, np.uint64)
+        self.scenes: list[Scene | None] = [None] * E
+        self.reward = np.zeros(E)
+        self.outcome = np.zeros(E, np.int8)
+
+    # -- loading -------------------------------------------------------------------
+    def load(self, i: int, scene: Scene) -> None:
+        """Put ``scene`` into slot ``i`` at its first step."""
+        o = self.cfg.obstacles
+        self.scenes[i] = scene
+        self.usv_pos[i] = scene.start
+        self.usv_theta[i] = scene.heading
+        self.usv_v[i] = 0.0
+        self.goal[i] = scene.goal
+        self.steps[i] = 0
+        self.path_len[i] = 0.0
+        self.ep_return[i] = 0.0
+        self.flow_u[i] = scene.flow_uniform
+        self.vort_pos[i] = scene.vort_pos
+        self.vort_str[i] = scene.vort_str
+        self.src_pos[i] = scene.src_pos
+        self.src_str[i] = scene.src_str
+        S = scene.so_pos.shape[0]
+        self.so_pos[i] = 0.0
+        self.so_r[i] = 0.0
+        self.so_pos[i, :S] = scene.so_pos
+        self.so_r[i, :S] = scene.so_radius
+        self.n_static[i] = S
+        pt, dr, nx, pv, cv = orca.circles_to_polygons(scene.so_pos, scene.so_radius, o.orca.polygon_sides)
+        V = pt.shape[0]
+        self.ob_point[i, :V] = pt
+        self.ob_dir[i, :V] = dr
+        self.ob_next[i, :V] = nx
+        self.ob_prev[i, :V] = pv
+        self.ob_convex[i, :V] = cv
+        self.n_ob[i] = V
+        n = scene.n_dynamic
+        self.ao_active[i] = False
+        self.ao_active[i, :n] = True
+        self.ao_pos[i] = 0.0
+        self.ao_pos[i, :n] = scene.ao_pos
+        self.ao_vel[i] = 0.0
+        self.ao_goal[i] = 0.0
+        self.ao_goal[i, :n] = scene.ao_goal
+        self.ao_speed[i] = 1.0
+        self.ao_speed[i, :n] = scene.ao_speed
+        self.key[i] = np.uint64(scene.key)
+
+    # -- dynamics ------------------------------------------------------------------
+    def step(self, actions: np.ndarray, live: np.ndarray) -> None:
+        """Advance the envs where ``live``; fills ``self.reward`` and ``self.outcome``."""
+        _step_kernel(
+            self.wp,
+            self.rp,
+            actions,
+            live,
+            self.usv_pos,
+            self.usv_theta,
+            self.usv_v,
+            self.goal,
+            self.steps,
+            self.path_len,
+            self.ep_return,
+            self.flow_u,
+            self.vort_pos,
+            self.vort_str,
+            self.src_pos,
+            self.src_str,
+            self.so_pos,
+            self.so_r,
+            self.n_static,
+            self.ob_point,
+            self.ob_dir,
+            self.ob_next,
+            self.ob_prev,
+            self.ob_convex,
+            self.n_ob,
+            self.ao_pos,
+            self.ao_vel,
+            self.ao_goal,
+            self.ao_speed,
+            self.ao_r,
+            self.ao_active,
+            self.key,
+            self.reward,
+            self.outcome,
+        )
+
+    def observe(self, mask: np.ndarray, out: dict[str, np.ndarray]) -> None:
+        """Write the observation of the envs where ``mask`` into ``out`` (float32 arrays)."""
+        _observe_kernel(
+            self.wp,
+            mask,
+            self.usv_pos,
+            self.usv_theta,
+            self.usv_v,
+            self.goal,
+            self.flow_u,
+            self.vort_pos,
+            self.vort_str,
+            self.src_pos,
+            self.src_str,
+            self.so_pos,
+            self.so_r,
+            self.n_static,
+            self.ao_pos,
+            self.ao_vel,
+            self.ao_r,
+            self.ao_active,
+            out["ego"],
+            out["so"],
+            out["ao"],
+            out["ao_mask"],
+            out["cf"],
+        )
+
+    def state(self, i: int) -> dict[str, np.ndarray]:
+        """Copy of env ``i``'s true state (world frame) for the ROS simulator and plots."""
+        n = self.ao_active[i]
+        S = int(self.n_static[i])
+        return {
+            "usv_pos": self.usv_pos[i].copy(),
+            "usv_theta": np.float64(self.usv_theta[i]),
+            "usv_v": np.float64(self.usv_v[i]),
+            "goal": self.goal[i].copy(),
+            "ao_pos": self.ao_pos[i][n].copy(),
+            "ao_vel": self.ao_vel[i][n].copy(),
+            "ao_radius": self.ao_r[i][n].copy(),
+            "ao_active": n.copy(),
+            "so_pos": self.so_pos[i, :S].copy(),
+            "so_radius": self.so_r[i, :S].copy(),
+            "step": np.int64(self.steps[i]),
+        }

@@ -17,11 +17,12 @@ This is our own implementation of the published algorithm (van den Berg et al.,
 ``rvo2`` Python binding in ``tests/test_orca.py``. Differences from RVO2 proper:
 
 * float64 throughout (RVO2 computes in float32);
-* neighbours are found by brute force in index order instead of kd-trees, so
-  exact distance ties (two edges meeting at the nearest vertex) are ordered by
-  vertex index and RVO2's obstacle kd-tree does not split edges into collinear
-  pieces; both change which of several equivalent half-planes is built, not
-  the feasible region, except in rare degenerate scenes.
+* neighbours are found by brute force instead of kd-trees; the sets are the
+  same, and exact distance ties (two edges meeting at the nearest vertex) are
+  ordered by vertex index instead of tree order, which in our checks never
+  changed a velocity. RVO2's obstacle kd-tree also *splits* edges, and that
+  does change velocities, so :func:`process_obstacles` performs the same
+  splits (the obstacle constructors do it by default).
 
 Obstacles are RVO2 polygons stored as flat vertex arrays (one entry per vertex
 *and* per edge from that vertex to the next, counter-clockwise):
@@ -47,6 +48,7 @@ __all__ = [
     "ObstacleArrays",
     "ObstacleBatch",
     "polygons_to_obstacles",
+    "process_obstacles",
     "circles_to_polygons",
     "circles_to_polygons_batch",
     "empty_obstacles",
@@ -83,13 +85,15 @@ class ObstacleBatch(NamedTuple):
 # --------------------------------------------------------------------------- obstacles
 
 
-def polygons_to_obstacles(polygons: list[np.ndarray]) -> ObstacleArrays:
-    """Flatten polygons the way RVO2's ``addObstacle`` does.
+def polygons_to_obstacles(polygons: list[np.ndarray], process: bool = True) -> ObstacleArrays:
+    """Flatten polygons the way RVO2's ``addObstacle`` + ``processObstacles`` do.
 
     Each polygon is a (k, 2) array of vertices, counter-clockwise for an
     obstacle the agents stay outside of; k = 2 gives a two-sided segment.
     A vertex is convex when the turn prev -> vertex -> next is to the left (or
-    straight), and always for two-vertex obstacles, as in RVO2.
+    straight), and always for two-vertex obstacles, as in RVO2. The polygon
+    vertices come first, in order; with ``process`` the edges RVO2's obstacle
+    kd-tree splits are then split here too (see :func:`process_obstacles`).
     """
     total = sum(len(p) for p in polygons)
     point = np.zeros((total, 2), dtype=np.float64)
@@ -120,7 +124,141 @@ def polygons_to_obstacles(polygons: list[np.ndarray]) -> ObstacleArrays:
             left_of = (a[:, 0] - c[:, 0]) * (b[:, 1] - a[:, 1]) - (a[:, 1] - c[:, 1]) * (b[:, 0] - a[:, 0])
             convex[base : base + k] = left_of >= 0.0
         base += k
+    obst = ObstacleArrays(point, direction, nxt, prv, convex)
+    return process_obstacles(obst) if process else obst
+
+
+def process_obstacles(obst: ObstacleArrays) -> ObstacleArrays:
+    """Split edges exactly where RVO2's ``processObstacles`` (obstacle kd-tree build) does.
+
+    RVO2 builds its obstacle kd-tree by choosing, at each node, the edge whose
+    supporting line best balances the remaining edges and *splitting* every
+    edge that line crosses into two collinear edges joined by a new convex
+    vertex. The split changes the ORCA lines (an edge piece can be seen
+    obliquely from its split vertex), so RVO2 velocities are only reproduced
+    with the same split vertices. Input vertices keep their indices; the new
+    ones are appended in RVO2's creation order, so V grows by the split count.
+    """
+    if len(obst.point) == 0:
+        return obst
+    point, direction, nxt, prv, convex = _split_obstacles(
+        np.ascontiguousarray(obst.point, dtype=np.float64),
+        np.ascontiguousarray(obst.direction, dtype=np.float64),
+        np.ascontiguousarray(obst.next, dtype=np.int64),
+        np.ascontiguousarray(obst.prev, dtype=np.int64),
+        np.ascontiguousarray(obst.convex, dtype=np.bool_),
+    )
     return ObstacleArrays(point, direction, nxt, prv, convex)
+
+
+@numba.njit(cache=True)
+def _pair_less(a_hi: int, a_lo: int, b_hi: int, b_lo: int) -> bool:
+    return a_hi < b_hi or (a_hi == b_hi and a_lo < b_lo)
+
+
+@numba.njit(cache=True)
+def _split_obstacles(
+    point: np.ndarray, direction: np.ndarray, nxt: np.ndarray, prv: np.ndarray, convex: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """RVO2 ``buildObstacleTreeRecursive`` with an explicit stack (left subtree first)."""
+    n0 = point.shape[0]
+    px = [point[i, 0] for i in range(n0)]
+    py = [point[i, 1] for i in range(n0)]
+    dx = [direction[i, 0] for i in range(n0)]
+    dy = [direction[i, 1] for i in range(n0)]
+    nx = [nxt[i] for i in range(n0)]
+    pv = [prv[i] for i in range(n0)]
+    cv = [convex[i] for i in range(n0)]
+    pool = [i for i in range(n0)]  # the obstacle lists of all tree nodes, back to back
+    stack_start = [0]
+    stack_len = [n0]
+    while len(stack_start) > 0:
+        start = stack_start.pop()
+        length = stack_len.pop()
+        if length == 0:
+            continue
+        # The edge whose line leaves the most balanced (max, min) split, first one on ties.
+        best, min_l, min_r = 0, length, length
+        for ii in range(length):
+            i1 = pool[start + ii]
+            i2 = nx[i1]
+            n_l, n_r = 0, 0
+            for jj in range(length):
+                if jj == ii:
+                    continue
+                j1 = pool[start + jj]
+                j2 = nx[j1]
+                a = _det(px[i1] - px[j1], py[i1] - py[j1], px[i2] - px[i1], py[i2] - py[i1])
+                b = _det(px[i1] - px[j2], py[i1] - py[j2], px[i2] - px[i1], py[i2] - py[i1])
+                if a >= -RVO_EPSILON and b >= -RVO_EPSILON:
+                    n_l += 1
+                elif a <= RVO_EPSILON and b <= RVO_EPSILON:
+                    n_r += 1
+                else:
+                    n_l += 1
+                    n_r += 1
+                if not _pair_less(max(n_l, n_r), min(n_l, n_r), max(min_l, min_r), min(min_l, min_r)):
+                    break
+            if _pair_less(max(n_l, n_r), min(n_l, n_r), max(min_l, min_r), min(min_l, min_r)):
+                best, min_l, min_r = ii, n_l, n_r
+        i1 = pool[start + best]
+        i2 = nx[i1]
+        left = [np.int64(0) for _ in range(0)]
+        right = [np.int64(0) for _ in range(0)]
+        for jj in range(length):
+            if jj == best:
+                continue
+            j1 = pool[start + jj]
+            j2 = nx[j1]
+            a = _det(px[i1] - px[j1], py[i1] - py[j1], px[i2] - px[i1], py[i2] - py[i1])
+            b = _det(px[i1] - px[j2], py[i1] - py[j2], px[i2] - px[i1], py[i2] - py[i1])
+            if a >= -RVO_EPSILON and b >= -RVO_EPSILON:
+                left.append(j1)
+            elif a <= RVO_EPSILON and b <= RVO_EPSILON:
+                right.append(j1)
+            else:
+                # Edge j1 -> j2 crosses the line of i1 -> i2: cut it there.
+                ex, ey = px[i2] - px[i1], py[i2] - py[i1]
+                t = _det(ex, ey, px[j1] - px[i1], py[j1] - py[i1]) / _det(
+                    ex, ey, px[j1] - px[j2], py[j1] - py[j2]
+                )
+                new = len(px)
+                px.append(px[j1] + t * (px[j2] - px[j1]))
+                py.append(py[j1] + t * (py[j2] - py[j1]))
+                dx.append(dx[j1])
+                dy.append(dy[j1])
+                nx.append(j2)
+                pv.append(j1)
+                cv.append(True)
+                nx[j1] = new
+                pv[j2] = new
+                if a > 0.0:
+                    left.append(j1)
+                    right.append(new)
+                else:
+                    right.append(j1)
+                    left.append(new)
+        left_start = len(pool)
+        for j in left:
+            pool.append(j)
+        right_start = len(pool)
+        for j in right:
+            pool.append(j)
+        stack_start.append(right_start)
+        stack_len.append(len(right))
+        stack_start.append(left_start)
+        stack_len.append(len(left))
+    n = len(px)
+    out_p = np.empty((n, 2), dtype=np.float64)
+    out_d = np.empty((n, 2), dtype=np.float64)
+    out_n = np.empty(n, dtype=np.int64)
+    out_v = np.empty(n, dtype=np.int64)
+    out_c = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        out_p[i, 0], out_p[i, 1] = px[i], py[i]
+        out_d[i, 0], out_d[i, 1] = dx[i], dy[i]
+        out_n[i], out_v[i], out_c[i] = nx[i], pv[i], cv[i]
+    return out_p, out_d, out_n, out_v, out_c
 
 
 def _circle_vertices(center: np.ndarray, radius: float, sides: int) -> np.ndarray:
@@ -130,12 +268,18 @@ def _circle_vertices(center: np.ndarray, radius: float, sides: int) -> np.ndarra
     return center[None, :] + circum * np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
 
-def circles_to_polygons(centers: np.ndarray, radii: np.ndarray, sides: int) -> ObstacleArrays:
-    """Static circles (S, 2) m / (S,) m as RVO2 polygons, V = S * sides vertices.
+def circles_to_polygons(
+    centers: np.ndarray, radii: np.ndarray, sides: int, process: bool = True
+) -> ObstacleArrays:
+    """Static circles (S, 2) m / (S,) m as RVO2 polygons.
 
     Each circle becomes a regular ``sides``-gon whose edges are tangent to it
     (circumradius ``r / cos(pi / sides)``), vertices counter-clockwise starting
-    at angle 0, so obstacle ``s`` owns vertices ``s*sides .. (s+1)*sides - 1``.
+    at angle 0: rows ``s*sides .. (s+1)*sides - 1`` are circle ``s``'s
+    vertices, exactly the vertex lists to give RVO2's ``addObstacle``. With
+    ``process`` (default) the vertices RVO2's ``processObstacles`` adds by
+    splitting edges follow, so V = S * sides + splits (a few per cent); with
+    ``process=False`` V = S * sides and the polygons are kept whole.
     """
     if sides < 3:
         raise ValueError(f"sides={sides} is invalid: a polygon needs at least 3 sides")
@@ -145,17 +289,25 @@ def circles_to_polygons(centers: np.ndarray, radii: np.ndarray, sides: int) -> O
         raise ValueError(f"got {len(centers)} centres but {len(radii)} radii: pass one radius per centre")
     if np.any(radii <= 0.0):
         raise ValueError("circle radii must be > 0")
-    return polygons_to_obstacles([_circle_vertices(c, float(r), sides) for c, r in zip(centers, radii)])
+    polygons = [_circle_vertices(c, float(r), sides) for c, r in zip(centers, radii)]
+    return polygons_to_obstacles(polygons, process=process)
 
 
 def circles_to_polygons_batch(
-    centers: np.ndarray, radii: np.ndarray, sides: int, valid: np.ndarray | None = None
+    centers: np.ndarray,
+    radii: np.ndarray,
+    sides: int,
+    valid: np.ndarray | None = None,
+    max_vertices: int | None = None,
+    process: bool = True,
 ) -> ObstacleBatch:
-    """Batched :func:`circles_to_polygons`: (E, S, 2), (E, S) -> arrays padded to V = S * sides.
+    """Batched :func:`circles_to_polygons`: (E, S, 2), (E, S) -> :class:`ObstacleBatch`.
 
     ``valid`` (E, S) bool selects the circles present in each env (default:
-    all). Valid circles are packed first; ``count[e]`` is the number of valid
-    vertices and the padding rows are zero (never read by the kernels).
+    all); env ``e``'s arrays are those of ``circles_to_polygons`` on its valid
+    circles, ``count[e]`` long, and the padding rows are zero (never read by
+    the kernels). V is ``max_vertices`` when given (for buffers of a fixed
+    size; raises if a scene needs more) and otherwise the largest count.
     """
     centers = np.asarray(centers, dtype=np.float64)
     radii = np.asarray(radii, dtype=np.float64)
@@ -166,16 +318,22 @@ def circles_to_polygons_batch(
     n_env, n_circ = radii.shape
     if valid is None:
         valid = np.ones((n_env, n_circ), dtype=np.bool_)
-    v_max = n_circ * sides
+    scenes = [
+        circles_to_polygons(centers[e][valid[e]], radii[e][valid[e]], sides, process) for e in range(n_env)
+    ]
+    need = max((len(o.point) for o in scenes), default=0)
+    v_max = need if max_vertices is None else int(max_vertices)
+    if need > v_max:
+        raise ValueError(
+            f"a scene needs {need} obstacle vertices but max_vertices={v_max}: raise max_vertices"
+        )
     point = np.zeros((n_env, v_max, 2), dtype=np.float64)
     direction = np.zeros((n_env, v_max, 2), dtype=np.float64)
     nxt = np.zeros((n_env, v_max), dtype=np.int64)
     prv = np.zeros((n_env, v_max), dtype=np.int64)
     convex = np.zeros((n_env, v_max), dtype=np.bool_)
     count = np.zeros(n_env, dtype=np.int64)
-    for e in range(n_env):
-        keep = np.asarray(valid[e], dtype=np.bool_)
-        obst = circles_to_polygons(centers[e][keep], radii[e][keep], sides)
+    for e, obst in enumerate(scenes):
         v = len(obst.point)
         point[e, :v], direction[e, :v] = obst.point, obst.direction
         nxt[e, :v], prv[e, :v], convex[e, :v] = obst.next, obst.prev, obst.convex

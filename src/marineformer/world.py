@@ -442,6 +442,7 @@ class World:
         self.n_static[i] = S
         pt, dr, nx, pv, cv = orca.circles_to_polygons(scene.so_pos, scene.so_radius, o.orca.polygon_sides)
         V = pt.shape[0]
+        self._ensure_obstacle_capacity(V)
         self.ob_point[i, :V] = pt
         self.ob_dir[i, :V] = dr
         self.ob_next[i, :V] = nx
@@ -459,6 +460,18 @@ class World:
         self.ao_speed[i] = 1.0
         self.ao_speed[i, :n] = scene.ao_speed
         self.key[i] = np.uint64(scene.key)
+
+    def _ensure_obstacle_capacity(self, V: int) -> None:
+        # RVO2's obstacle tree may split edges, so a scene can need more than S*sides vertices.
+        cap = self.ob_point.shape[1]
+        if V <= cap:
+            return
+        new = max(V, 2 * cap)
+        for name in ("ob_point", "ob_dir", "ob_next", "ob_prev", "ob_convex"):
+            old = getattr(self, name)
+            grown = np.zeros((old.shape[0], new) + old.shape[2:], old.dtype)
+            grown[:, :cap] = old
+            setattr(self, name, grown)
 
     # -- dynamics ------------------------------------------------------------------
     def step(self, actions: np.ndarray, live: np.ndarray) -> None:

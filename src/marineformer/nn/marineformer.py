@@ -87,7 +87,7 @@ class NetworkConfig:
     no_flow: bool = False  # ablation: drop the cf node, queries from the ego embedding
     no_align: bool = False  # ablation: ao nodes without their alignment-matrix rows
     d_model: int = 64  # width of every embedding, attention and the temporal core
-    cnn_channels: tuple[int, int] = (16, 32)  # flow CNN: 3x3 conv, then 3x3 stride-2 conv
+    cnn_channels: tuple[int, int] = (32, 32)  # flow CNN: 3x3 stride-2 conv, then 1x1 conv
     tau: int = 8  # temporal window: the transformer attends over the last tau steps
     n_layers: int = 1  # transformer layers
     n_heads: int = 1  # transformer heads
@@ -173,6 +173,34 @@ def masked_attention(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None = None
         return torch.einsum("bn,bnd->bd", torch.softmax(scores, dim=-1), v)
     w = torch.softmax(scores.masked_fill(~mask, _NEG), dim=-1) * mask
     return torch.einsum("bn,bnd->bd", w, v)
+
+
+class KVAttention(nn.Module):
+    """Attention whose keys and values are linear heads on a shared per-node hidden φ.
+
+    K = W_k φ + b_k and V = W_v φ + b_v (the last layers of Φ_K and Φ_V). The product
+    is evaluated in the hidden space without materialising K and V:
+    q·K_n = (W_kᵀ q)·φ_n + q·b_k, where the last term is the same for every key and
+    cancels in the softmax, and Σ_n w_n V_n = W_v (Σ_n w_n φ_n) + b_v Σ_n w_n. Exactly
+    eq. 5, at O(h) instead of O(h·2d) per key: the 30 obstacle slots, 11 beams and 16
+    flow cells per step then cost little more than their first layer.
+    """
+
+    def __init__(self, hidden: int, d: int) -> None:
+        super().__init__()
+        self.key = nn.Linear(hidden, d)
+        self.value = nn.Linear(hidden, d)
+        self.scale = 1.0 / math.sqrt(d)
+
+    def forward(self, q: Tensor, phi: Tensor, mask: Tensor | None = None) -> Tensor:
+        """q (B, d), φ (B, N, h), mask (B, N) bool -> (B, d); a row with no valid key gives 0."""
+        scores = torch.einsum("bh,bnh->bn", q @ self.key.weight, phi) * self.scale
+        if mask is None:
+            w = torch.softmax(scores, -1)
+            return self.value(torch.einsum("bn,bnh->bh", w, phi))
+        w = torch.softmax(scores.masked_fill(~mask, _NEG), -1) * mask
+        z = torch.einsum("bn,bnh->bh", w, phi)
+        return z @ self.value.weight.T + w.sum(-1, keepdim=True) * self.value.bias
 
 
 class RunningNorm(nn.Module):
@@ -297,13 +325,12 @@ class MarineEncoder(nn.Module):
             lin = (torch.arange(g, dtype=torch.float32) + 0.5) / g * 2 - 1
             ii, jj = torch.meshgrid(lin, lin, indexing="ij")
             self.register_buffer("coords", torch.stack([ii, jj])[None], persistent=False)
-            self.cnn = nn.Sequential(
-                nn.Conv2d(4, c1, 3, padding=1),
-                nn.ReLU(),
-                nn.Conv2d(c1, c2, 3, stride=2 if g >= 4 else 1, padding=1),
-                nn.ReLU(),
-            )
-            self.cf_kv = nn.Linear(c2, 2 * d)  # 1x1-conv heads: K_cf and V_cf from C_t
+            # Φ_cf: a 3x3 stride-2 convolution (as im2col + Linear: the input needs no
+            # gradient, so this is one matmul forward and backward, much faster on CPU than
+            # a convolution kernel on an 8x8 map), then a 1x1 convolution -> C_t.
+            self.cf_stride = 2 if g >= 4 else 1
+            self.cnn = nn.Sequential(nn.Linear(4 * 9, c1), nn.ReLU(), nn.Linear(c1, c2), nn.ReLU())
+            self.cf_attn = KVAttention(c2, d)  # K_cf, V_cf: 1x1-conv heads on C_t
             self.cf_norm = nn.LayerNorm(d)
         # so: per beam [range, hit, cos a, sin a, range*cos a, range*sin a] -> K_so, V_so
         # (the beam direction a is part of the node: attention alone is order-blind)
@@ -311,7 +338,8 @@ class MarineEncoder(nn.Module):
         ang = torch.linspace(-half, half, s.n_beams) if s.n_beams > 1 else torch.zeros(1)
         self.register_buffer("beam_dir", torch.stack([ang.cos(), ang.sin()], -1), persistent=False)
         # K and V: separate linear heads on one shared hidden layer (cheaper than two MLPs)
-        self.so_kv = nn.Sequential(_mlp([6, d], last_act=True), nn.Linear(d, 2 * d))
+        self.so_hidden = _mlp([6, d], last_act=True)
+        self.so_attn = KVAttention(d, d)
         self.so_q = nn.Linear(d, d)  # Q_so = Φ_Q^so(ε_cf)
         self.so_norm = nn.LayerNorm(d)
         # ao: [scaled O_j, sorted row j of A] -> hidden -> K_ao, V_ao
@@ -322,7 +350,7 @@ class MarineEncoder(nn.Module):
         # the first layer's weights on the alignment row, kept apart so that only the
         # columns of the slots actually in use are multiplied (see forward)
         self.ao_in_align = nn.Linear(s.max_tracked, d, bias=False) if self.use_align else None
-        self.ao_kv = nn.Sequential(nn.ReLU(), nn.Linear(d, 2 * d))
+        self.ao_attn = KVAttention(d, d)
         self.ao_q = nn.Linear(d, d)  # Q_ao = Φ_Q^ao(ε_cf)
         self.ao_norm = nn.LayerNorm(d)
         self.out_dim = 3 * d
@@ -355,18 +383,19 @@ class MarineEncoder(nn.Module):
         # without it the goal would only steer attention weights over flow cells.
         if self.use_flow:
             cf = torch.tanh(obs["cf"]).permute(0, 3, 1, 2)  # (B, 2, G, G), i along the heading
-            c_t = self.cnn(torch.cat([cf, self.coords.expand(bsz, -1, -1, -1)], 1))
-            k_cf, v_cf = self.cf_kv(c_t.flatten(2).transpose(1, 2)).chunk(2, -1)
-            eps_cf = self.cf_norm(e_ego + masked_attention(e_ego, k_cf, v_cf))
+            x = torch.cat([cf, self.coords.expand(bsz, -1, -1, -1)], 1)
+            patches = nn.functional.unfold(x, 3, padding=1, stride=self.cf_stride).transpose(1, 2)
+            c_t = self.cnn(patches)  # (B, cells, c2)
+            eps_cf = self.cf_norm(e_ego + self.cf_attn(e_ego, c_t))
         else:
             eps_cf = e_ego  # no_flow ablation: obstacle queries from the ego embedding
 
         # so node (all beams always present; "no return" is the hit flag)
         rng = obs["so"][..., 0:1] / self.scaling.sonar_scale
         bdir = self.beam_dir.expand(bsz, -1, -1)
-        k_so, v_so = self.so_kv(torch.cat([rng, obs["so"][..., 1:2], bdir, rng * bdir], -1)).chunk(2, -1)
+        phi_so = self.so_hidden(torch.cat([rng, obs["so"][..., 1:2], bdir, rng * bdir], -1))
         q_so = self.so_q(eps_cf)
-        eps_so = self.so_norm(q_so + masked_attention(q_so, k_so, v_so))
+        eps_so = self.so_norm(q_so + self.so_attn(q_so, phi_so))
 
         # ao node. Only the slots up to the batch's last valid one are computed: the
         # others are masked and would contribute exact zeros, so this is exact (and
@@ -384,8 +413,7 @@ class MarineEncoder(nn.Module):
             if self.ao_in_align is not None:
                 # the sorted rows are zero beyond m_eff, so only m_eff weight columns matter
                 h = h + self.alignment(o, m) @ self.ao_in_align.weight[:, :m_eff].T
-            k_ao, v_ao = self.ao_kv(h).chunk(2, -1)
-            attn_ao = masked_attention(q_ao, k_ao, v_ao, m)
+            attn_ao = self.ao_attn(q_ao, torch.relu(h), m)
         eps_ao = self.ao_norm(q_ao + attn_ao)
         return torch.cat([eps_cf, eps_ao, eps_so], -1)  # h0 = [ε_cf, ε_ao, ε_so]
 

@@ -1,0 +1,65 @@
+"""QoS profiles of the interface (SPEC §9, STYLE "ROS 2 Jazzy idioms").
+
+* sensors: the sensor-data profile (best effort, keep last 5) when the simulator
+  runs free; reliable keep-last when it runs in lock-step, where every step must
+  be delivered;
+* command: reliable keep-last 10;
+* goal and episode events: reliable, transient-local, depth 1 (late joiners get
+  the current goal and the latest event);
+* /clock: reliable keep-last 10 on the publisher (rclpy's time source subscribes
+  best effort, which matches).
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+
+__all__ = [
+    "SENSOR_QOS",
+    "LOCKSTEP_SENSOR_QOS",
+    "CMD_QOS",
+    "LATCHED_QOS",
+    "CLOCK_QOS",
+    "DIAGNOSTICS_QOS",
+    "MARKER_QOS",
+    "sensor_qos",
+]
+
+SENSOR_QOS: QoSProfile = qos_profile_sensor_data
+LOCKSTEP_SENSOR_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+CMD_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10)
+MARKER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2)
+
+
+def sensor_qos(lock_step: bool) -> QoSProfile:
+    """The sensor topics' profile: reliable keep-last in lock-step, sensor-data otherwise."""
+    return LOCKSTEP_SENSOR_QOS if lock_step else SENSOR_QOS

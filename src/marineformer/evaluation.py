@@ -1,0 +1,176 @@
+"""Evaluation on the fixed test sets (SPEC §7) and the ``marineformer eval`` CLI.
+
+Episodes ``start .. start+episodes-1`` of a test set run batched through the
+vector env: each slot takes the next episode as soon as its previous one ends.
+Outcomes do not depend on the batching because every slot is independent and
+every method acts deterministically.
+
+Metrics (SPEC §7): success, collision and timeout rates (summing to 1) with a
+95 % Wilson interval on the success rate; path length PL = mean over successful
+episodes of Σ‖p_{t+1} − p_t‖ (m); mean time to goal over successes (s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marineformer.config import EnvConfig, env_config_for
+from marineformer.errors import ConfigError
+from marineformer.policies import BatchPolicy, available_methods, make_policy
+from marineformer.scenes import TEST_SET_SIZE, Scene, fixed_scene
+from marineformer.vector_env import MarineNavVectorEnv
+from marineformer.world import OUTCOME_NAMES
+
+__all__ = ["evaluate", "run_episodes", "summarise", "wilson_interval", "format_table", "register_cli"]
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def run_episodes(
+    policy: BatchPolicy,
+    cfg: EnvConfig,
+    scenes: list[Scene],
+    num_envs: int = 64,
+    indices: list[int] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every scene to its end with ``policy``; one result dict per scene, in order."""
+    indices = list(range(len(scenes))) if indices is None else indices
+    n_slots = max(1, min(num_envs, len(scenes)))
+    queue = iter(range(len(scenes)))
+    assigned: list[int | None] = [None] * n_slots
+
+    def source(i: int) -> Scene | None:
+        k = next(queue, None)
+        assigned[i] = k
+        return None if k is None else scenes[k]
+
+    env = MarineNavVectorEnv(cfg, num_envs=n_slots, scene_source=source)
+    obs, _ = env.reset()
+    policy.reset(np.ones(n_slots, np.bool_))
+    results: list[dict[str, Any] | None] = [None] * len(scenes)
+    dt = cfg.world.dt
+    while env.live.any():
+        running = list(assigned)
+        obs, reward, term, trunc, info = env.step(policy.act(obs))
+        done = term | trunc
+        if not done.any():
+            continue
+        for i in np.flatnonzero(done):
+            k = running[i]
+            assert k is not None
+            steps = int(info["episode_length"][i])
+            results[k] = {
+                "index": indices[k],
+                "outcome": OUTCOME_NAMES[int(info["outcome"][i])],
+                "path_length": float(info["path_length"][i]),
+                "steps": steps,
+                "time": steps * dt,
+                "return": float(info["episode_return"][i]),
+            }
+        policy.reset(done)
+    return [r for r in results if r is not None]
+
+
+def summarise(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(episodes)
+    outcomes = [e["outcome"] for e in episodes]
+    succ = [e for e in episodes if e["outcome"] == "success"]
+    lo, hi = wilson_interval(len(succ), n)
+    return {
+        "episodes": n,
+        "success_rate": len(succ) / n if n else 0.0,
+        "success_ci95": [lo, hi],
+        "collision_rate": outcomes.count("collision") / n if n else 0.0,
+        "timeout_rate": outcomes.count("timeout") / n if n else 0.0,
+        "path_length": float(np.mean([e["path_length"] for e in succ])) if succ else None,
+        "time_to_goal": float(np.mean([e["time"] for e in succ])) if succ else None,
+    }
+
+
+def evaluate(
+    method: str,
+    test_set: str,
+    episodes: int = TEST_SET_SIZE,
+    start: int = 0,
+    checkpoint: str | Path | None = None,
+    num_envs: int = 64,
+) -> dict[str, Any]:
+    """Evaluate ``method`` on episodes ``start..start+episodes-1`` of ``test_set``."""
+    cfg = env_config_for(test_set)
+    if episodes < 1 or start < 0 or start + episodes > TEST_SET_SIZE:
+        raise ConfigError(
+            f"--start {start} --episodes {episodes} is out of range: the set has episodes 0..{TEST_SET_SIZE - 1}"
+        )
+    idx = list(range(start, start + episodes))
+    scenes = [fixed_scene(test_set, k, cfg) for k in idx]
+    policy = make_policy(method, cfg, min(num_envs, episodes), checkpoint)
+    t0 = time.perf_counter()
+    results = run_episodes(policy, cfg, scenes, num_envs=num_envs, indices=idx)
+    wall = time.perf_counter() - t0
+    return {
+        "method": method,
+        "test_set": test_set,
+        "checkpoint": str(checkpoint) if checkpoint is not None else None,
+        "start": start,
+        "summary": summarise(results),
+        "wall_seconds": wall,
+        "episodes": results,
+    }
+
+
+def _fmt(x: float | None, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def format_table(reports: list[dict[str, Any]]) -> str:
+    head = f"{'method':<10} {'set':<7} {'N':>4} {'SR':>6} {'SR 95% CI':>15} {'coll':>6} {'tout':>6} {'PL (m)':>8} {'T (s)':>7}"
+    lines = [head, "-" * len(head)]
+    for r in reports:
+        s = r["summary"]
+        ci = f"[{s['success_ci95'][0] * 100:.1f}, {s['success_ci95'][1] * 100:.1f}]"
+        lines.append(
+            f"{r['method']:<10} {r['test_set']:<7} {s['episodes']:>4} {s['success_rate'] * 100:>5.1f}% {ci:>15} "
+            f"{s['collision_rate'] * 100:>5.1f}% {s['timeout_rate'] * 100:>5.1f}% "
+            f"{_fmt(s['path_length'], '8.2f')} {_fmt(s['time_to_goal'], '7.2f')}"
+        )
+    return "\n".join(lines)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    report = evaluate(args.method, args.test_set, args.episodes, args.start, args.checkpoint, args.num_envs)
+    print(format_table([report]))
+    print(f"({report['wall_seconds']:.1f} s)")
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=1))
+        print(f"wrote {out}")
+    return 0
+
+
+def register_cli(sub: Any) -> None:
+    p = sub.add_parser("eval", help="evaluate a method on a fixed test set")
+    p.add_argument("--method", required=True, help=f"one of {available_methods()}")
+    p.add_argument("--test-set", required=True, choices=["test-1", "test-2"])
+    p.add_argument("--episodes", type=int, default=TEST_SET_SIZE)
+    p.add_argument("--start", type=int, default=0)
+    p.add_argument("--checkpoint", default=None, help="policy directory for learned methods")
+    p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--out", default=None, help="write the JSON report here")
+    p.set_defaults(func=_cmd_eval)

@@ -1,34 +1,41 @@
 """ament_python package: the MarineFormer message contract (no generated interfaces)."""
 
-import sys
+import importlib.util
 from pathlib import Path
 
 from setuptools import find_packages, setup
 
 package_name = "marine_msgs_py"
-here = Path(__file__).resolve().parent
+
+
+def _ros_python_prefix() -> Path | None:
+    """The prefix whose ament index lists rclpy, found from rclpy's location (None if absent)."""
+    spec = importlib.util.find_spec("rclpy")
+    if spec is None or spec.origin is None:
+        return None
+    for parent in Path(spec.origin).parents:
+        if (parent / "share" / "ament_index" / "resource_index" / "packages" / "rclpy").is_file():
+            return parent
+    return None
 
 
 def _python_prefix_hook() -> str:
-    """Write the environment hook that puts this Python's prefix on AMENT_PREFIX_PATH.
+    """Write the environment hook that puts rclpy's prefix on AMENT_PREFIX_PATH.
 
     With the PyPI ``ros-jazzy-*`` wheels, rclpy and the message packages live in a
     virtual environment whose ``share/ament_index`` must be on ``AMENT_PREFIX_PATH``
-    for ament_index lookups. The Python that builds this package is the one whose
-    site-packages hold rclpy, so its ``sys.prefix`` is recorded. Against a system
-    install (``/opt/ros/jazzy``) the prefix has no ament index and the hook is empty.
+    for ament_index lookups; ``install/setup.bash`` does not know about it otherwise.
+    The prefix is the one holding the rclpy this build imports (the venv, or
+    ``/opt/ros/jazzy`` for a system install, where the hook changes nothing).
     Listed as a colcon hook in the repository's ``colcon.meta``.
     """
-    hook = here / "build" / "hook" / "ros_python_prefix.dsv"
+    hook = Path("build") / "hook" / "ros_python_prefix.dsv"
     hook.parent.mkdir(parents=True, exist_ok=True)
-    prefix = Path(sys.prefix)
-    print("HOOKDEBUG", sys.prefix, sys.executable, file=sys.stderr)
-    line = ""
-    if (prefix / "share" / "ament_index" / "resource_index" / "packages").is_dir():
-        line = f"prepend-non-duplicate;AMENT_PREFIX_PATH;{prefix}\n"
+    prefix = _ros_python_prefix()
+    line = f"prepend-non-duplicate;AMENT_PREFIX_PATH;{prefix}\n" if prefix is not None else ""
     if not hook.exists() or hook.read_text() != line:
         hook.write_text(line)
-    return str(hook.relative_to(here))
+    return str(hook)
 
 
 setup(

@@ -21,7 +21,8 @@ Conventions (REP-103/105/117):
   a beam without return is ``+inf``; ``-inf`` (too close, REP-117) reads as a hit at 0.
 * ``obstacles``: unorganised PointCloud2 (height 1), one point per tracked
   obstacle, closest first: x, y (relative position), vx, vy (obstacle velocity,
-  both in ``base_link``), radius (float32) and id (uint32).
+  both in ``base_link``), radius (float32) and id (uint32); optionally the
+  tracker's predicted relative positions px1, py1 … pxK, pyK (float32, k·dt ahead).
 * ``flow``: organised PointCloud2, height = width = G; the point in row i,
   column j is grid cell (i, j): x, y its centre in ``base_link`` and u, v the flow
   there in ``base_link`` axes (m/s), all float32.
@@ -45,7 +46,7 @@ from marine_msgs_py.topics import BASE_FRAME, MAP_FRAME
 __all__ = [
     "POINTFIELD_FLOAT32",
     "POINTFIELD_UINT32",
-    "OBSTACLE_DTYPE",
+    "obstacle_dtype",
     "FLOW_DTYPE",
     "OdomState",
     "stamp_to_ns",
@@ -88,14 +89,6 @@ _POINTFIELD_NP = {
 }
 
 OBSTACLE_FIELDS = ("x", "y", "vx", "vy", "radius", "id")
-OBSTACLE_DTYPE = np.dtype(
-    {
-        "names": list(OBSTACLE_FIELDS),
-        "formats": ["<f4"] * 5 + ["<u4"],
-        "offsets": [0, 4, 8, 12, 16, 20],
-        "itemsize": 24,
-    }
-)
 FLOW_FIELDS = ("x", "y", "u", "v")
 FLOW_DTYPE = np.dtype({"names": list(FLOW_FIELDS), "formats": ["<f4"] * 4, "offsets": [0, 4, 8, 12]})
 
@@ -352,30 +345,71 @@ def _cloud_points(msg: Any, topic: str, required: dict[str, str]) -> np.ndarray:
     return np.frombuffer(data, dtype=dtype, count=height * width)
 
 
-def encode_obstacles(stamp_ns: int, rows: np.ndarray, ids: np.ndarray | None = None) -> Any:
-    """PointCloud2 of tracked obstacles from rows (n, 5): x, y, vx, vy, radius (base_link)."""
+def obstacle_dtype(n_predictions: int = 0) -> np.dtype:
+    """Point layout of the obstacle cloud: x, y, vx, vy, radius, id, then px1, py1, … pxK, pyK."""
+    names = list(OBSTACLE_FIELDS)
+    for k in range(1, n_predictions + 1):
+        names += [f"px{k}", f"py{k}"]
+    formats = ["<f4"] * 5 + ["<u4"] + ["<f4"] * (2 * n_predictions)
+    return np.dtype({"names": names, "formats": formats, "offsets": [4 * i for i in range(len(names))]})
+
+
+def encode_obstacles(
+    stamp_ns: int, rows: np.ndarray, ids: np.ndarray | None = None, predictions: np.ndarray | None = None
+) -> Any:
+    """PointCloud2 of tracked obstacles from rows (n, 5): x, y, vx, vy, radius (base_link).
+
+    ``predictions`` (n, K, 2), optional: the tracker's own constant-velocity predicted
+    relative positions at k·dt, k = 1..K, as extra fields ``px{k}``, ``py{k}``.
+    Consumers that only know SPEC §9's fields ignore them; the policy node uses them
+    when present instead of recomputing x + k·dt·vx from the float32 features, so the
+    observation it rebuilds is the simulator's bit for bit.
+    """
     rows = np.asarray(rows, dtype=np.float32).reshape(-1, 5)
     n = rows.shape[0]
-    pts = np.empty(n, dtype=OBSTACLE_DTYPE)
+    k_pred = 0 if predictions is None else int(np.shape(predictions)[1])
+    dtype = obstacle_dtype(k_pred)
+    pts = np.empty(n, dtype=dtype)
     for k, name in enumerate(OBSTACLE_FIELDS[:5]):
         pts[name] = rows[:, k]
     pts["id"] = np.arange(n, dtype=np.uint32) if ids is None else np.asarray(ids, dtype=np.uint32)
-    return _cloud(stamp_ns, OBSTACLE_DTYPE, pts, 1, n)
+    if predictions is not None:
+        pred = np.asarray(predictions, dtype=np.float32).reshape(n, k_pred, 2)
+        for k in range(k_pred):
+            pts[f"px{k + 1}"] = pred[:, k, 0]
+            pts[f"py{k + 1}"] = pred[:, k, 1]
+    return _cloud(stamp_ns, dtype, pts, 1, n)
 
 
-def decode_obstacles(msg: Any) -> tuple[int, np.ndarray, np.ndarray]:
-    """PointCloud2 -> (stamp, rows (n, 5) float32: x, y, vx, vy, radius, ids (n,) uint32)."""
-    pts = _cloud_points(
-        msg, "obstacles", {"x": "f4", "y": "f4", "vx": "f4", "vy": "f4", "radius": "f4", "id": "u4"}
-    )
-    rows = np.empty((pts.shape[0], 5), dtype=np.float32)
+def decode_obstacles(
+    msg: Any, n_predictions: int = 0
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray | None]:
+    """PointCloud2 -> (stamp, rows (n, 5) float32: x, y, vx, vy, radius; ids (n,) uint32;
+    predictions (n, K, 2) float32 when the cloud carries all K ``px{k}``/``py{k}`` fields, else None)."""
+    required = {"x": "f4", "y": "f4", "vx": "f4", "vy": "f4", "radius": "f4", "id": "u4"}
+    names = {str(f.name) for f in msg.fields}
+    pred_names = [f"p{a}{k}" for k in range(1, n_predictions + 1) for a in "xy"]
+    with_pred = n_predictions > 0 and all(p in names for p in pred_names)
+    if with_pred:
+        required.update({p: "f4" for p in pred_names})
+    pts = _cloud_points(msg, "obstacles", required)
+    n = pts.shape[0]
+    rows = np.empty((n, 5), dtype=np.float32)
     for k, name in enumerate(OBSTACLE_FIELDS[:5]):
         rows[:, k] = pts[name]
+    pred = None
+    if with_pred:
+        pred = np.empty((n, n_predictions, 2), dtype=np.float32)
+        for k in range(n_predictions):
+            pred[:, k, 0] = pts[f"px{k + 1}"]
+            pred[:, k, 1] = pts[f"py{k + 1}"]
+        if not np.isfinite(pred).all():
+            raise CodecError("obstacles predictions hold NaN or inf; the message was dropped")
     if not np.isfinite(rows).all():
         raise CodecError("obstacles holds NaN or inf; the message was dropped")
     if (rows[:, 4] < 0).any():
         raise CodecError("obstacles holds a negative radius; the message was dropped")
-    return stamp_to_ns(msg.header.stamp), rows, np.array(pts["id"], dtype=np.uint32)
+    return stamp_to_ns(msg.header.stamp), rows, np.array(pts["id"], dtype=np.uint32), pred
 
 
 def flow_cell_centres(grid: int, extent: float) -> np.ndarray:

@@ -68,32 +68,42 @@ class StepData:
     so: np.ndarray
     obstacles: np.ndarray
     obstacle_ids: np.ndarray
+    predictions: np.ndarray | None
     cf: np.ndarray
     goal: np.ndarray
 
 
-def ao_rows(rows: np.ndarray, layout: SensorLayout) -> tuple[np.ndarray, np.ndarray]:
+def ao_rows(
+    rows: np.ndarray, layout: SensorLayout, predictions: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Tracked-obstacle rows (n, 5) -> the observation's ``ao`` (M, F) and ``ao_mask`` (M,).
 
     The tracker publishes closest first (surface distance); a cloud that is not
-    in that order is sorted (stable), then cut to M rows. Predicted relative
-    positions are x + k·dt·vx for k = 1..K, in float32 as the env computes them.
+    in that order is sorted (stable), then cut to M rows. The K predicted relative
+    positions are the tracker's own (``predictions`` (n, K, 2)) when it sends them,
+    else x + k·dt·vx (k = 1..K) computed from the float32 features in float64.
     """
     m, k_pred = layout.max_tracked, layout.n_predictions
     rows = np.asarray(rows, dtype=np.float32)
     if rows.shape[0] > 1:
         d = np.hypot(rows[:, 0].astype(np.float64), rows[:, 1]) - rows[:, 4]
         if (np.diff(d) < -1e-6).any():
-            rows = rows[np.argsort(d, kind="stable")]
+            order = np.argsort(d, kind="stable")
+            rows = rows[order]
+            predictions = None if predictions is None else predictions[order]
     rows = rows[:m]
     n = rows.shape[0]
     ao = np.zeros((m, layout.ao_features), dtype=np.float32)
     mask = np.zeros(m, dtype=np.float32)
     if n:
         ao[:n, 0:4] = rows[:, 0:4]
-        ks = (np.arange(1, k_pred + 1, dtype=np.float32) * np.float32(layout.dt))[None, :]
-        ao[:n, 4 : 4 + 2 * k_pred : 2] = rows[:, 0:1] + ks * rows[:, 2:3]
-        ao[:n, 5 : 5 + 2 * k_pred : 2] = rows[:, 1:2] + ks * rows[:, 3:4]
+        if predictions is not None:
+            ao[:n, 4 : 4 + 2 * k_pred] = predictions[:n].reshape(n, 2 * k_pred)
+        else:
+            ks = (np.arange(1, k_pred + 1) * layout.dt)[None, :]
+            r64 = rows.astype(np.float64)
+            ao[:n, 4 : 4 + 2 * k_pred : 2] = r64[:, 0:1] + ks * r64[:, 2:3]
+            ao[:n, 5 : 5 + 2 * k_pred : 2] = r64[:, 1:2] + ks * r64[:, 3:4]
         ao[:n, -1] = rows[:, 4]
         mask[:n] = 1.0
     return ao, mask
@@ -116,7 +126,7 @@ def build_observation(step: StepData, layout: SensorLayout) -> dict[str, np.ndar
         ],
         dtype=np.float32,
     )
-    ao, mask = ao_rows(step.obstacles, layout)
+    ao, mask = ao_rows(step.obstacles, layout, step.predictions)
     return {"ego": ego, "so": step.so, "ao": ao, "ao_mask": mask, "cf": step.cf}
 
 
@@ -151,8 +161,8 @@ class StepAssembler:
             self.latest[SONAR] = (stamp, so)
             return stamp
         if topic == OBSTACLES:
-            stamp, rows, ids = codecs.decode_obstacles(msg)
-            self.latest[OBSTACLES] = (stamp, (rows, ids))
+            stamp, rows, ids, pred = codecs.decode_obstacles(msg, lay.n_predictions)
+            self.latest[OBSTACLES] = (stamp, (rows, ids, pred))
             return stamp
         if topic == FLOW:
             stamp, cf = codecs.decode_flow(msg, lay.flow_grid, lay.flow_extent)
@@ -180,7 +190,7 @@ class StepAssembler:
             missing = [t for t in SENSOR_TOPICS if t not in self.latest]
             raise CodecError(f"no complete observation yet: missing {missing or ['goal']}")
         od = self.latest[ODOM][1]
-        rows, ids = self.latest[OBSTACLES][1]
+        rows, ids, pred = self.latest[OBSTACLES][1]
         return StepData(
             stamp_ns=od.stamp_ns if stamp_ns is None else stamp_ns,
             odom=od,
@@ -188,6 +198,7 @@ class StepAssembler:
             so=self.latest[SONAR][1],
             obstacles=rows,
             obstacle_ids=ids,
+            predictions=pred,
             cf=self.latest[FLOW][1],
             goal=self.goal,
         )

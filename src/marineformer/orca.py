@@ -72,14 +72,14 @@ class ObstacleArrays(NamedTuple):
 
 
 class ObstacleBatch(NamedTuple):
-    """Obstacles of E scenes padded to a common V; env ``e`` uses ``[:count[e]]``."""
+    """Obstacles of E scenes padded to a common V; env ``e`` uses ``[:n_vertices[e]]``."""
 
     point: np.ndarray  # (E, V, 2) float64
     direction: np.ndarray  # (E, V, 2) float64
     next: np.ndarray  # (E, V) int64, indices local to the env
     prev: np.ndarray  # (E, V) int64
     convex: np.ndarray  # (E, V) bool
-    count: np.ndarray  # (E,) int64, valid vertices per env (padding is zeros)
+    n_vertices: np.ndarray  # (E,) int64, valid vertices per env (padding is zeros)
 
 
 # --------------------------------------------------------------------------- obstacles
@@ -166,9 +166,9 @@ def _split_obstacles(
     py = [point[i, 1] for i in range(n0)]
     dx = [direction[i, 0] for i in range(n0)]
     dy = [direction[i, 1] for i in range(n0)]
-    nx = [nxt[i] for i in range(n0)]
-    pv = [prv[i] for i in range(n0)]
-    cv = [convex[i] for i in range(n0)]
+    nx = [int(nxt[i]) for i in range(n0)]
+    pv = [int(prv[i]) for i in range(n0)]
+    cv = [bool(convex[i]) for i in range(n0)]
     pool = [i for i in range(n0)]  # the obstacle lists of all tree nodes, back to back
     stack_start = [0]
     stack_len = [n0]
@@ -203,8 +203,8 @@ def _split_obstacles(
                 best, min_l, min_r = ii, n_l, n_r
         i1 = pool[start + best]
         i2 = nx[i1]
-        left = [np.int64(0) for _ in range(0)]
-        right = [np.int64(0) for _ in range(0)]
+        left = [0 for _ in range(0)]
+        right = [0 for _ in range(0)]
         for jj in range(length):
             if jj == best:
                 continue
@@ -289,7 +289,7 @@ def circles_to_polygons(
         raise ValueError(f"got {len(centers)} centres but {len(radii)} radii: pass one radius per centre")
     if np.any(radii <= 0.0):
         raise ValueError("circle radii must be > 0")
-    polygons = [_circle_vertices(c, float(r), sides) for c, r in zip(centers, radii)]
+    polygons = [_circle_vertices(c, float(r), sides) for c, r in zip(centers, radii, strict=True)]
     return polygons_to_obstacles(polygons, process=process)
 
 
@@ -305,7 +305,7 @@ def circles_to_polygons_batch(
 
     ``valid`` (E, S) bool selects the circles present in each env (default:
     all); env ``e``'s arrays are those of ``circles_to_polygons`` on its valid
-    circles, ``count[e]`` long, and the padding rows are zero (never read by
+    circles, ``n_vertices[e]`` long, and the padding rows are zero (never read by
     the kernels). V is ``max_vertices`` when given (for buffers of a fixed
     size; raises if a scene needs more) and otherwise the largest count.
     """

@@ -356,7 +356,7 @@ class PPO:
             "grad_norm": float(np.mean(grad_norms)),
             "explained_variance": float(1 - (y - v).var() / var_y) if var_y > 0 else math.nan,
             "learning_rate": lr,
-            "std": float(pol.log_std.exp().mean()),
+            "std": float(pol.log_std.detach().exp().mean()),
         }
 
     def learn(

@@ -9,10 +9,11 @@ dynamic obstacles are the tracked circles. The summed force gives the desired
 heading; the desired speed is ``v_cruise`` scaled by cos(heading error), and
 (Δv, Δθ) track both within the action limits. The current is ignored.
 
-Parameters were tuned on *training* seeds only (``bench/tune_baselines.py``:
+Parameters were tuned on *training* scenes only (``python bench/tune_baselines.py``:
 a grid over k_rep ∈ {1, 2, 4, 8}, d0 ∈ {1.5, 3, 5} m, v_cruise ∈ {1, 1.5, 2} m/s,
-64 training-stream episodes of the test-2 distribution each, seed 0; best
-success rate): the defaults below are its result.
+the same 256 scenes of the test-2 distribution from training stream seed 0
+for each; best success rate). Result: k_rep = 1, d0 = 5 m, v_cruise = 2 m/s
+with SR 48.4 % on those training scenes (runner-up k_rep = 2, d0 = 3: 47.7 %).
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ __all__ = ["APFParams", "APFPolicy"]
 @dataclass(frozen=True)
 class APFParams:
     k_att: float = 1.0
-    k_rep: float = 2.0
-    d0: float = 3.0  # m, influence distance (surface to surface)
+    k_rep: float = 1.0
+    d0: float = 5.0  # m, influence distance (surface to surface)
     v_cruise: float = 2.0  # m/s
     d_min: float = 0.05  # m, floor on d to keep the force finite
 

@@ -7,9 +7,10 @@ radius ``hit_radius`` with zero velocity). Its preferred velocity points at the
 goal with speed ``v_pref``; the current is ignored, as in the paper's baseline.
 The ORCA velocity is then tracked with (Δv, Δθ) inside the action limits.
 
-Parameters were tuned on training seeds only (``bench/tune_baselines.py``; a
-grid over v_pref ∈ {1, 1.5, 2} m/s and time_horizon ∈ {2, 5} s, 64 training
-episodes each, seed 0; best success rate): the defaults below are its result.
+Parameters were tuned on training scenes only (``python bench/tune_baselines.py``;
+a grid over v_pref ∈ {1, 1.5, 2} m/s and time_horizon ∈ {2, 5} s on the same
+256 training scenes of the test-2 distribution; best success rate). Result:
+v_pref = 2 m/s, time_horizon = 2 s with SR 40.6 % on those training scenes.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ __all__ = ["ORCAParams", "ORCAPolicy"]
 @dataclass(frozen=True)
 class ORCAParams:
     v_pref: float = 2.0  # m/s
-    time_horizon: float = 5.0  # s
+    time_horizon: float = 2.0  # s
     neighbor_dist: float = 10.0  # m
     max_neighbors: int = 10
     hit_radius: float = 0.05  # m, disc standing for one sonar return

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The test command: set-up (if needed), lint, type-check the core, run the default test suite.
+# Extra arguments go to pytest (e.g. scripts/test.sh -m slow).
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo"
+scripts/setup.sh
+.venv/bin/ruff check src tests bench scripts marine_msgs_py marine_sim marine_nav
+.venv/bin/mypy src/marineformer
+set +u
+source install/setup.bash
+set -u
+export PATH="$repo/.venv/bin:$PATH"
+.venv/bin/python -m pytest -q "$@"

@@ -1,0 +1,312 @@
+"""``marineformer train``: PPO training of MarineFormer / PPO+GRU / MLP with checkpoints.
+
+Run directory layout (``--out DIR``)::
+
+    DIR/latest.json                       {"checkpoint": "checkpoints/step-000012288"}
+    DIR/checkpoints/step-000012288/
+        config.json                       network, env and PPO configs, obs shapes, counters
+        model.safetensors                 weights + input-normaliser statistics
+        optimizer.safetensors             Adam moments, RNG state
+        normalizer.safetensors            reward (return) normaliser and input normaliser
+        train_state.json                  optimizer param groups, step / update counters
+    DIR/tb/                               TensorBoard event files
+
+Nothing is pickled: a checkpoint cannot run code. A checkpoint is written into a
+temporary directory which is then renamed into place (``os.replace``), and only then
+``latest.json`` is replaced (tmp file + ``os.replace``): a run killed at any moment
+leaves the previous checkpoint intact and loses at most one checkpoint interval.
+``--resume DIR`` continues from ``DIR/latest.json`` (the env is re-seeded from the
+seed and the step count, its episodes restart, the temporal memory is cleared).
+
+Training scenes come from ``MarineNavVectorEnv(seed=...)``, whose training seeds are
+disjoint from every test-set seed (see :mod:`marineformer.scenes`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from marineformer.algos.ppo import PPO, PPOConfig, RolloutStats
+from marineformer.config import EnvConfig, env_config_for
+from marineformer.errors import CheckpointError, ConfigError
+from marineformer.nn.marineformer import NetworkConfig, RunningNorm
+from marineformer.policy import CHECKPOINT_FORMAT, read_checkpoint, resolve_checkpoint
+from marineformer.spaces import obs_shapes
+
+__all__ = ["register_cli", "train", "save_checkpoint", "load_training_state", "METHOD_OF_ARCH"]
+
+METHOD_OF_ARCH = {"marineformer": "mf-ppo", "gru": "ppo-gru", "mlp": "mlp-ppo"}
+KEEP_CHECKPOINTS = 2
+
+
+# --------------------------------------------------------------------------- file helpers
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(path))
+
+
+def save_checkpoint(run_dir: Path, ppo: PPO, env_cfg: EnvConfig, meta: dict[str, Any]) -> Path:
+    """Write a checkpoint of ``ppo`` under ``run_dir/checkpoints`` atomically; return its directory."""
+    ckpt_root = run_dir / "checkpoints"
+    ckpt_root.mkdir(parents=True, exist_ok=True)
+    name = f"step-{ppo.num_timesteps:012d}"
+    final = ckpt_root / name
+    tmp = ckpt_root / f".tmp-{name}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    train_tensors, train_meta = ppo.train_state()
+    config = {
+        "format": CHECKPOINT_FORMAT,
+        "algo": "ppo",
+        "method": METHOD_OF_ARCH[ppo.net_cfg.arch],
+        "network": ppo.net_cfg.to_dict(),
+        "env": env_cfg.to_dict(),
+        "ppo": ppo.cfg.to_dict(),
+        "obs_shapes": {k: list(v) for k, v in obs_shapes(env_cfg).items()},
+        "action_dim": int(ppo.action_low.shape[0]),
+        "num_timesteps": ppo.num_timesteps,
+        "n_updates": ppo.n_updates,
+        "num_parameters": ppo.policy.num_parameters(),
+        **meta,
+    }
+    (tmp / "config.json").write_text(json.dumps(config, indent=2))
+    _save_tensors(tmp / "model.safetensors", ppo.policy.state_dict())
+    _save_tensors(
+        tmp / "optimizer.safetensors", {k: v for k, v in train_tensors.items() if not k.startswith("ret_rms")}
+    )
+    norm = {k: v for k, v in train_tensors.items() if k.startswith("ret_rms")}
+    for mod_name, mod in ppo.policy.named_modules():
+        if isinstance(mod, RunningNorm):
+            norm.update({f"obs.{mod_name}.{k}": v for k, v in mod.state_dict().items()})
+    _save_tensors(tmp / "normalizer.safetensors", norm)
+    (tmp / "train_state.json").write_text(json.dumps(train_meta, indent=2))
+    for f in tmp.iterdir():  # flush to disk before the directory becomes visible
+        with open(f, "rb") as fh:
+            os.fsync(fh.fileno())
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    _atomic_write_text(run_dir / "latest.json", json.dumps({"checkpoint": f"checkpoints/{name}"}))
+    # keep the newest few
+    old = sorted(p for p in ckpt_root.iterdir() if p.name.startswith("step-") and p != final)
+    for p in old[: max(0, len(old) - (KEEP_CHECKPOINTS - 1))]:
+        shutil.rmtree(p, ignore_errors=True)
+    return final
+
+
+def load_training_state(ppo: PPO, ckpt_dir: Path) -> dict[str, Any]:
+    """Restore weights, optimizer, normalisers and counters into ``ppo``; returns config.json."""
+    ckpt = read_checkpoint(ckpt_dir)
+    if ckpt.net_cfg != ppo.net_cfg:
+        raise CheckpointError(f"{ckpt.path}: its network config {ckpt.net_cfg} differs from {ppo.net_cfg}")
+    from marineformer.policy import build_from_checkpoint
+
+    ppo.policy.load_state_dict(build_from_checkpoint(ckpt).state_dict())
+    try:
+        tensors = load_file(str(ckpt.path / "optimizer.safetensors"))
+        tensors.update(load_file(str(ckpt.path / "normalizer.safetensors")))
+        meta = json.loads((ckpt.path / "train_state.json").read_text())
+        ppo.load_train_state(tensors, meta)
+    except (OSError, ValueError, KeyError) as exc:
+        raise CheckpointError(
+            f"{ckpt.path}: training state unreadable ({exc}); resume from an older checkpoint"
+        ) from exc
+    return ckpt.config
+
+
+# --------------------------------------------------------------------------- training loop
+
+
+def _env_seed(seed: int, num_timesteps: int) -> int:
+    """Env seed of a (re)started run: fresh scenes after a resume, reproducible per seed."""
+    return int(np.random.SeedSequence([seed, num_timesteps]).generate_state(1)[0])
+
+
+def train(
+    out: Path | str,
+    arch: str | None = None,
+    test_set: str = "test-2",
+    steps: int = 1_000_000,
+    seed: int = 0,
+    num_envs: int | None = None,
+    checkpoint_every: int = 100_000,
+    resume: Path | str | None = None,
+    ppo_cfg: PPOConfig | None = None,
+    net_cfg: NetworkConfig | None = None,
+    env_cfg: EnvConfig | None = None,
+    progress: bool = True,
+    tensorboard: bool = True,
+    max_updates: int | None = None,
+    env_factory: Callable[[EnvConfig, int, str, int], Any] | None = None,
+) -> PPO:
+    """Train with PPO until ``steps`` env steps (counting those of a resumed run).
+
+    ``arch`` and ``num_envs`` default to the resumed checkpoint's, else ``"marineformer"`` and 64.
+
+    ``env_factory(cfg, num_envs, test_set, seed)`` defaults to ``MarineNavVectorEnv``.
+    ``max_updates`` stops after that many updates of this call (tests).
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    start_cfg: dict[str, Any] | None = None
+    if resume is not None:
+        start_cfg = read_checkpoint(resolve_checkpoint(resume)).config
+        net_cfg = NetworkConfig.from_dict(start_cfg["network"])
+        ppo_cfg = PPOConfig.from_dict(start_cfg["ppo"])
+        env_cfg = EnvConfig.from_dict(start_cfg["env"])
+        test_set = start_cfg.get("test_set", test_set)
+        seed = int(start_cfg.get("seed", seed))
+        num_envs = num_envs or int(start_cfg.get("num_envs", 64))
+        if arch is not None and arch != net_cfg.arch:
+            raise CheckpointError(
+                f"--arch {arch} but the checkpoint in {resume} was trained with arch {net_cfg.arch!r}: "
+                "resume with the same --arch (or start a new run)"
+            )
+    arch = arch or (net_cfg.arch if net_cfg is not None else "marineformer")
+    net_cfg = (net_cfg or NetworkConfig(arch=arch)).validate()
+    if net_cfg.arch != arch:
+        raise ConfigError(f"arch={arch!r} contradicts network config arch={net_cfg.arch!r}")
+    env_cfg = env_cfg or env_config_for(test_set)
+    num_envs = num_envs or 64
+    start_steps = int(start_cfg["num_timesteps"]) if start_cfg else 0
+    if env_factory is None:
+        from marineformer.vector_env import MarineNavVectorEnv
+
+        env_factory = MarineNavVectorEnv
+    env = env_factory(env_cfg, num_envs, test_set, _env_seed(seed, start_steps))
+    ppo = PPO(env, ppo_cfg, net_cfg, env_cfg, seed=seed)
+    ppo.env_seed = _env_seed(seed, start_steps)
+    if resume is not None:
+        load_training_state(ppo, resolve_checkpoint(resume))
+    meta = {"test_set": test_set, "seed": seed, "num_envs": num_envs}
+
+    writer = None
+    if tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tb"), purge_step=ppo.num_timesteps or None)
+    bar = tqdm(total=steps, initial=ppo.num_timesteps, unit="step", disable=not progress, dynamic_ncols=True)
+    last_ckpt = ppo.num_timesteps
+    updates_here = 0
+    t_start, steps_start = time.perf_counter(), ppo.num_timesteps
+
+    def on_update(p: PPO, roll: RolloutStats, stats: dict[str, float]) -> bool:
+        nonlocal last_ckpt, updates_here
+        updates_here += 1
+        sps = (p.num_timesteps - steps_start) / max(time.perf_counter() - t_start, 1e-9)
+        ret = float(np.mean(p.recent_returns)) if p.recent_returns else math.nan
+        succ = float(np.mean(p.recent_success)) if p.recent_success else math.nan
+        bar.update(min(roll.steps, max(0, steps - bar.n)))
+        bar.set_postfix(sps=f"{sps:.0f}", success=f"{succ:.2f}", ret=f"{ret:.1f}", refresh=False)
+        if writer is not None:
+            step = p.num_timesteps
+            writer.add_scalar("time/steps_per_second", sps, step)
+            writer.add_scalar("rollout/steps_per_second", roll.steps / max(roll.seconds, 1e-9), step)
+            if not math.isnan(ret):
+                writer.add_scalar("rollout/episode_return", ret, step)
+                writer.add_scalar("rollout/episode_length", float(np.mean(p.recent_lengths)), step)
+            if not math.isnan(succ):
+                writer.add_scalar("rollout/success_rate", succ, step)
+            for k, v in stats.items():
+                if math.isfinite(v):
+                    writer.add_scalar(f"train/{k}", v, step)
+        if p.num_timesteps - last_ckpt >= checkpoint_every:
+            save_checkpoint(out, p, env_cfg, meta)
+            last_ckpt = p.num_timesteps
+        return max_updates is None or updates_here < max_updates
+
+    try:
+        ppo.learn(steps, callback=on_update)
+        if ppo.num_timesteps != last_ckpt or not (out / "latest.json").exists():
+            save_checkpoint(out, ppo, env_cfg, meta)
+    finally:
+        bar.close()
+        if writer is not None:
+            writer.close()
+        close = getattr(env, "close", None)
+        if close is not None:
+            close()
+    return ppo
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def register_cli(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "train",
+        help="train a policy with PPO (checkpoints, TensorBoard, resume)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--algo", choices=["ppo"], default="ppo")
+    p.add_argument(
+        "--arch",
+        choices=sorted(METHOD_OF_ARCH),
+        default=None,
+        help="default marineformer (or the resumed run's)",
+    )
+    p.add_argument("--test-set", default="test-2", help="scene distribution to train on (default test-2)")
+    p.add_argument("--steps", type=int, default=1_000_000, help="total env steps (incl. a resumed run's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, help="run directory (default: the --resume directory)")
+    p.add_argument("--resume", type=Path, help="continue from this run directory's latest checkpoint")
+    p.add_argument("--num-envs", type=int, default=None, help="parallel envs (default 64 or the resumed)")
+    p.add_argument("--checkpoint-every", type=int, default=100_000, help="env steps between checkpoints")
+    p.add_argument("--rollout-steps", type=int, default=PPOConfig.n_steps, help="steps per env per update")
+    p.add_argument("--tau", type=int, default=NetworkConfig.tau, help="temporal window (marineformer)")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    out = args.out or args.resume
+    if out is None:
+        raise ConfigError("give --out DIR (or --resume DIR to continue a run in place)")
+    if args.steps < 1 or (args.num_envs is not None and args.num_envs < 1) or args.checkpoint_every < 1:
+        raise ConfigError("--steps, --num-envs and --checkpoint-every must be >= 1")
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    ppo_cfg = PPOConfig(n_steps=args.rollout_steps)
+    net_cfg = NetworkConfig(arch=args.arch or "marineformer", tau=args.tau)
+    ppo = train(
+        out,
+        arch=args.arch,
+        test_set=args.test_set,
+        steps=args.steps,
+        seed=args.seed,
+        num_envs=args.num_envs,
+        checkpoint_every=args.checkpoint_every,
+        resume=args.resume,
+        ppo_cfg=None if args.resume else ppo_cfg,
+        net_cfg=None if args.resume else net_cfg,
+        progress=not args.no_progress,
+    )
+    print(json.dumps({"out": str(out), "num_timesteps": ppo.num_timesteps, "n_updates": ppo.n_updates}))
+    return 0

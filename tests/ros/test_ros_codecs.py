@@ -1,0 +1,215 @@
+"""Codec round trips (rclpy messages and rosbags-deserialised CDR) and observation fidelity.
+
+No nodes are started here: messages are built, serialised with rclpy, read back
+with rosbags (the duck-typed decoders must accept both) and compared.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from rosbags.typesys import Stores, get_typestore
+
+from marine_msgs_py import codecs, topics
+from marine_msgs_py.errors import CodecError
+from marine_msgs_py.observation import SensorLayout, StepAssembler, build_observation
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+LAYOUT = SensorLayout()
+RNG = np.random.default_rng(7)
+
+
+def via_bag(msg, msgtype: str):
+    """rclpy message -> CDR -> rosbags message (what a bag reader hands out)."""
+    return TS.deserialize_cdr(serialize_message(msg), msgtype)
+
+
+def both(msg, msgtype: str):
+    return [msg, via_bag(msg, msgtype)]
+
+
+def test_odom_round_trip() -> None:
+    pos, theta, vel = np.array([3.25, -17.5]), 2.9, np.array([0.7, -1.3])
+    msg = codecs.encode_odom(1_250_000_000, pos, theta, vel)
+    assert msg.header.frame_id == topics.MAP_FRAME and msg.child_frame_id == topics.BASE_FRAME
+    for m in both(msg, topics.MSG_TYPES[topics.ODOM]):
+        od = codecs.decode_odom(m)
+        assert od.stamp_ns == 1_250_000_000
+        np.testing.assert_array_equal(od.position, pos)
+        assert od.theta == pytest.approx(theta, abs=1e-15)
+        np.testing.assert_allclose(od.velocity, vel, rtol=0, atol=1e-15)
+    # REP-105: twist in base_link; at θ = π/2 a north-going USV moves along +x of base_link
+    m = codecs.encode_odom(0, pos, math.pi / 2, np.array([0.0, 1.0]))
+    assert m.twist.twist.linear.x == pytest.approx(1.0) and abs(m.twist.twist.linear.y) < 1e-15
+
+
+def test_water_speed_goal_cmd_clock_episode_round_trip() -> None:
+    for m in both(codecs.encode_water_speed(5, 1.375), topics.MSG_TYPES[topics.WATER_SPEED]):
+        assert codecs.decode_water_speed(m) == (5, 1.375)
+    for m in both(codecs.encode_goal(7, [4.5, -2.0]), topics.MSG_TYPES[topics.GOAL]):
+        stamp, g = codecs.decode_goal(m)
+        assert stamp == 7 and list(g) == [4.5, -2.0]
+    dth = np.float32(-0.0625)
+    for m in both(codecs.encode_cmd(9, 1.9, float(dth), 0.25), topics.MSG_TYPES[topics.CMD]):
+        stamp, speed, d = codecs.decode_cmd(m, 0.25)
+        assert (stamp, speed) == (9, 1.9) and np.float32(d) == dth
+    for m in both(codecs.encode_clock(3_000_000_123), topics.MSG_TYPES[topics.CLOCK]):
+        assert codecs.decode_clock(m) == 3_000_000_123
+    ev = {"event": "end", "episode": 3, "outcome": "success", "path_length": 40.5}
+    for m in both(codecs.encode_episode(ev), topics.MSG_TYPES[topics.EPISODE]):
+        assert codecs.decode_episode(m) == ev
+
+
+def test_sonar_round_trip_and_no_return_is_inf() -> None:
+    so = np.zeros((11, 2), np.float32)
+    so[:, 0] = 5.0
+    so[[2, 5, 9], 0] = [1.5, 0.0, 4.999]
+    so[[2, 5, 9], 1] = 1.0
+    msg = codecs.encode_sonar(11, so, 5.0, math.pi, 0.25)
+    r = np.frombuffer(msg.ranges, np.float32)
+    assert np.isinf(r[0]) and r[0] > 0 and r[2] == np.float32(1.5)
+    assert msg.angle_min == pytest.approx(-math.pi / 2) and msg.angle_max == pytest.approx(math.pi / 2)
+    for m in both(msg, topics.MSG_TYPES[topics.SONAR]):
+        stamp, got = codecs.decode_sonar(m, 11, 5.0, math.pi)
+        assert stamp == 11
+        np.testing.assert_array_equal(got, so)
+
+
+def test_obstacles_round_trip() -> None:
+    rows = RNG.normal(size=(7, 5)).astype(np.float32)
+    rows[:, 4] = 0.3
+    ids = np.arange(10, 17, dtype=np.uint32)
+    msg = codecs.encode_obstacles(13, rows, ids)
+    assert [f.name for f in msg.fields] == ["x", "y", "vx", "vy", "radius", "id"]
+    assert msg.point_step == 24 and msg.height == 1 and msg.width == 7
+    for m in both(msg, topics.MSG_TYPES[topics.OBSTACLES]):
+        stamp, got, got_ids, pred = codecs.decode_obstacles(m, 5)
+        assert stamp == 13 and pred is None
+        np.testing.assert_array_equal(got, rows)
+        np.testing.assert_array_equal(got_ids, ids)
+    stamp, got, _, _ = codecs.decode_obstacles(codecs.encode_obstacles(1, np.zeros((0, 5))))
+    assert got.shape == (0, 5)
+    # with the tracker's own predictions as extra fields
+    preds = RNG.normal(size=(7, 5, 2)).astype(np.float32)
+    msg = codecs.encode_obstacles(13, rows, ids, preds)
+    assert msg.point_step == 64 and [f.name for f in msg.fields][6:8] == ["px1", "py1"]
+    for m in both(msg, topics.MSG_TYPES[topics.OBSTACLES]):
+        _, got, _, pred = codecs.decode_obstacles(m, 5)
+        np.testing.assert_array_equal(got, rows)
+        np.testing.assert_array_equal(pred, preds)
+        assert codecs.decode_obstacles(m, 0)[3] is None
+
+
+def test_flow_round_trip_is_organised_grid() -> None:
+    cf = RNG.normal(size=(8, 8, 2)).astype(np.float32)
+    msg = codecs.encode_flow(17, cf, 5.0)
+    assert (msg.height, msg.width, msg.point_step) == (8, 8, 16)
+    for m in both(msg, topics.MSG_TYPES[topics.FLOW]):
+        stamp, got = codecs.decode_flow(m, 8, 5.0)
+        assert stamp == 17
+        np.testing.assert_array_equal(got, cf)
+    pts = np.frombuffer(msg.data, codecs.FLOW_DTYPE).reshape(8, 8)
+    assert pts["x"][0, 3] == pytest.approx(-2.1875) and pts["y"][0, 3] == pytest.approx(-0.3125)
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["sonar_nan", "sonar_size", "sonar_angles", "obst_nan", "obst_field", "obst_type", "obst_short",
+     "flow_size", "flow_transposed", "odom_nan", "cmd_inf", "episode_json"],
+)
+def test_malformed_messages_raise_codec_error(case: str) -> None:
+    so = np.zeros((11, 2), np.float32)
+    rows = np.ones((3, 5), np.float32)
+    cf = np.zeros((8, 8, 2), np.float32)
+    if case.startswith("sonar"):
+        m = codecs.encode_sonar(0, so, 5.0, math.pi, 0.25)
+        if case == "sonar_nan":
+            r = np.frombuffer(m.ranges, np.float32).copy()
+            r[3] = np.nan
+            m.ranges = r.tolist()
+        elif case == "sonar_size":
+            m.ranges = [1.0] * 10
+        else:
+            m.angle_min = -1.0
+        fn = lambda: codecs.decode_sonar(m, 11, 5.0, math.pi)  # noqa: E731
+    elif case.startswith("obst"):
+        m = codecs.encode_obstacles(0, rows)
+        if case == "obst_nan":
+            rows[1, 2] = np.nan
+            m = codecs.encode_obstacles(0, rows)
+        elif case == "obst_field":
+            m.fields = [f for f in m.fields if f.name != "radius"]
+        elif case == "obst_type":
+            m.fields[0].datatype = 8
+        else:
+            m.data = bytes(m.data)[:-4]
+        fn = lambda: codecs.decode_obstacles(m)  # noqa: E731
+    elif case.startswith("flow"):
+        if case == "flow_size":
+            m = codecs.encode_flow(0, np.zeros((4, 4, 2), np.float32), 5.0)
+        else:
+            m = codecs.encode_flow(0, cf, 5.0)
+            pts = np.frombuffer(bytes(m.data), codecs.FLOW_DTYPE).reshape(8, 8)
+            m.data = pts.T.copy().tobytes()
+        fn = lambda: codecs.decode_flow(m, 8, 5.0)  # noqa: E731
+    elif case == "odom_nan":
+        m = codecs.encode_odom(0, [np.nan, 0.0], 0.0, [0.0, 0.0])
+        fn = lambda: codecs.decode_odom(m)  # noqa: E731
+    elif case == "cmd_inf":
+        m = codecs.encode_cmd(0, math.inf, 0.0, 0.25)
+        fn = lambda: codecs.decode_cmd(m, 0.25)  # noqa: E731
+    else:
+        from std_msgs.msg import String
+
+        m = String(data="{not json")
+        fn = lambda: codecs.decode_episode(m)  # noqa: E731
+    with pytest.raises(CodecError):
+        fn()
+
+
+def _publish_step(core, stamp: int) -> list[tuple[str, object]]:
+    """The sensor messages the simulator node sends for the current step."""
+    from marine_sim.node_messages import goal_message, step_messages
+
+    msgs = step_messages(core.payload(), stamp, core.cfg)
+    return [(topics.GOAL, goal_message(core.payload(), stamp)), *msgs]
+
+
+@pytest.mark.parametrize("test_set,episode", [("test-2", 0), ("test-1", 2)])
+def test_rebuilt_observation_equals_env_observation(test_set: str, episode: int) -> None:
+    """The policy node's observation from the simulator's messages is the env's, bit for bit."""
+    from marine_sim.core import SimCore
+    from marineformer.policies import make_policy
+
+    core = SimCore(test_set, start=episode, count=1)
+    core.next_episode()
+    policy = make_policy("apf", core.cfg, 1)
+    layout = SensorLayout.from_config(core.cfg)
+    asm = StepAssembler(layout)
+    steps = 0
+    n_tracked = 0
+    while not core.done and steps < 120:
+        stamp = (steps + 1) * 250_000_000
+        for name, msg in _publish_step(core, stamp):
+            m = via_bag(msg, topics.MSG_TYPES[name]) if steps % 2 else msg
+            asm.add(name, m)
+        step = asm.pop_complete()
+        assert step is not None and step.stamp_ns == stamp
+        got = build_observation(step, layout)
+        for key, want in core.obs.items():
+            assert got[key].dtype == np.float32 and got[key].shape == want.shape, key
+            np.testing.assert_array_equal(got[key], want, err_msg=f"{key} at step {steps}")
+        n_tracked += int(core.obs["ao_mask"].sum())
+        action = policy.act({k: v[None] for k, v in got.items()})[0]
+        v, vmax = step.water_speed, core.cfg.world.max_steer_speed
+        speed = min(max(v + float(action[0]), 0.0), vmax)
+        a = core.action_from_cmd(speed, float(action[1]))
+        # the env reaches the same steering speed and heading from the recovered action
+        assert min(max(v + float(a[0]), 0.0), vmax) == speed
+        assert a[1] == action[1]
+        core.step(a)
+        steps += 1
+    assert n_tracked > 0, "the scene should exercise the obstacle tracker"

@@ -1,0 +1,104 @@
+"""Evaluation metrics, batching independence, the eval / plot CLIs, and the baselines."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from marineformer.baselines import APFPolicy, ORCAPolicy
+from marineformer.cli import main
+from marineformer.config import env_config_for
+from marineformer.evaluation import evaluate, summarise, wilson_interval
+from marineformer.env import MarineNavEnv
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(81, 100)
+    assert lo == pytest.approx(0.7222, abs=1e-4) and hi == pytest.approx(0.8749, abs=1e-4)
+    assert wilson_interval(0, 10)[0] == 0.0
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
+
+
+def test_summary_rates_sum_to_one_and_pl_over_successes():
+    eps = [
+        {"outcome": "success", "path_length": 10.0, "time": 5.0},
+        {"outcome": "success", "path_length": 30.0, "time": 15.0},
+        {"outcome": "collision", "path_length": 99.0, "time": 1.0},
+        {"outcome": "timeout", "path_length": 500.0, "time": 110.0},
+    ]
+    s = summarise(eps)
+    assert s["success_rate"] + s["collision_rate"] + s["timeout_rate"] == pytest.approx(1.0)
+    assert s["path_length"] == 20.0 and s["time_to_goal"] == 10.0
+
+
+def test_outcomes_do_not_depend_on_batching():
+    a = evaluate("apf", "test-1", episodes=12, start=30, num_envs=1)
+    b = evaluate("apf", "test-1", episodes=12, start=30, num_envs=5)
+    assert [e["index"] for e in a["episodes"]] == list(range(30, 42))
+    assert a["episodes"] == b["episodes"]
+
+
+def test_batched_eval_matches_scalar_env():
+    cfg = env_config_for("test-2")
+    rep = evaluate("apf", "test-2", episodes=4, start=100, num_envs=4)
+    for ep in rep["episodes"]:
+        env = MarineNavEnv(cfg, test_set="test-2")
+        pol = APFPolicy(cfg, 1)
+        obs, _ = env.reset(options={"episode": ep["index"]})
+        while True:
+            obs, _, term, trunc, info = env.step(pol.act({k: v[None] for k, v in obs.items()})[0])
+            if term or trunc:
+                break
+        assert info["outcome"] == ep["outcome"] and info["steps"] == ep["steps"]
+        assert info["path_length"] == pytest.approx(ep["path_length"], abs=1e-9)
+
+
+def test_eval_cli_writes_json(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["eval", "--method", "orca", "--test-set", "test-1", "--episodes", "6", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "orca" in table and "SR 95% CI" in table
+    rep = json.loads(out.read_text())
+    assert rep["summary"]["episodes"] == 6 and len(rep["episodes"]) == 6
+    assert {"index", "outcome", "path_length", "steps"} <= set(rep["episodes"][0])
+
+
+def test_eval_cli_rejects_bad_input(capsys):
+    assert main(["eval", "--method", "nope", "--test-set", "test-1", "--episodes", "2"]) == 2
+    assert "unknown method 'nope'" in capsys.readouterr().err
+    assert main(["eval", "--method", "apf", "--test-set", "test-1", "--episodes", "2", "--start", "499"]) == 2
+    assert "out of range" in capsys.readouterr().err
+
+
+def test_plot_episode_png_and_gif(tmp_path):
+    png = tmp_path / "e.png"
+    assert main(["plot-episode", "--method", "apf", "--test-set", "test-1", "--episode", "0", "--out", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def _single_obstacle_obs(cfg, rel_x, heading=0.0):
+    """A USV at the origin heading along +x, goal 15 m ahead, one dynamic obstacle rel_x ahead."""
+    obs = {k: np.zeros((1, *s.shape), np.float32) for k, s in MarineNavEnv(cfg).observation_space.items()}
+    obs["ego"][0] = [0, 0, 2 * math.cos(heading), 2 * math.sin(heading), 15, 0, 2.0, math.cos(heading),
+                     math.sin(heading)]
+    obs["so"][0, :, 0] = cfg.sensors.sonar_range
+    obs["ao"][0, 0, :2] = [rel_x, 0.05]
+    obs["ao"][0, 0, -1] = 0.3
+    obs["ao_mask"][0, 0] = 1.0
+    return obs
+
+
+@pytest.mark.parametrize("policy_cls", [APFPolicy, ORCAPolicy])
+def test_baselines_turn_away_from_an_obstacle_ahead(policy_cls):
+    cfg = env_config_for("test-2")
+    pol = policy_cls(cfg, 1)
+    free = _single_obstacle_obs(cfg, 100.0)
+    free["ao_mask"][:] = 0
+    a_free = pol.act(free)[0]
+    assert abs(a_free[1]) < 1e-6  # straight at the goal
+    a = pol.act(_single_obstacle_obs(cfg, 1.5))[0]
+    assert a[1] < -0.01  # obstacle slightly to the left: turn right
+    assert np.all(np.abs(a) <= 0.1 + 1e-7)

@@ -1,0 +1,233 @@
+"""MarineFormer network: masking, permutation invariance, causality, memory resets, modes agree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from marineformer.config import EnvConfig
+from marineformer.nn import NetworkConfig, build_actor_critic, masked_attention
+from marineformer.nn.marineformer import KVAttention
+from marineformer.spaces import observation_space
+
+torch.set_num_threads(1)
+
+ENV_CFG = EnvConfig()
+VARIANTS = {
+    "marineformer": NetworkConfig(),
+    "gru": NetworkConfig(arch="gru"),
+    "mlp": NetworkConfig(arch="mlp"),
+    "no_flow": NetworkConfig(no_flow=True),
+    "no_align": NetworkConfig(no_align=True),
+    "2-layer-2-head": NetworkConfig(n_layers=2, n_heads=2, tau=4),
+}
+
+
+def random_obs(lead: tuple[int, ...], seed: int = 0, max_valid: int = 6) -> dict[str, torch.Tensor]:
+    """Observations in the marine layout; ao slots beyond a random count are empty (zeros)."""
+    rng = np.random.default_rng(seed)
+    space = observation_space(ENV_CFG)
+    obs = {k: rng.normal(size=(*lead, *sp.shape)).astype(np.float32) for k, sp in space.spaces.items()}
+    m_slots = obs["ao_mask"].shape[-1]
+    count = rng.integers(0, max_valid + 1, size=lead)
+    mask = (np.arange(m_slots) < count[..., None]).astype(np.float32)
+    obs["ao_mask"] = mask
+    obs["ao"] = obs["ao"] * mask[..., None]
+    heading = rng.uniform(0, 2 * np.pi, size=lead)
+    obs["ego"][..., 7], obs["ego"][..., 8] = np.cos(heading), np.sin(heading)
+    return {k: torch.from_numpy(v) for k, v in obs.items()}
+
+
+def net(name: str, seed: int = 0):
+    ac = build_actor_critic(VARIANTS[name], ENV_CFG, seed=seed)
+    ac.eval()
+    return ac
+
+
+def step_features(ac, obs, starts=None):
+    e = obs["ego"].shape[0]
+    starts = torch.ones(e, dtype=torch.bool) if starts is None else starts
+    feat, _ = ac.backbone.step(obs, starts, ac.backbone.initial_state(e))
+    return feat
+
+
+def stream(ac, obs_seq, starts):
+    t_len, e = starts.shape
+    state = ac.backbone.initial_state(e)
+    outs = []
+    for t in range(t_len):
+        feat, state = ac.backbone.step({k: v[t] for k, v in obs_seq.items()}, starts[t], state)
+        outs.append(feat)
+    return torch.stack(outs)
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_variants_build_and_shapes(name: str) -> None:
+    ac = net(name)
+    t_len, e = 5, 3
+    obs = random_obs((t_len, e))
+    starts = torch.zeros(t_len, e, dtype=torch.bool)
+    starts[0] = True
+    feat = ac.backbone.sequence(obs, starts)
+    assert feat.shape == (t_len, e, ac.backbone.out_dim)
+    mean, value = ac.heads(feat)
+    assert mean.shape == (t_len, e, 2) and value.shape == (t_len, e)
+    assert torch.isfinite(mean).all() and torch.isfinite(value).all()
+    f1 = step_features(ac, {k: v[0] for k, v in obs.items()})
+    assert f1.shape == (e, ac.backbone.out_dim)
+    # gradients reach every parameter that the forward uses
+    (mean.sum() + value.sum()).backward()
+    assert ac.num_parameters() > 0
+
+
+@pytest.mark.parametrize("name", ["marineformer", "gru", "mlp", "no_align", "no_flow"])
+def test_padded_ao_slots_do_not_change_output(name: str) -> None:
+    ac = net(name)
+    obs = random_obs((8,), seed=1)
+    noisy = {k: v.clone() for k, v in obs.items()}
+    empty = noisy["ao_mask"] < 0.5
+    noisy["ao"][empty] = torch.randn(int(empty.sum()), noisy["ao"].shape[-1]) * 10
+    a, b = step_features(ac, obs), step_features(ac, noisy)
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["marineformer", "gru", "no_flow"])
+def test_invariant_to_permuting_ao_slots(name: str) -> None:
+    ac = net(name)
+    obs = random_obs((6,), seed=2, max_valid=12)
+    perm = torch.randperm(obs["ao"].shape[1], generator=torch.Generator().manual_seed(0))
+    permuted = dict(obs, ao=obs["ao"][:, perm], ao_mask=obs["ao_mask"][:, perm])
+    torch.testing.assert_close(step_features(ac, obs), step_features(ac, permuted), rtol=1e-5, atol=1e-5)
+
+
+def test_empty_ao_set_is_finite() -> None:
+    ac = net("marineformer")
+    obs = random_obs((4,), seed=3)
+    obs["ao_mask"].zero_()
+    obs["ao"].zero_()
+    assert torch.isfinite(step_features(ac, obs)).all()
+    q, k = torch.randn(2, 8), torch.randn(2, 5, 8)
+    out = masked_attention(q, k, k, torch.zeros(2, 5, dtype=torch.bool))
+    assert torch.equal(out, torch.zeros(2, 8))
+    att = KVAttention(6, 8)
+    assert torch.equal(att(q, torch.randn(2, 5, 6), torch.zeros(2, 5, dtype=torch.bool)), torch.zeros(2, 8))
+
+
+def test_kv_attention_equals_explicit_attention() -> None:
+    torch.manual_seed(0)
+    att = KVAttention(6, 8)
+    q, phi = torch.randn(3, 8), torch.randn(3, 5, 6)
+    mask = torch.tensor([[1, 1, 0, 1, 0], [1, 0, 0, 0, 0], [1, 1, 1, 1, 1]], dtype=torch.bool)
+    explicit = masked_attention(q, att.key(phi), att.value(phi), mask)
+    torch.testing.assert_close(att(q, phi, mask), explicit, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["marineformer", "gru", "2-layer-2-head"])
+def test_causality(name: str) -> None:
+    ac = net(name)
+    t_len, e = 10, 2
+    obs = random_obs((t_len, e), seed=4)
+    starts = torch.zeros(t_len, e, dtype=torch.bool)
+    starts[0] = True
+    base = ac.backbone.sequence(obs, starts)
+    changed = {k: v.clone() for k, v in obs.items()}
+    changed["ego"][6:] += 5.0
+    changed["cf"][6:] -= 1.0
+    out = ac.backbone.sequence(changed, starts)
+    torch.testing.assert_close(out[:6], base[:6], rtol=0, atol=0)
+    assert not torch.allclose(out[6:], base[6:])
+
+
+@pytest.mark.parametrize("name", ["marineformer", "gru", "2-layer-2-head"])
+def test_episode_start_clears_memory(name: str) -> None:
+    ac = net(name)
+    t_len, e = 12, 3
+    obs = random_obs((t_len, e), seed=5)
+    starts = torch.zeros(t_len, e, dtype=torch.bool)
+    starts[0] = True
+    starts[7] = True  # a new episode at step 7 in every env
+    out = ac.backbone.sequence(obs, starts)
+    fresh = build_actor_critic(VARIANTS[name], ENV_CFG, seed=0).eval()
+    tail = {k: v[7:] for k, v in obs.items()}
+    tail_starts = starts[7:]
+    torch.testing.assert_close(out[7:], fresh.backbone.sequence(tail, tail_starts), rtol=1e-5, atol=1e-6)
+    # and in streaming mode
+    streamed = stream(ac, obs, starts)
+    torch.testing.assert_close(streamed[7:], stream(fresh, tail, tail_starts), rtol=1e-5, atol=1e-6)
+    # the memory before the reset did reach later steps of the first episode
+    assert not torch.allclose(out[5], fresh.backbone.sequence({k: v[5:6] for k, v in obs.items()}, starts[:1])[0])
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_streaming_equals_sequence(name: str) -> None:
+    ac = net(name)
+    t_len, e = 23, 4
+    obs = random_obs((t_len, e), seed=6)
+    gen = torch.Generator().manual_seed(1)
+    starts = torch.rand(t_len, e, generator=gen) < 0.1
+    starts[0] = True
+    seq = ac.backbone.sequence(obs, starts)
+    torch.testing.assert_close(stream(ac, obs, starts), seq, rtol=1e-5, atol=2e-6)
+
+
+@pytest.mark.parametrize("name", ["marineformer", "2-layer-2-head"])
+def test_context_reproduces_streaming_across_chunks(name: str) -> None:
+    """A chunk with its context_len preceding steps equals the streaming forward (PPO relies on it)."""
+    ac = net(name)
+    bb = ac.backbone
+    p = bb.context_len
+    t_len, e = 20, 3
+    obs = random_obs((t_len, e), seed=7)
+    starts = torch.zeros(t_len, e, dtype=torch.bool)
+    starts[0] = True
+    starts[4, 1] = True
+    streamed = stream(ac, obs, starts)
+    split = 10
+    ctx = {k: v[split - p : split] for k, v in obs.items()}
+    chunk = {k: v[split - p :] for k, v in obs.items()}
+    seq = bb.sequence(chunk, starts[split - p :])[p:]
+    torch.testing.assert_close(seq, streamed[split:], rtol=1e-5, atol=2e-6)
+    # rebuilding the streaming memory from the raw context continues identically
+    state = bb.state_from_context(ctx, starts[split - p : split], bb.initial_state(e))
+    f, _ = bb.step({k: v[split] for k, v in obs.items()}, starts[split], state)
+    torch.testing.assert_close(f, streamed[split], rtol=1e-5, atol=2e-6)
+
+
+def test_window_matches_streaming() -> None:
+    """The SB3 frame-stack path (last step of a window) equals the streaming forward."""
+    ac = net("marineformer")
+    tau = ac.cfg.tau
+    t_len, e = 12, 2
+    obs = random_obs((t_len, e), seed=8)
+    starts = torch.zeros(t_len, e, dtype=torch.bool)
+    starts[0] = True
+    starts[6, 0] = True
+    streamed = stream(ac, obs, starts)
+    t = 9
+    win = {k: v[t - tau + 1 : t + 1].transpose(0, 1) for k, v in obs.items()}
+    ep = torch.cumsum(starts.long(), 0)
+    valid = (ep[t - tau + 1 : t + 1] == ep[t]).T
+    torch.testing.assert_close(ac.backbone.window(win, valid), streamed[t], rtol=1e-5, atol=2e-6)
+
+
+def test_config_round_trip_and_validation() -> None:
+    cfg = NetworkConfig(arch="gru", tau=4, mlp_hidden=(32,))
+    assert NetworkConfig.from_dict(cfg.to_dict()) == cfg
+    from marineformer.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="arch"):
+        NetworkConfig(arch="lstm").validate()
+    with pytest.raises(ConfigError, match="unknown"):
+        NetworkConfig.from_dict({"widht": 3})
+
+
+def test_running_norm_matches_numpy() -> None:
+    from marineformer.nn import RunningNorm
+
+    rn = RunningNorm(3)
+    data = np.random.default_rng(0).normal(2.0, 3.0, size=(500, 3))
+    for chunk in np.split(data, 5):
+        rn.update(torch.from_numpy(chunk))
+    np.testing.assert_allclose(rn.mean.numpy(), data.mean(0), rtol=1e-6)
+    np.testing.assert_allclose(rn.var.numpy(), data.var(0), rtol=1e-4)

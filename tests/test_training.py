@@ -1,0 +1,199 @@
+"""Training CLI: tiny end-to-end run, kill + resume, determinism, and checkpoint refusal."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from marineformer.algos import PPOConfig
+from marineformer.config import env_config_for
+from marineformer.errors import CheckpointError
+from marineformer.policies import make_policy
+from marineformer.policy import load_batch_policy, load_policy
+from marineformer.training import train
+
+torch.set_num_threads(1)
+
+TINY = PPOConfig(n_steps=16, n_epochs=2)
+
+
+def tiny_run(out: Path, arch: str = "marineformer", steps: int = 256, seed: int = 0, **kw):
+    return train(
+        out,
+        arch=arch,
+        steps=steps,
+        seed=seed,
+        num_envs=4,
+        checkpoint_every=10**9,
+        ppo_cfg=TINY,
+        progress=False,
+        **kw,
+    )
+
+
+def latest_config(run: Path) -> dict:
+    rel = json.loads((run / "latest.json").read_text())["checkpoint"]
+    return json.loads((run / rel / "config.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run")
+    tiny_run(out, steps=256)
+    return out
+
+
+def test_tiny_end_to_end_then_load_and_act(trained_run: Path) -> None:
+    cfg = latest_config(trained_run)
+    assert cfg["num_timesteps"] == 256 and cfg["method"] == "mf-ppo"
+    assert (trained_run / "tb").is_dir() and any((trained_run / "tb").iterdir())
+    from marineformer.vector_env import MarineNavVectorEnv
+
+    env = MarineNavVectorEnv(num_envs=1, seed=11)
+    obs, _ = env.reset(seed=11)
+    policy = load_policy(trained_run)
+    policy.reset()
+    for _ in range(6):
+        a = policy.act({k: v[0] for k, v in obs.items()})
+        assert a.shape == (2,) and np.all(np.abs(a) <= 0.1 + 1e-7)
+        obs, *_ = env.step(a[None])
+    # the registered method gives the same actions for the same observations
+    batch = make_policy("mf-ppo", env.cfg, 1, trained_run)
+    policy.reset()
+    np.testing.assert_allclose(batch.act(obs), policy.act({k: v[0] for k, v in obs.items()})[None], atol=1e-6)
+    untrained = make_policy("ppo-gru", env.cfg, 2, None)
+    two = {k: np.repeat(v, 2, 0) for k, v in obs.items()}
+    assert untrained.act(two).shape == (2, 2)
+
+
+def test_same_seed_same_first_update(tmp_path: Path) -> None:
+    weights = []
+    for name, seed in (("a", 5), ("b", 5), ("c", 6)):
+        tiny_run(tmp_path / name, arch="gru", steps=10**6, seed=seed, max_updates=1)
+        rel = json.loads((tmp_path / name / "latest.json").read_text())["checkpoint"]
+        weights.append(load_file(str(tmp_path / name / rel / "model.safetensors")))
+    a, b, c = weights
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+def test_kill_and_resume(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "marineformer.cli",
+        "train",
+        "--arch",
+        "mlp",
+        "--steps",
+        "100000000",
+        "--num-envs",
+        "4",
+        "--rollout-steps",
+        "16",
+        "--checkpoint-every",
+        "64",
+        "--seed",
+        "3",
+        "--threads",
+        "1",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (out / "latest.json").exists() and latest_config(out)["num_timesteps"] >= 128:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # no half-written checkpoint is visible; the pointer names a complete one
+    steps_done = latest_config(out)["num_timesteps"]
+    assert steps_done >= 128 and steps_done % 64 == 0
+    ckpt = out / json.loads((out / "latest.json").read_text())["checkpoint"]
+    assert {p.name for p in ckpt.iterdir()} >= {"config.json", "model.safetensors", "optimizer.safetensors"}
+    saved = load_file(str(ckpt / "model.safetensors"))
+
+    ppo = train(out, steps=steps_done + 128, resume=out, progress=False)
+    assert ppo.num_timesteps == steps_done + 128  # continued from the checkpoint, not from 0
+    assert ppo.n_updates == steps_done // 64 + 2
+    assert ppo.policy.cfg.arch == "mlp" and ppo.num_envs == 4
+    assert latest_config(out)["num_timesteps"] == steps_done + 128
+    # it did start from the saved weights: the resumed run's weights moved away from them
+    assert any(not torch.equal(saved[k], v) for k, v in ppo.policy.state_dict().items())
+
+
+# ----------------------------------------------------------------------------- refusal
+
+
+def _copy_ckpt(run: Path, dst: Path) -> Path:
+    import shutil
+
+    rel = json.loads((run / "latest.json").read_text())["checkpoint"]
+    shutil.copytree(run / rel, dst)
+    return dst
+
+
+def test_refuses_mismatched_shapes(trained_run: Path, tmp_path: Path) -> None:
+    ckpt = _copy_ckpt(trained_run, tmp_path / "ck")
+    tensors = load_file(str(ckpt / "model.safetensors"))
+    key = "actor_mean.weight"
+    tensors[key] = torch.zeros(2, 32)
+    save_file(tensors, str(ckpt / "model.safetensors"))
+    with pytest.raises(CheckpointError, match=r"actor_mean\.weight.*\(2, 32\).*\(2, 64\)"):
+        load_policy(ckpt)
+
+
+def test_refuses_mismatched_config(trained_run: Path, tmp_path: Path) -> None:
+    ckpt = _copy_ckpt(trained_run, tmp_path / "ck")
+    cfg = json.loads((ckpt / "config.json").read_text())
+    cfg["network"]["d_model"] = 32  # weights are d = 64
+    (ckpt / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="shape"):
+        load_policy(ckpt)
+    cfg["network"]["d_model"] = 64
+    cfg["network"]["arch"] = "gru"  # other tensor names
+    (ckpt / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="missing tensors"):
+        load_policy(ckpt)
+    cfg["network"] = {"arch": "marineformer", "widht": 64}
+    (ckpt / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="widht"):
+        load_policy(ckpt)
+    cfg["format"] = "something-else"
+    (ckpt / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointError, match="format"):
+        load_policy(ckpt)
+
+
+def test_refuses_other_env_layout_arch_or_path(trained_run: Path, tmp_path: Path) -> None:
+    other = env_config_for("test-2").replace(sensors__n_beams=7)
+    with pytest.raises(CheckpointError, match=r"'so' has shape \(7, 2\).*\(11, 2\)"):
+        load_batch_policy(trained_run, env_cfg=other)
+    with pytest.raises(CheckpointError, match="ppo-gru = gru"):
+        make_policy("ppo-gru", env_config_for("test-2"), 1, trained_run)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_policy(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CheckpointError, match="neither a checkpoint"):
+        load_policy(tmp_path / "empty")

@@ -1,0 +1,302 @@
+"""``ros2 run marine_sim sim_node``: the core simulator on the SPEC §9 topics.
+
+Publishes, per control step and all with the step's simulated stamp: /clock,
+``odom``, ``water_speed``, ``sonar``, ``obstacles``, ``flow``; per episode: ``goal``
+and ``episode`` start/end events (transient-local); ``markers`` for RViz.
+Subscribes to ``cmd`` (TwistStamped: commanded steering speed, heading rate).
+
+Modes
+    free-running (default): steps at ``rate`` Hz of wall time with the latest
+    command (a command older than two periods turns nothing: Δθ = 0, speed held);
+    lock-step (``lock_step:=true``): publishes a step, waits for the command
+    stamped with it, steps, and so on; after ``step_timeout`` s without one it
+    applies a zero change (Δv = Δθ = 0) and warns. Lock-step reproduces the core
+    env (and so ``marineformer eval``) exactly.
+
+Parameters (defaults from ``marineformer.config``): test_set, seed (-1 = the fixed
+test-set episodes, >= 0 = training-distribution scenes from that seed),
+episode_start, episode_count (0 = all), rate, lock_step, namespace, step_timeout,
+wait_for_subscribers (lock-step: sensor subscribers to wait for before the first
+step), marker_period (steps; 0 = no markers), shutdown_when_done.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from marine_msgs_py import codecs, qos, topics
+from marine_msgs_py.errors import CodecError
+from marine_sim.core import SimCore
+from marine_sim.markers import dynamic_markers, scene_markers
+from marine_sim.node_messages import goal_message, step_messages
+from marineformer.config import TEST_SETS, WorldConfig, env_config_for
+
+__all__ = ["SimNode", "main"]
+
+_T0_NS = 1_000_000_000  # first simulated stamp (t = 1 s; t = 0 reads as "unset" in ROS)
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("sim_node", **kwargs)
+        world = WorldConfig()
+        self.declare_parameter("test_set", "test-2")
+        self.declare_parameter("seed", -1)
+        self.declare_parameter("episode_start", 0)
+        self.declare_parameter("episode_count", 1)
+        self.declare_parameter("rate", 1.0 / world.dt)
+        self.declare_parameter("lock_step", False)
+        self.declare_parameter("namespace", topics.DEFAULT_NAMESPACE)
+        self.declare_parameter("step_timeout", 1.0)
+        self.declare_parameter("wait_for_subscribers", 0)
+        self.declare_parameter("marker_period", 4)
+        self.declare_parameter("shutdown_when_done", False)
+        bad = self._validate(self._parameters)
+        if bad:
+            raise ValueError(bad)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        p = self.get_parameter
+        self.test_set = str(p("test_set").value)
+        self.cfg = env_config_for(self.test_set)
+        self.dt = self.cfg.world.dt
+        self.dt_ns = int(round(self.dt * 1e9))
+        self.lock_step = bool(p("lock_step").value)
+        self.step_timeout = float(p("step_timeout").value)
+        self.wait_subs = int(p("wait_for_subscribers").value)
+        self.marker_period = int(p("marker_period").value)
+        self.shutdown_when_done = bool(p("shutdown_when_done").value)
+        self.core = SimCore(
+            self.test_set,
+            start=int(p("episode_start").value),
+            count=int(p("episode_count").value),
+            seed=int(p("seed").value),
+            cfg=self.cfg,
+        )
+        ns = str(p("namespace").value)
+        sq = qos.sensor_qos(self.lock_step)
+        self.pub = {
+            name: self.create_publisher(_msg_class(name), topics.topic(name, ns), sq)
+            for name in topics.SENSOR_TOPICS
+        }
+        self.pub_goal = self.create_publisher(_msg_class(topics.GOAL), topics.topic(topics.GOAL, ns), qos.LATCHED_QOS)
+        self.pub_episode = self.create_publisher(
+            _msg_class(topics.EPISODE), topics.topic(topics.EPISODE, ns), qos.LATCHED_QOS
+        )
+        self.pub_markers = self.create_publisher(
+            _msg_class(topics.MARKERS), topics.topic(topics.MARKERS, ns), qos.MARKER_QOS
+        )
+        self.pub_clock = self.create_publisher(_msg_class(topics.CLOCK), topics.CLOCK, qos.CLOCK_QOS)
+        self.sub_cmd = self.create_subscription(
+            _msg_class(topics.CMD), topics.topic(topics.CMD, ns), self._on_cmd, qos.CMD_QOS
+        )
+
+        self.stamp_ns = _T0_NS
+        self.waiting_ns: int | None = None  # lock-step: the stamp whose command we wait for
+        self.wait_since = 0.0
+        self.latest_cmd: tuple[float, float, float] | None = None  # speed, dtheta, wall time
+        self.started = False
+        self.finished = False
+        self.results: list[dict[str, Any]] = []
+        self.timeouts = 0
+        period = 0.005 if self.lock_step else 1.0 / float(p("rate").value)
+        self.timer = self.create_timer(period, self._on_timer)
+        mode = "lock-step" if self.lock_step else f"free-running at {p('rate').value} Hz"
+        self.get_logger().info(
+            f"sim_node: {self.test_set}, episodes from {self.core.start}"
+            f" ({'all' if self.core.stop is None else self.core.stop - self.core.start}), {mode}"
+        )
+
+    # -- parameters ------------------------------------------------------------------
+    @staticmethod
+    def _validate(params: dict[str, Any]) -> str:
+        def val(name: str) -> Any:
+            v = params.get(name)
+            return getattr(v, "value", v)
+
+        sets = sorted(set(TEST_SETS) | {n for n in _density_names()})
+        if val("test_set") is not None and val("test_set") not in sets:
+            return f"test_set must be one of {sets}, got {val('test_set')!r}"
+        if val("rate") is not None and not float(val("rate")) > 0:
+            return f"rate must be > 0 Hz, got {val('rate')}"
+        if val("step_timeout") is not None and not float(val("step_timeout")) > 0:
+            return f"step_timeout must be > 0 s, got {val('step_timeout')}"
+        if val("episode_start") is not None and int(val("episode_start")) < 0:
+            return f"episode_start must be >= 0, got {val('episode_start')}"
+        if val("marker_period") is not None and int(val("marker_period")) < 0:
+            return f"marker_period must be >= 0 steps, got {val('marker_period')}"
+        return ""
+
+    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
+        fixed = {"test_set", "seed", "episode_start", "episode_count", "lock_step", "namespace", "rate"}
+        for prm in params:
+            if prm.name in fixed:
+                return SetParametersResult(successful=False, reason=f"{prm.name} is fixed at start-up")
+        bad = self._validate({prm.name: prm.value for prm in params})
+        if bad:
+            return SetParametersResult(successful=False, reason=bad)
+        for prm in params:
+            if prm.name == "step_timeout":
+                self.step_timeout = float(prm.value)
+            elif prm.name == "marker_period":
+                self.marker_period = int(prm.value)
+            elif prm.name == "wait_for_subscribers":
+                self.wait_subs = int(prm.value)
+        return SetParametersResult(successful=True)
+
+    # -- episode flow ----------------------------------------------------------------
+    def _ready(self) -> bool:
+        if not self.lock_step:
+            return True
+        if self.wait_subs > 0 and any(p.get_subscription_count() < self.wait_subs for p in self.pub.values()):
+            return False
+        return self.count_publishers(self.sub_cmd.topic_name) > 0
+
+    def _begin_episode(self) -> None:
+        k = self.core.next_episode()
+        if k is None:
+            self._finish()
+            return
+        state = self.core.world_state()
+        self._event({"event": "start", "episode": k, "test_set": self.test_set, "seed": self.core.seed,
+                     "stamp_ns": self.stamp_ns})
+        self.pub_goal.publish(goal_message(self.core.payload(), self.stamp_ns))
+        if self.marker_period:
+            self.pub_markers.publish(scene_markers(state, self.stamp_ns))
+        self._publish_step()
+
+    def _publish_step(self) -> None:
+        payload = self.core.payload()
+        self.pub_clock.publish(codecs.encode_clock(self.stamp_ns))
+        for name, msg in step_messages(payload, self.stamp_ns, self.cfg):
+            self.pub[name].publish(msg)
+        if self.marker_period and payload.step % self.marker_period == 0:
+            state = self.core.world_state()
+            self.pub_markers.publish(
+                dynamic_markers(state, self.stamp_ns, payload.cf, self.cfg.sensors.flow_extent,
+                                self.cfg.obstacles.dynamic_radius)
+            )
+        if self.lock_step and not self.core.done:
+            self.waiting_ns = self.stamp_ns
+            self.wait_since = time.monotonic()
+
+    def _advance(self, action: np.ndarray) -> None:
+        self.waiting_ns = None
+        self.core.step(action)
+        self.stamp_ns += self.dt_ns
+        self._publish_step()  # the new state (the terminal one when the episode ended)
+        if self.core.done:
+            info = self.core.last_info
+            result = {
+                "event": "end",
+                "episode": self.core.episode,
+                "test_set": self.test_set,
+                "outcome": info.get("outcome", "timeout"),
+                "path_length": float(info.get("path_length", 0.0)),
+                "steps": int(info.get("steps", 0)),
+                "return": float(self.core.env.world.ep_return[0]),
+                "stamp_ns": self.stamp_ns,
+            }
+            self.results.append(result)
+            self.get_logger().info(
+                f"episode {result['episode']}: {result['outcome']} after {result['steps']} steps, "
+                f"path {result['path_length']:.2f} m"
+            )
+            self._event(result)
+            self.stamp_ns += self.dt_ns
+            self._begin_episode()
+
+    def _event(self, event: dict[str, Any]) -> None:
+        self.pub_episode.publish(codecs.encode_episode(event))
+        # depth 1 keeps only the latest event: let every reader take this one first
+        self.pub_episode.wait_for_all_acked(Duration(seconds=1.0))
+
+    def _finish(self) -> None:
+        if self.finished:
+            return
+        self.finished = True
+        self._event({"event": "done", "episodes": len(self.results), "stamp_ns": self.stamp_ns,
+                     "step_timeouts": self.timeouts})
+        self.get_logger().info(f"all {len(self.results)} episodes done")
+
+    # -- callbacks -------------------------------------------------------------------
+    def _on_cmd(self, msg: Any) -> None:
+        try:
+            stamp, speed, dtheta = codecs.decode_cmd(msg, self.dt)
+        except CodecError as exc:
+            self.get_logger().warn(f"cmd dropped: {exc}", throttle_duration_sec=1.0)
+            return
+        if self.lock_step:
+            if self.waiting_ns is not None and stamp == self.waiting_ns:
+                self._advance(self.core.action_from_cmd(speed, dtheta))
+        else:
+            self.latest_cmd = (speed, dtheta, time.monotonic())
+
+    def _on_timer(self) -> None:
+        if self.finished:
+            return
+        if not self.started:
+            if not self._ready():
+                return
+            self.started = True
+            self._begin_episode()
+            return
+        if self.lock_step:
+            if self.waiting_ns is not None and time.monotonic() - self.wait_since > self.step_timeout:
+                self.timeouts += 1
+                self.get_logger().warn(
+                    f"no command for step stamp {self.waiting_ns} within {self.step_timeout} s: "
+                    "applying a zero change (Δv = Δθ = 0)"
+                )
+                self._advance(np.zeros(2, np.float32))
+            return
+        cmd = self.latest_cmd
+        if cmd is not None and time.monotonic() - cmd[2] <= 2.0 * self.timer.timer_period_ns * 1e-9:
+            action = self.core.action_from_cmd(cmd[0], cmd[1])
+        elif cmd is not None:  # stale: hold the commanded speed, stop turning
+            action = self.core.action_from_cmd(cmd[0], 0.0)
+        else:
+            action = np.zeros(2, np.float32)
+        self._advance(action)
+
+
+def _density_names() -> list[str]:
+    from marineformer.config import DENSITY_SWEEP
+
+    return list(DENSITY_SWEEP)
+
+
+def _msg_class(name: str) -> type:
+    import importlib
+
+    pkg, _, cls = topics.MSG_TYPES[name].split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not (node.finished and node.shutdown_when_done):
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

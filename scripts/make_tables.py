@@ -1,0 +1,131 @@
+"""Regenerate the README's results tables from evaluation runs and benchmark JSON.
+
+    python scripts/make_tables.py            # evaluate (500 episodes per set) and update README.md
+    python scripts/make_tables.py --no-eval  # only re-render README.md from results/*.json
+
+Table I rows: APF and ORCA always; MF-PPO and PPO+GRU when their policies are
+shipped under ``models/``. Each row is ``marineformer eval`` on the fixed test
+sets (deterministic actions), written to ``results/<method>-<set>.json``. The
+benchmark section renders ``results/bench-sim.json`` (``python bench/sim.py
+--out results/bench-sim.json``) and ``results/bench-train.json`` when present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+from marineformer.evaluation import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results"
+
+# (label, method, checkpoint dir or None, paper SR-1, PL-1, SR-2, PL-2) — paper Table I (SPEC §8)
+ROWS = [
+    ("APF", "apf", None, 62, 201.84, 60, 195.23),
+    ("ORCA", "orca", None, 7, 112.46, 5, 105.57),
+    ("PPO+GRU", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
+    ("MF-PPO", "mf-ppo", "models/mf-ppo", 91, 61.47, 87, 61.93),
+]
+SETS = ("test-1", "test-2")
+
+
+def _result_path(method: str, test_set: str) -> Path:
+    return RESULTS / f"{method}-{test_set}.json"
+
+
+def run_evals(episodes: int) -> None:
+    RESULTS.mkdir(exist_ok=True)
+    for label, method, ckpt, *_ in ROWS:
+        if ckpt is not None and not (ROOT / ckpt).exists():
+            continue
+        for s in SETS:
+            rep = evaluate(method, s, episodes=episodes, checkpoint=ROOT / ckpt if ckpt else None)
+            rep["checkpoint"] = ckpt
+            _result_path(method, s).write_text(json.dumps(rep, indent=1))
+            print(f"{label:8s} {s}: SR {rep['summary']['success_rate'] * 100:.1f}%")
+
+
+def _cell(method: str, test_set: str) -> tuple[str, str, str]:
+    p = _result_path(method, test_set)
+    if not p.exists():
+        return ("—", "—", "—")
+    s = json.loads(p.read_text())["summary"]
+    lo, hi = s["success_ci95"]
+    pl = "—" if s["path_length"] is None else f"{s['path_length']:.2f}"
+    return (f"{s['success_rate'] * 100:.1f} %", f"[{lo * 100:.1f}, {hi * 100:.1f}]", pl)
+
+
+def table_md() -> str:
+    lines = [
+        "| method | ours SR-1 (95 % CI) | ours PL-1 | paper SR-1 | paper PL-1 | ours SR-2 (95 % CI) | ours PL-2 | paper SR-2 | paper PL-2 |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for label, method, ckpt, sr1, pl1, sr2, pl2 in ROWS:
+        a = _cell(method, "test-1")
+        b = _cell(method, "test-2")
+        if a[0] == "—" and b[0] == "—":
+            continue
+        lines.append(
+            f"| {label} | {a[0]} {a[1]} | {a[2]} | {sr1} % | {pl1:.2f} | {b[0]} {b[1]} | {b[2]} | {sr2} % | {pl2:.2f} |"
+        )
+    n = None
+    for _, method, *_ in ROWS:
+        p = _result_path(method, "test-1")
+        if p.exists():
+            n = json.loads(p.read_text())["summary"]["episodes"]
+            break
+    lines.append("")
+    lines.append(
+        f"{n} episodes per set, deterministic actions; SR with its 95 % Wilson interval, PL (m) over "
+        "successful episodes. Test-1 = 10 dynamic / 5 static obstacles, test-2 = 25 / 10 (SPEC §7)."
+    )
+    return "\n".join(lines)
+
+
+def bench_md() -> str:
+    out = []
+    p = RESULTS / "bench-sim.json"
+    if p.exists():
+        b = json.loads(p.read_text())
+        out.append(
+            f"- **Simulator** (`python bench/sim.py --out results/bench-sim.json`, one core, test-2, "
+            f"{b['num_envs']} envs, random actions): **{b['ours_env_steps_per_s']:,.0f} env-steps/s** for the full "
+            f"vector-env step; the per-obstacle ORCA pattern of the authors' code ({b['baseline']}) on the same "
+            f"scenes: {b['baseline_env_steps_per_s']:,.1f} env-steps/s; ratio **{b['ratio']:,.0f}×** "
+            f"(targets: {b['target_env_steps_per_s']:,} env-steps/s, {b['target_ratio']}×)."
+        )
+    p = RESULTS / "bench-train.json"
+    if p.exists():
+        b = json.loads(p.read_text())
+        keys = ", ".join(f"{k}: {v:,.1f}" if isinstance(v, float) else f"{k}: {v}" for k, v in b.items())
+        out.append(f"- **Training** (`python bench/train.py --out results/bench-train.json`): {keys}.")
+    return "\n".join(out) if out else "(no benchmark results yet)"
+
+
+def _replace(text: str, tag: str, body: str) -> str:
+    pat = re.compile(rf"(<!-- {tag}:start -->\n).*?(\n<!-- {tag}:end -->)", re.S)
+    if not pat.search(text):
+        raise SystemExit(f"README.md lacks the <!-- {tag}:start --> / <!-- {tag}:end --> markers")
+    return pat.sub(lambda m: m.group(1) + body + m.group(2), text)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--no-eval", action="store_true", help="only re-render from results/*.json")
+    ap.add_argument("--episodes", type=int, default=500)
+    args = ap.parse_args()
+    if not args.no_eval:
+        run_evals(args.episodes)
+    readme = ROOT / "README.md"
+    text = _replace(readme.read_text(), "table1", table_md())
+    text = _replace(text, "bench", bench_md())
+    readme.write_text(text)
+    print(table_md())
+    print(bench_md())
+
+
+if __name__ == "__main__":
+    main()

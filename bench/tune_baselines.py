@@ -23,7 +23,11 @@ from marineformer.scenes import generate_scene, training_seed
 TUNE_SEED = 0
 
 GRIDS = {
-    "apf": (APFParams, APFPolicy, {"k_rep": [1.0, 2.0, 4.0, 8.0], "d0": [1.5, 3.0, 5.0], "v_cruise": [1.0, 1.5, 2.0]}),
+    "apf": (
+        APFParams,
+        APFPolicy,
+        {"k_rep": [1.0, 2.0, 4.0, 8.0], "d0": [1.5, 3.0, 5.0], "v_cruise": [1.0, 1.5, 2.0]},
+    ),
     "orca": (ORCAParams, ORCAPolicy, {"v_pref": [1.0, 1.5, 2.0], "time_horizon": [2.0, 5.0]}),
 }
 
@@ -34,13 +38,20 @@ def main() -> None:
     ap.add_argument("--test-set", default="test-2", help="the distribution (not the scenes) to tune on")
     args = ap.parse_args()
     cfg = env_config_for(args.test_set)
-    scenes = [generate_scene(cfg, np.random.default_rng(training_seed(TUNE_SEED, k))) for k in range(args.episodes)]
+    scenes = [
+        generate_scene(cfg, np.random.default_rng(training_seed(TUNE_SEED, k))) for k in range(args.episodes)
+    ]
     for name, (params_cls, policy_cls, grid) in GRIDS.items():
         best = None
         for values in itertools.product(*grid.values()):
             params = params_cls(**dict(zip(grid, values)))
             res = summarise(run_episodes(policy_cls(cfg, 64, params), cfg, scenes))
-            row = {"method": name, **dict(zip(grid, values)), "sr": res["success_rate"], "pl": res["path_length"]}
+            row = {
+                "method": name,
+                **dict(zip(grid, values)),
+                "sr": res["success_rate"],
+                "pl": res["path_length"],
+            }
             print(json.dumps(row))
             key = (res["success_rate"], -(res["path_length"] or 1e9))
             if best is None or key > best[0]:

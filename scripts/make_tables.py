@@ -63,7 +63,7 @@ def table_md() -> str:
         "| method | ours SR-1 (95 % CI) | ours PL-1 | paper SR-1 | paper PL-1 | ours SR-2 (95 % CI) | ours PL-2 | paper SR-2 | paper PL-2 |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for label, method, ckpt, sr1, pl1, sr2, pl2 in ROWS:
+    for label, method, _ckpt, sr1, pl1, sr2, pl2 in ROWS:
         a = _cell(method, "test-1")
         b = _cell(method, "test-2")
         if a[0] == "—" and b[0] == "—":

@@ -103,8 +103,14 @@ def test_kinematics_follow_spec_equations():
         v1 = np.clip(st["usv_v"] + dv, 0.0, cfg.world.max_steer_speed)
         th1 = math.atan2(math.sin(st["usv_theta"] + dth), math.cos(st["usv_theta"] + dth))
         vcf = flow_at(
-            st["usv_pos"][None], env.world.flow_u[0], env.world.vort_pos[0], env.world.vort_str[0],
-            env.world.src_pos[0], env.world.src_str[0], cfg.flow.core_radius)[0]
+            st["usv_pos"][None],
+            env.world.flow_u[0],
+            env.world.vort_pos[0],
+            env.world.vort_str[0],
+            env.world.src_pos[0],
+            env.world.src_str[0],
+            cfg.flow.core_radius,
+        )[0]
         p1 = st["usv_pos"] + cfg.world.dt * (vcf + v1 * np.array([math.cos(th1), math.sin(th1)]))
         new = env.world_state()
         assert new["usv_v"] == pytest.approx(v1, abs=1e-12)
@@ -143,7 +149,7 @@ def test_timeout_truncates_at_440_steps():
     env = MarineNavEnv(env_config_for("test-1").replace(obstacles__max_dynamic=1, obstacles__n_static=0))
     for seed in range(50):  # find a scene where standing still survives to the limit
         env.reset(seed=seed)
-        for t in range(1, 441):
+        for t in range(1, 441):  # noqa: B007  (t is read after the loop)
             _, _, term, trunc, info = env.step(np.array([-0.1, 0.0], np.float32))
             if term or trunc:
                 break

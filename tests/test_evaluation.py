@@ -11,8 +11,8 @@ import pytest
 from marineformer.baselines import APFPolicy, ORCAPolicy
 from marineformer.cli import main
 from marineformer.config import env_config_for
-from marineformer.evaluation import evaluate, summarise, wilson_interval
 from marineformer.env import MarineNavEnv
+from marineformer.evaluation import evaluate, summarise, wilson_interval
 
 
 def test_wilson_interval_known_values():
@@ -58,7 +58,9 @@ def test_batched_eval_matches_scalar_env():
 
 def test_eval_cli_writes_json(tmp_path, capsys):
     out = tmp_path / "r.json"
-    assert main(["eval", "--method", "orca", "--test-set", "test-1", "--episodes", "6", "--out", str(out)]) == 0
+    assert (
+        main(["eval", "--method", "orca", "--test-set", "test-1", "--episodes", "6", "--out", str(out)]) == 0
+    )
     table = capsys.readouterr().out
     assert "orca" in table and "SR 95% CI" in table
     rep = json.loads(out.read_text())
@@ -73,17 +75,29 @@ def test_eval_cli_rejects_bad_input(capsys):
     assert "out of range" in capsys.readouterr().err
 
 
-def test_plot_episode_png_and_gif(tmp_path):
+def test_plot_episode_png(tmp_path):
     png = tmp_path / "e.png"
-    assert main(["plot-episode", "--method", "apf", "--test-set", "test-1", "--episode", "0", "--out", str(png)]) == 0
+    assert (
+        main(["plot-episode", "--method", "apf", "--test-set", "test-1", "--episode", "0", "--out", str(png)])
+        == 0
+    )
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 
 def _single_obstacle_obs(cfg, rel_x, heading=0.0):
     """A USV at the origin heading along +x, goal 15 m ahead, one dynamic obstacle rel_x ahead."""
     obs = {k: np.zeros((1, *s.shape), np.float32) for k, s in MarineNavEnv(cfg).observation_space.items()}
-    obs["ego"][0] = [0, 0, 2 * math.cos(heading), 2 * math.sin(heading), 15, 0, 2.0, math.cos(heading),
-                     math.sin(heading)]
+    obs["ego"][0] = [
+        0,
+        0,
+        2 * math.cos(heading),
+        2 * math.sin(heading),
+        15,
+        0,
+        2.0,
+        math.cos(heading),
+        math.sin(heading),
+    ]
     obs["so"][0, :, 0] = cfg.sensors.sonar_range
     obs["ao"][0, 0, :2] = [rel_x, 0.05]
     obs["ao"][0, 0, -1] = 0.3

@@ -78,10 +78,14 @@ def test_core_gives_vorticity_and_divergence_inside():
     f = _field(vort=[((0.0, 0.0), 2 * math.pi)], src=[((5.0, 0.0), 2 * math.pi)])
     h = 1e-5
     p = np.array([[0.1, 0.05]])
-    curl = ((f(p + [h, 0])[0, 1] - f(p - [h, 0])[0, 1]) - (f(p + [0, h])[0, 0] - f(p - [0, h])[0, 0])) / (2 * h)
+    curl = ((f(p + [h, 0])[0, 1] - f(p - [h, 0])[0, 1]) - (f(p + [0, h])[0, 0] - f(p - [0, h])[0, 0])) / (
+        2 * h
+    )
     assert curl == pytest.approx(2 * math.pi / (math.pi * CORE**2), rel=1e-4)  # Γ / core area
     q = np.array([[5.1, -0.2]])
-    div = ((f(q + [h, 0])[0, 0] - f(q - [h, 0])[0, 0]) + (f(q + [0, h])[0, 1] - f(q - [0, h])[0, 1])) / (2 * h)
+    div = ((f(q + [h, 0])[0, 0] - f(q - [h, 0])[0, 0]) + (f(q + [0, h])[0, 1] - f(q - [0, h])[0, 1])) / (
+        2 * h
+    )
     assert div == pytest.approx(2 * math.pi / (math.pi * CORE**2), rel=1e-4)
 
 

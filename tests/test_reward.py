@@ -14,8 +14,17 @@ NO_AO = (np.zeros((1, 2)), np.zeros((1, 2)), np.full(1, 0.3), np.zeros(30, np.in
 NO_SO = (np.zeros((1, 2)), np.zeros(1), 0)
 
 
-def _r(cfg=None, collided=False, reached=False, d_prev=10.0, d_now=9.5, p=(0.0, 0.0), v=(2.0, 0.0),
-       ao=NO_AO, so=NO_SO):
+def _r(
+    cfg=None,
+    collided=False,
+    reached=False,
+    d_prev=10.0,
+    d_now=9.5,
+    p=(0.0, 0.0),
+    v=(2.0, 0.0),
+    ao=NO_AO,
+    so=NO_SO,
+):
     rp = reward_params(cfg or EnvConfig())
     return reward_terms(rp, collided, reached, d_prev, d_now, p[0], p[1], v[0], v[1], *ao, *so)
 

@@ -40,7 +40,11 @@ def test_placement_rules_hold(test_set):
         # static obstacles
         assert len(s.so_radius) == o.n_static
         assert np.all((s.so_radius >= o.static_radius_range[0]) & (s.so_radius <= o.static_radius_range[1]))
-        gaps = np.linalg.norm(s.so_pos[:, None] - s.so_pos[None], axis=2) - s.so_radius[:, None] - s.so_radius[None]
+        gaps = (
+            np.linalg.norm(s.so_pos[:, None] - s.so_pos[None], axis=2)
+            - s.so_radius[:, None]
+            - s.so_radius[None]
+        )
         gaps += np.eye(o.n_static) * 1e9
         assert gaps.min() >= o.static_gap
         clear = np.linalg.norm(s.so_pos[:, None] - ends[None], axis=2) - s.so_radius[:, None]

@@ -28,7 +28,9 @@ def _register_envs() -> None:
 
     for env_id, test_set in (("MarineNav-Test1-v0", "test-1"), ("MarineNav-Test2-v0", "test-2")):
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point="marineformer.env:MarineNavEnv", kwargs={"test_set": test_set})
+            gym.register(
+                id=env_id, entry_point="marineformer.env:MarineNavEnv", kwargs={"test_set": test_set}
+            )
 
 
 _register_envs()

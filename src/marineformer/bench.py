@@ -38,15 +38,23 @@ def _per_obstacle_rvo2(world: Any, e: int, rvo2: Any) -> None:
 
     pref = preferred_velocities(world.ao_pos[e], world.ao_goal[e], world.ao_speed[e], dt)
     for idx in range(len(active)):
-        sim = rvo2.PyRVOSimulator(dt, o.neighbor_dist, o.max_neighbors, o.time_horizon, o.time_horizon_obst,
-                                  0.3, 2.0)
+        sim = rvo2.PyRVOSimulator(
+            dt, o.neighbor_dist, o.max_neighbors, o.time_horizon, o.time_horizon_obst, 0.3, 2.0
+        )
         for p in polys:
             sim.addObstacle(p)
         sim.processObstacles()
         for k in active:
-            a = sim.addAgent(tuple(world.ao_pos[e, k]), o.neighbor_dist, o.max_neighbors, o.time_horizon,
-                             o.time_horizon_obst, float(world.ao_r[e, k]), float(world.ao_speed[e, k]),
-                             tuple(world.ao_vel[e, k]))
+            a = sim.addAgent(
+                tuple(world.ao_pos[e, k]),
+                o.neighbor_dist,
+                o.max_neighbors,
+                o.time_horizon,
+                o.time_horizon_obst,
+                float(world.ao_r[e, k]),
+                float(world.ao_speed[e, k]),
+                tuple(world.ao_vel[e, k]),
+            )
             sim.setAgentPrefVelocity(a, tuple(pref[k]))
         sim.doStep()
         sim.getAgentVelocity(idx)

@@ -41,7 +41,7 @@ class MarineNavEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.test_set = test_set
         self.render_mode = render_mode
         self.world = World(self.cfg, 1)
-        self.observation_space = observation_space(self.cfg)
+        self.observation_space = observation_space(self.cfg)  # type: ignore[assignment]
         self.action_space = action_space(self.cfg)
         self._obs = {k: np.zeros((1, *s), np.float32) for k, s in obs_shapes(self.cfg).items()}
         self._live = np.ones(1, np.bool_)
@@ -96,8 +96,15 @@ class MarineNavEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     def flow_at(self, points: np.ndarray) -> np.ndarray:
         """Flow (m/s, world frame) at world points (..., 2) in the current scene."""
         w = self.world
-        return flow_at(points, w.flow_u[0], w.vort_pos[0], w.vort_str[0], w.src_pos[0], w.src_str[0],
-                       self.cfg.flow.core_radius)
+        return flow_at(
+            points,
+            w.flow_u[0],
+            w.vort_pos[0],
+            w.vort_str[0],
+            w.src_pos[0],
+            w.src_str[0],
+            self.cfg.flow.core_radius,
+        )
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
         if self.render_mode != "rgb_array" or self.scene is None:

@@ -25,7 +25,14 @@ from marineformer.config import env_config_for  # noqa: E402
 from marineformer.env import MarineNavEnv  # noqa: E402
 from marineformer.policies import make_policy  # noqa: E402
 
-__all__ = ["EpisodeRecord", "record_episode", "plot_episode", "animate_episode", "render_frame", "register_cli"]
+__all__ = [
+    "EpisodeRecord",
+    "record_episode",
+    "plot_episode",
+    "animate_episode",
+    "render_frame",
+    "register_cli",
+]
 
 
 @dataclass
@@ -40,7 +47,9 @@ class EpisodeRecord:
     episode: int
 
 
-def record_episode(method: str, test_set: str, episode: int, checkpoint: str | Path | None = None) -> EpisodeRecord:
+def record_episode(
+    method: str, test_set: str, episode: int, checkpoint: str | Path | None = None
+) -> EpisodeRecord:
     cfg = env_config_for(test_set)
     env = MarineNavEnv(cfg, test_set=test_set)
     policy = make_policy(method, cfg, 1, checkpoint)
@@ -57,8 +66,9 @@ def record_episode(method: str, test_set: str, episode: int, checkpoint: str | P
         ao.append(st["ao_pos"])
         if term or trunc:
             break
-    return EpisodeRecord(env, np.array(usv), np.array(ao), info["outcome"], info["path_length"], method,
-                         test_set, episode)
+    return EpisodeRecord(
+        env, np.array(usv), np.array(ao), info["outcome"], info["path_length"], method, test_set, episode
+    )
 
 
 def _draw_scene(ax: Any, env: MarineNavEnv, lim: float) -> None:
@@ -67,15 +77,24 @@ def _draw_scene(ax: Any, env: MarineNavEnv, lim: float) -> None:
     gx, gy = np.meshgrid(xs, xs)
     v = env.flow_at(np.stack([gx, gy], axis=-1))
     speed = np.linalg.norm(v, axis=-1)
-    ax.streamplot(gx, gy, v[..., 0], v[..., 1], color=np.clip(speed, 0, 4), cmap="Blues", density=1.4,
-                  linewidth=0.7, arrowsize=0.7)
+    ax.streamplot(
+        gx,
+        gy,
+        v[..., 0],
+        v[..., 1],
+        color=np.clip(speed, 0, 4),
+        cmap="Blues",
+        density=1.4,
+        linewidth=0.7,
+        arrowsize=0.7,
+    )
     st = env.world_state()
     for c, r in zip(st["so_pos"], st["so_radius"]):
         ax.add_patch(Circle(c, r, color="saddlebrown", alpha=0.9, zorder=3))
     scene = env.scene
     assert scene is not None
     ax.plot(*scene.start, marker="o", color="green", ms=9, zorder=5, label="start")
-    ax.add_patch(Circle(scene.goal, env.cfg.world.goal_tolerance, color="gold", ec="k", zorder=5))
+    ax.add_patch(Circle((float(scene.goal[0]), float(scene.goal[1])), env.cfg.world.goal_tolerance, color="gold", ec="k", zorder=5))
     ax.plot(*scene.goal, marker="*", color="k", ms=10, zorder=6, label="goal")
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
@@ -114,14 +133,16 @@ def animate_episode(rec: EpisodeRecord, out: str | Path, stride: int = 2, fps: i
     fig, ax = plt.subplots(figsize=(5.5, 5.5), dpi=80)
     _draw_scene(ax, rec.env, lim)
     r_ao = rec.env.cfg.obstacles.dynamic_radius
-    path, = ax.plot([], [], color="tab:purple", lw=2, zorder=6)
-    discs = [ax.add_patch(Circle((0, 0), r_ao, color="tab:red", zorder=4)) for _ in range(rec.ao.shape[1])]
+    (path,) = ax.plot([], [], color="tab:purple", lw=2, zorder=6)
+    discs = [Circle((0, 0), r_ao, color="tab:red", zorder=4) for _ in range(rec.ao.shape[1])]
+    for d in discs:
+        ax.add_patch(d)
     frames = list(range(0, len(rec.usv), stride)) + [len(rec.usv) - 1]
 
     def draw(t: int) -> list[Any]:
         path.set_data(rec.usv[: t + 1, 0], rec.usv[: t + 1, 1])
         for j, d in enumerate(discs):
-            d.center = tuple(rec.ao[t, j])
+            d.set_center((float(rec.ao[t, j, 0]), float(rec.ao[t, j, 1])))
         ax.set_title(f"{rec.method} · {rec.test_set} #{rec.episode}  t = {t * rec.env.cfg.world.dt:.1f} s")
         return [path, *discs]
 
@@ -143,7 +164,7 @@ def render_frame(env: MarineNavEnv) -> np.ndarray:
     traj = np.array(env.trajectory)
     ax.plot(traj[:, 0], traj[:, 1], color="tab:purple", lw=2, zorder=6)
     fig.canvas.draw()
-    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()  # type: ignore[attr-defined]
     plt.close(fig)
     return img
 
@@ -154,7 +175,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         out = animate_episode(rec, args.out)
     else:
         out = plot_episode(rec, args.out)
-    print(f"{args.method} {args.test_set} episode {args.episode}: {rec.outcome}, path {rec.path_length:.2f} m; wrote {out}")
+    print(
+        f"{args.method} {args.test_set} episode {args.episode}: {rec.outcome}, path {rec.path_length:.2f} m; wrote {out}"
+    )
     return 0
 
 

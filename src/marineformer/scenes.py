@@ -121,7 +121,9 @@ def generate_scene(cfg: EnvConfig, rng: np.random.Generator) -> Scene:
         strength = strength * sign
         vort_pos, src_pos = centres[: f.n_vortices], centres[f.n_vortices :]
         vort_str, src_str = strength[: f.n_vortices], strength[f.n_vortices :]
-        speed = np.linalg.norm(flow_at(ends, uniform, vort_pos, vort_str, src_pos, src_str, f.core_radius), axis=1)
+        speed = np.linalg.norm(
+            flow_at(ends, uniform, vort_pos, vort_str, src_pos, src_str, f.core_radius), axis=1
+        )
         if np.all(speed <= w.max_flow_at_endpoints):
             break
     else:

@@ -144,7 +144,9 @@ class MarineNavVectorEnv(gym.vector.VectorEnv):
         info: dict[str, Any] = {"outcome": outcome}
         if done.any():
             info["_final_obs"] = done
-            info["final_obs"] = {k: np.where(self._expand(done, v), v, 0.0).astype(np.float32) for k, v in self._obs.items()}
+            info["final_obs"] = {
+                k: np.where(self._expand(done, v), v, 0.0).astype(np.float32) for k, v in self._obs.items()
+            }
             info["episode_return"] = np.where(done, w.ep_return, 0.0)
             info["episode_length"] = np.where(done, w.steps, 0)
             info["path_length"] = np.where(done, w.path_len, 0.0)

@@ -30,10 +30,10 @@ import numpy as np
 
 from marineformer import orca
 from marineformer.config import EnvConfig
+from marineformer.flow import flow_at_point
 from marineformer.reward import RewardParams, reward_params, reward_terms
 from marineformer.scenes import Scene
 from marineformer.sensors import flow_grid, sonar_scan, tracked_indices, tracker_features
-from marineformer.flow import flow_at_point
 
 __all__ = ["World", "OUTCOME_NAMES", "RUNNING", "SUCCESS", "COLLISION", "TIMEOUT"]
 
@@ -201,7 +201,9 @@ def _step_kernel(
         y = y0
         h = wp.dt / wp.substeps
         for _ in range(wp.substeps):
-            u, w = flow_at_point(x, y, flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], wp.core_sq)
+            u, w = flow_at_point(
+                x, y, flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], wp.core_sq
+            )
             x += h * (u + v * c)
             y += h * (w + v * s)
         usv_pos[e, 0] = x
@@ -278,7 +280,9 @@ def _step_kernel(
         reached = (not collided) and d_now < wp.goal_tol
         # 5. reward on the new state (USV ground velocity after the move)
         u, w = flow_at_point(x, y, flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], wp.core_sq)
-        n_tr = tracked_indices(x, y, ao_pos[e], ao_r[e], ao_active[e], wp.tracker_range, wp.max_tracked, tracked)
+        n_tr = tracked_indices(
+            x, y, ao_pos[e], ao_r[e], ao_active[e], wp.tracker_range, wp.max_tracked, tracked
+        )
         r = reward_terms(
             rp,
             collided,
@@ -354,9 +358,15 @@ def _observe_kernel(
         o_ego[e, 6] = v
         o_ego[e, 7] = c
         o_ego[e, 8] = s
-        sonar_scan(x, y, th, so_pos[e], so_r[e], n_static[e], wp.n_beams, wp.sonar_fov, wp.sonar_range, o_so[e])
-        n_tr = tracked_indices(x, y, ao_pos[e], ao_r[e], ao_active[e], wp.tracker_range, wp.max_tracked, tracked)
-        tracker_features(x, y, th, ao_pos[e], ao_vel[e], ao_r[e], tracked, n_tr, wp.n_pred, wp.dt, o_ao[e], o_mask[e])
+        sonar_scan(
+            x, y, th, so_pos[e], so_r[e], n_static[e], wp.n_beams, wp.sonar_fov, wp.sonar_range, o_so[e]
+        )
+        n_tr = tracked_indices(
+            x, y, ao_pos[e], ao_r[e], ao_active[e], wp.tracker_range, wp.max_tracked, tracked
+        )
+        tracker_features(
+            x, y, th, ao_pos[e], ao_vel[e], ao_r[e], tracked, n_tr, wp.n_pred, wp.dt, o_ao[e], o_mask[e]
+        )
         flow_grid(
             x,
             y,

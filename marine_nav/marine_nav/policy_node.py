@@ -1,0 +1,288 @@
+"""``ros2 run marine_nav policy_node``: a MarineFormer (or classical) policy on the SPEC §9 topics.
+
+Collects the sensor messages of each control step (odom, water_speed, sonar,
+obstacles, flow with one stamp, plus the latest goal), rebuilds the core's
+observation exactly (:mod:`marine_msgs_py.observation`), runs the policy and
+publishes ``cmd`` stamped with the step: ``linear.x`` = clip(v + Δv, 0, v_max),
+``angular.z`` = Δθ/dt. The policy's temporal history is cleared on every
+episode ``start`` event.
+
+Safety: a malformed message (NaN, wrong size, wrong PointCloud2 layout) is
+dropped with an ERROR diagnostic and never crashes the node; when no complete
+step has arrived for ``stale_periods`` control periods the node publishes a safe
+command (hold the heading, slow down by the largest Δv per period) and a WARN
+diagnostic until fresh input returns. /diagnostics also carries the inference
+latency (p50/p99) and the sensor-in -> command-out latency.
+
+Parameters: model ("" = the shipped MF-PPO under models/ if present, else apf; a
+checkpoint directory; or a method name such as apf, orca, mf-ppo), test_set (the
+env config whose sensor layout and limits to use; a checkpoint brings its own),
+namespace, lock_step (reliable sensor QoS), control_rate (Hz), stale_periods,
+diagnostics_period (s), threads (torch threads, default 1).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from marine_msgs_py import codecs, qos, topics
+from marine_msgs_py.errors import CodecError
+from marine_msgs_py.observation import SensorLayout, StepAssembler, StepData, build_observation
+from marineformer.bag_eval import command_from_action, make_node_policy
+from marineformer.config import WorldConfig, env_config_for
+
+__all__ = ["PolicyNode", "main"]
+
+_OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+class PolicyNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("policy_node", **kwargs)
+        world = WorldConfig()
+        self.declare_parameter("model", "")
+        self.declare_parameter("test_set", "test-2")
+        self.declare_parameter("namespace", topics.DEFAULT_NAMESPACE)
+        self.declare_parameter("lock_step", False)
+        self.declare_parameter("control_rate", 1.0 / world.dt)
+        self.declare_parameter("stale_periods", 2.0)
+        self.declare_parameter("diagnostics_period", 1.0)
+        self.declare_parameter("threads", 1)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        p = self.get_parameter
+        for name in ("control_rate", "stale_periods", "diagnostics_period"):
+            if not float(p(name).value) > 0:
+                raise ValueError(f"{name} must be > 0, got {p(name).value}")
+
+        import torch
+
+        torch.set_num_threads(max(1, int(p("threads").value)))
+        cfg = env_config_for(str(p("test_set").value))
+        self.policy, self.policy_name, self.cfg = make_node_policy(str(p("model").value), cfg)
+        self.layout = SensorLayout.from_config(self.cfg)
+        self.asm = StepAssembler(self.layout)
+        self.period = 1.0 / float(p("control_rate").value)
+        self.stale_after = float(p("stale_periods").value) * self.period
+        ns = str(p("namespace").value)
+        lock = bool(p("lock_step").value)
+
+        self.pub_cmd = self.create_publisher(
+            _msg_class(topics.CMD), topics.topic(topics.CMD, ns), qos.CMD_QOS
+        )
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
+        # the episode subscription first: when it and a sensor are ready together, it runs first
+        self.create_subscription(
+            _msg_class(topics.EPISODE), topics.topic(topics.EPISODE, ns), self._on_episode, qos.LATCHED_QOS
+        )
+        self.create_subscription(
+            _msg_class(topics.GOAL), topics.topic(topics.GOAL, ns),
+            lambda m: self._on_input(topics.GOAL, m), qos.LATCHED_QOS,
+        )
+        sq = qos.sensor_qos(lock)
+        for name in topics.SENSOR_TOPICS:
+            self.create_subscription(
+                _msg_class(name), topics.topic(name, ns), self._input_cb(name), sq
+            )
+
+        self.first_rx: dict[int, float] = {}  # stamp -> perf_counter of its first message
+        self.last_step_wall = 0.0  # monotonic time of the last acted step (0: none yet)
+        self.last_speed = 0.0
+        self.safe_mode = False
+        self.rejected = 0
+        self.last_rejection = ""
+        self.steps = 0
+        self.episodes = 0
+        self.lat_ms: deque[float] = deque(maxlen=2000)
+        self.inf_ms: deque[float] = deque(maxlen=2000)
+        self.create_timer(self.period, self._on_control_timer)
+        self.create_timer(float(p("diagnostics_period").value), self._publish_diagnostics)
+        self.get_logger().info(f"policy_node: {self.policy_name}, {1 / self.period:.2f} Hz, namespace {ns}")
+
+    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
+        for prm in params:
+            if prm.name in ("model", "test_set", "namespace", "lock_step", "control_rate", "threads"):
+                return SetParametersResult(successful=False, reason=f"{prm.name} is fixed at start-up")
+            if prm.name in ("stale_periods", "diagnostics_period") and not float(prm.value) > 0:
+                return SetParametersResult(successful=False, reason=f"{prm.name} must be > 0")
+        for prm in params:
+            if prm.name == "stale_periods":
+                self.stale_after = float(prm.value) * self.period
+        return SetParametersResult(successful=True)
+
+    # -- input -----------------------------------------------------------------------
+    def _input_cb(self, name: str):  # noqa: ANN202
+        return lambda msg: self._on_input(name, msg)
+
+    def _on_input(self, name: str, msg: Any) -> None:
+        t_rx = time.perf_counter()
+        try:
+            stamp = self.asm.add(name, msg)
+        except CodecError as exc:
+            self._reject(name, str(exc))
+            return
+        except Exception as exc:  # a message of the right type but unusable: never crash
+            self._reject(name, f"{type(exc).__name__}: {exc}")
+            return
+        if name == topics.GOAL:
+            return
+        self.first_rx.setdefault(stamp, t_rx)
+        step = self.asm.pop_complete()
+        if step is not None:
+            self._act(step)
+
+    def _reject(self, name: str, reason: str) -> None:
+        self.rejected += 1
+        self.last_rejection = f"{name}: {reason}"
+        self.get_logger().warn(f"rejected {name} message: {reason}", throttle_duration_sec=1.0)
+        self._publish_status(
+            [self._status(_ERROR, "input", f"rejected {name} message: {reason}",
+                          {"topic": name, "rejected_total": self.rejected})]
+        )
+
+    def _on_episode(self, msg: Any) -> None:
+        try:
+            event = codecs.decode_episode(msg)
+        except CodecError as exc:
+            self._reject(topics.EPISODE, str(exc))
+            return
+        if event.get("event") == "start":
+            self.policy.reset(np.ones(1, bool))
+            self.episodes += 1
+
+    # -- acting ----------------------------------------------------------------------
+    def _act(self, step: StepData) -> None:
+        obs = build_observation(step, self.layout)
+        t0 = time.perf_counter()
+        try:
+            action = np.asarray(self.policy.act({k: v[None] for k, v in obs.items()}), np.float32)[0]
+        except Exception as exc:  # a policy failure must not take the node down
+            self._reject("policy", f"{type(exc).__name__}: {exc}")
+            return
+        t1 = time.perf_counter()
+        if not np.isfinite(action).all():
+            self._reject("policy", f"non-finite action {action.tolist()}")
+            return
+        speed, dtheta = command_from_action(step.water_speed, action, self.cfg)
+        self.pub_cmd.publish(codecs.encode_cmd(step.stamp_ns, speed, dtheta, self.cfg.world.dt))
+        t2 = time.perf_counter()
+        self.inf_ms.append(1e3 * (t1 - t0))
+        rx = self.first_rx.pop(step.stamp_ns, t0)
+        self.lat_ms.append(1e3 * (t2 - rx))
+        for s in [s for s in self.first_rx if s < step.stamp_ns]:
+            del self.first_rx[s]
+        self.last_speed = speed
+        self.last_step_wall = time.monotonic()
+        self.steps += 1
+        if self.safe_mode:
+            self.safe_mode = False
+            self.get_logger().info("fresh input again: leaving safe mode")
+
+    def _on_control_timer(self) -> None:
+        """Freshness watchdog: a safe command and a WARN while input is stale."""
+        if self.last_step_wall == 0.0 and not self.asm.latest:
+            return  # no input yet: stay silent
+        age = time.monotonic() - self.last_step_wall if self.last_step_wall else float("inf")
+        if age <= self.stale_after:
+            return
+        w = self.cfg.world
+        self.last_speed = max(self.last_speed - w.max_delta_v, 0.0)
+        stamp = self.get_clock().now().nanoseconds
+        self.pub_cmd.publish(codecs.encode_cmd(stamp, self.last_speed, 0.0, w.dt))
+        if not self.safe_mode:
+            self.safe_mode = True
+            self.get_logger().warn(
+                f"input stale ({age:.2f} s > {self.stale_after:.2f} s): safe command (hold heading, slow down)"
+            )
+        self._publish_status([self._freshness_status(age)])
+
+    # -- diagnostics -----------------------------------------------------------------
+    def _status(self, level: bytes, what: str, message: str, values: dict[str, Any]) -> DiagnosticStatus:
+        st = DiagnosticStatus()
+        st.level = level
+        st.name = f"policy_node: {what}"
+        st.hardware_id = self.get_fully_qualified_name()
+        st.message = message
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        return st
+
+    def _freshness_status(self, age: float) -> DiagnosticStatus:
+        stale = age > self.stale_after
+        return self._status(
+            _WARN if stale else _OK,
+            "input freshness",
+            "input stale: safe command (hold heading, slow down)" if stale else "input fresh",
+            {"age_s": f"{age:.3f}", "stale_after_s": f"{self.stale_after:.3f}", "safe_mode": self.safe_mode},
+        )
+
+    def _publish_status(self, statuses: list[DiagnosticStatus]) -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = statuses
+        self.pub_diag.publish(arr)
+
+    def _publish_diagnostics(self) -> None:
+        age = time.monotonic() - self.last_step_wall if self.last_step_wall else float("inf")
+
+        def pct(d: deque[float], q: float) -> str:
+            return f"{np.percentile(np.fromiter(d, float), q):.3f}" if d else "nan"
+
+        lat = self._status(
+            _OK, "inference",
+            f"{self.policy_name}: {self.steps} steps",
+            {
+                "inference_p50_ms": pct(self.inf_ms, 50),
+                "inference_p99_ms": pct(self.inf_ms, 99),
+                "sensor_to_cmd_p50_ms": pct(self.lat_ms, 50),
+                "sensor_to_cmd_p99_ms": pct(self.lat_ms, 99),
+                "steps": self.steps,
+                "episodes": self.episodes,
+            },
+        )
+        inp = self._status(
+            _ERROR if self.rejected and self.last_rejection else _OK,
+            "input",
+            f"{self.rejected} messages rejected" + (f"; last {self.last_rejection}" if self.rejected else ""),
+            {"rejected_total": self.rejected},
+        )
+        safe = self._status(
+            _WARN if self.safe_mode else _OK, "safe mode",
+            "active: holding heading, slowing down" if self.safe_mode else "inactive",
+            {"active": self.safe_mode},
+        )
+        self._publish_status([self._freshness_status(age), lat, inp, safe])
+
+
+def _msg_class(name: str) -> type:
+    import importlib
+
+    pkg, _, cls = topics.MSG_TYPES[name].split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PolicyNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

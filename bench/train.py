@@ -7,7 +7,8 @@ SB3 sees the temporal policy through :class:`marineformer.sb3.HistoryStack`
 windows (τ stacked frames) and :class:`marineformer.sb3.MarineFormerExtractor`.
 
 Printed JSON (env steps per second, wall clock, end to end incl. env stepping):
-``env_random`` (env alone, random actions), ``ours.acting`` (rollout collection),
+``env_random`` (env alone, random actions), ``policy_only`` (streaming policy forward
+alone on fixed observations), ``ours.acting`` (rollout collection: policy + env),
 ``ours.train_e2e``, ``sb3.train_e2e`` and ``ratio`` = ours / sb3.
 
 Usage: ``python bench/train.py --steps 16384 --threads 2`` (short: other jobs may
@@ -27,7 +28,7 @@ import torch
 
 from marineformer.algos import PPO, PPOConfig
 from marineformer.config import env_config_for
-from marineformer.nn import NetworkConfig
+from marineformer.nn import NetworkConfig, build_actor_critic
 from marineformer.vector_env import MarineNavVectorEnv
 
 
@@ -40,6 +41,23 @@ def bench_env(num_envs: int, steps: int, seed: int) -> float:
     t0 = time.perf_counter()
     for a in acts:
         env.step(a)
+    return n * num_envs / (time.perf_counter() - t0)
+
+
+def bench_policy_only(num_envs: int, net_cfg: NetworkConfig, steps: int, seed: int) -> float:
+    """Streaming policy forward alone (inference mode) on real observations, env steps/s."""
+    from marineformer.policy import MarineBatchPolicy
+
+    env_cfg = env_config_for("test-2")
+    env = MarineNavVectorEnv(env_cfg, num_envs=num_envs, seed=seed)
+    obs, _ = env.reset(seed=seed)
+    policy = MarineBatchPolicy(build_actor_critic(net_cfg, env_cfg, seed=seed), env_cfg, num_envs)
+    for _ in range(5):
+        policy.act(obs)
+    n = max(1, steps // num_envs)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        policy.act(obs)
     return n * num_envs / (time.perf_counter() - t0)
 
 
@@ -138,6 +156,7 @@ def main() -> None:
             "n_minibatches": ppo_cfg.n_minibatches,
         },
         "env_random_sps": bench_env(args.num_envs, 8192, args.seed),
+        "policy_only_sps": bench_policy_only(args.num_envs, net_cfg, 8192, args.seed),
         "ours": bench_ours(args, ppo_cfg, net_cfg),
     }
     if not args.skip_sb3:

@@ -156,7 +156,9 @@ def test_episode_start_clears_memory(name: str) -> None:
     streamed = stream(ac, obs, starts)
     torch.testing.assert_close(streamed[7:], stream(fresh, tail, tail_starts), rtol=1e-5, atol=1e-6)
     # the memory before the reset did reach later steps of the first episode
-    assert not torch.allclose(out[5], fresh.backbone.sequence({k: v[5:6] for k, v in obs.items()}, starts[:1])[0])
+    assert not torch.allclose(
+        out[5], fresh.backbone.sequence({k: v[5:6] for k, v in obs.items()}, starts[:1])[0]
+    )
 
 
 @pytest.mark.parametrize("name", list(VARIANTS))

@@ -182,3 +182,35 @@ def test_pendulum_matches_sb3() -> None:
     sb3_mean = np.mean([r[1] for r in results.values()])
     assert ours_mean > -600, results  # random policy: about -1200
     assert ours_mean >= sb3_mean - 150, results
+
+
+def test_sb3_adapter_history_windows_match_streaming() -> None:
+    """SB3VecEnv + HistoryStack + MarineFormerExtractor compute our streaming features."""
+    from marineformer.sb3 import HIST_VALID, HistoryStack, MarineFormerExtractor, SB3VecEnv
+
+    env, cfg = marine_env(num_envs=2, max_steps=6)
+    net_cfg = NetworkConfig(tau=4)
+    venv = HistoryStack(SB3VecEnv(env), net_cfg.tau)
+    extractor = MarineFormerExtractor(venv.observation_space, net_cfg, cfg)
+    bb = extractor.backbone
+    obs = venv.reset()
+    assert obs["ego"].shape == (2, 4, 9) and obs[HIST_VALID].tolist() == [[0, 0, 0, 1]] * 2
+    state, starts = bb.initial_state(2), torch.ones(2, dtype=torch.bool)
+    rng = np.random.default_rng(0)
+    saw_end = False
+    for _ in range(9):
+        last = {k: torch.as_tensor(v[:, -1]) for k, v in obs.items() if k != HIST_VALID}
+        with torch.no_grad():
+            streamed, state = bb.step(last, starts, state)
+            windowed = extractor({k: torch.as_tensor(v) for k, v in obs.items()})
+        torch.testing.assert_close(windowed, streamed, rtol=1e-5, atol=2e-6)
+        venv.step_async(rng.uniform(-0.1, 0.1, (2, 2)).astype(np.float32))
+        obs, _, dones, infos = venv.step_wait()
+        starts = torch.as_tensor(dones)
+        for i in np.flatnonzero(dones):
+            saw_end = True
+            term = infos[i]["terminal_observation"]
+            assert term["ego"].shape == (4, 9) and term[HIST_VALID][-1] == 1.0
+            assert infos[i]["TimeLimit.truncated"] or "is_success" in infos[i]
+            assert obs[HIST_VALID][i].tolist() == [0, 0, 0, 1]
+    assert saw_end

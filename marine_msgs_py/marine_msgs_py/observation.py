@@ -22,7 +22,14 @@ from marine_msgs_py.codecs import OdomState
 from marine_msgs_py.errors import CodecError
 from marine_msgs_py.topics import FLOW, OBSTACLES, ODOM, SENSOR_TOPICS, SONAR, WATER_SPEED
 
-__all__ = ["SensorLayout", "StepData", "StepAssembler", "build_observation", "ao_rows"]
+__all__ = ["SensorLayout", "StepData", "StepAssembler", "build_observation", "ao_rows", "topics_module"]
+
+
+def topics_module() -> Any:
+    """:mod:`marine_msgs_py.topics` (for callers that import this module by path)."""
+    from marine_msgs_py import topics
+
+    return topics
 
 
 @dataclass(frozen=True)

@@ -1,12 +1,12 @@
 """QoS profiles of the interface (SPEC §9, STYLE "ROS 2 Jazzy idioms").
 
 * sensors: the sensor-data profile (best effort, keep last 5) when the simulator
-  runs free; reliable keep-last when it runs in lock-step, where every step must
-  be delivered;
+  runs free; reliable keep-last (depth 200) when it runs in lock-step, where every
+  step must be delivered;
 * command: reliable keep-last 10;
 * goal and episode events: reliable, transient-local, depth 1 (late joiners get
   the current goal and the latest event);
-* /clock: reliable keep-last 10 on the publisher (rclpy's time source subscribes
+* /clock: reliable keep-last 200 on the publisher (rclpy's time source subscribes
   best effort, which matches).
 """
 
@@ -32,9 +32,11 @@ __all__ = [
 ]
 
 SENSOR_QOS: QoSProfile = qos_profile_sensor_data
+# lock-step: a deep history gives a slower reader (the recorder) slack to catch up
+# with the loop without the writer dropping unacknowledged steps
 LOCKSTEP_SENSOR_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=10,
+    depth=200,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
@@ -52,7 +54,7 @@ LATCHED_QOS = QoSProfile(
 )
 CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=10,
+    depth=200,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

@@ -30,13 +30,13 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from marine_msgs_py.errors import CodecError
+from marine_msgs_py.observation import SensorLayout, StepAssembler, StepData, build_observation
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from marine_msgs_py import codecs, qos, topics
-from marine_msgs_py.errors import CodecError
-from marine_msgs_py.observation import SensorLayout, StepAssembler, StepData, build_observation
 from marineformer.bag_eval import command_from_action, make_node_policy
 from marineformer.config import WorldConfig, env_config_for
 

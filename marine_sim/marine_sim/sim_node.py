@@ -27,13 +27,13 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from marine_msgs_py.errors import CodecError
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from marine_msgs_py import codecs, qos, topics
-from marine_msgs_py.errors import CodecError
 from marine_sim.core import SimCore
 from marine_sim.markers import dynamic_markers, scene_markers
 from marine_sim.node_messages import goal_message, step_messages

@@ -122,14 +122,15 @@ class HistoryStack(VecEnvWrapper):
     def __init__(self, venv: VecEnv, tau: int) -> None:
         space = venv.observation_space
         assert isinstance(space, gym.spaces.Dict)
-        stacked = {
-            k: gym.spaces.Box(-np.inf, np.inf, (tau, *sp.shape), np.float32) for k, sp in space.spaces.items()
+        stacked: dict[str, gym.Space] = {
+            k: gym.spaces.Box(-np.inf, np.inf, (tau, *(sp.shape or ())), np.float32)
+            for k, sp in space.spaces.items()
         }
         stacked[HIST_VALID] = gym.spaces.Box(0.0, 1.0, (tau,), np.float32)
         super().__init__(venv, observation_space=gym.spaces.Dict(stacked))
         self.tau = tau
         n = venv.num_envs
-        self._hist = {k: np.zeros((n, tau, *sp.shape), np.float32) for k, sp in space.spaces.items()}
+        self._hist = {k: np.zeros((n, tau, *(sp.shape or ())), np.float32) for k, sp in space.spaces.items()}
         self._valid = np.zeros((n, tau), np.float32)
 
     def _push(self, obs: dict[str, np.ndarray]) -> None:
@@ -140,7 +141,7 @@ class HistoryStack(VecEnvWrapper):
         self._valid[:, -1] = 1.0
 
     def _obs(self) -> dict[str, np.ndarray]:
-        out = {k: h.copy() for k, h in self._hist.items()}
+        out: dict[str, np.ndarray] = {k: h.copy() for k, h in self._hist.items()}
         out[HIST_VALID] = self._valid.copy()
         return out
 

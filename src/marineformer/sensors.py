@@ -142,9 +142,15 @@ def tracker_features(
         out[m, 1] = ry
         out[m, 2] = vx
         out[m, 3] = vy
+        # Predictions from the stored float32 values, so a consumer that gets only x, y, vx,
+        # vy (e.g. the ROS obstacle cloud) rebuilds them bit for bit.
+        fx = np.float64(out[m, 0])
+        fy = np.float64(out[m, 1])
+        fvx = np.float64(out[m, 2])
+        fvy = np.float64(out[m, 3])
         for k in range(n_pred):
-            out[m, 4 + 2 * k] = rx + (k + 1) * dt * vx
-            out[m, 5 + 2 * k] = ry + (k + 1) * dt * vy
+            out[m, 4 + 2 * k] = fx + (k + 1) * dt * fvx
+            out[m, 5 + 2 * k] = fy + (k + 1) * dt * fvy
         out[m, 4 + 2 * n_pred] = ao_r[j]
         out_mask[m] = 1.0
 

@@ -10,12 +10,12 @@ import math
 
 import numpy as np
 import pytest
+from marine_msgs_py.errors import CodecError
+from marine_msgs_py.observation import SensorLayout, StepAssembler, build_observation
 from rclpy.serialization import serialize_message
 from rosbags.typesys import Stores, get_typestore
 
 from marine_msgs_py import codecs, topics
-from marine_msgs_py.errors import CodecError
-from marine_msgs_py.observation import SensorLayout, StepAssembler, build_observation
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 LAYOUT = SensorLayout()
@@ -182,6 +182,7 @@ def _publish_step(core, stamp: int) -> list[tuple[str, object]]:
 def test_rebuilt_observation_equals_env_observation(test_set: str, episode: int) -> None:
     """The policy node's observation from the simulator's messages is the env's, bit for bit."""
     from marine_sim.core import SimCore
+
     from marineformer.policies import make_policy
 
     core = SimCore(test_set, start=episode, count=1)

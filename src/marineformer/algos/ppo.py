@@ -37,7 +37,7 @@ from marineformer.algos.common.buffers import (
 from marineformer.algos.common.distributions import DiagGaussian, scale_action
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
-from marineformer.nn.marineformer import ActorCritic, NetworkConfig, RunningNorm, build_actor_critic
+from marineformer.nn.marineformer import ActorCritic, NetworkConfig, build_actor_critic
 
 __all__ = ["PPOConfig", "PPO", "RolloutStats"]
 
@@ -97,6 +97,23 @@ class PPOConfig:
         return cls(**data).validate()
 
 
+class ReturnNorm:
+    """Running mean/variance of a scalar (parallel Welford), in plain floats: it is
+    updated once per env step, where torch's per-op overhead would dominate."""
+
+    def __init__(self) -> None:
+        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+
+    def update(self, x: np.ndarray) -> None:
+        b_mean, b_var, b_count = float(x.mean()), float(x.var()), x.size
+        delta = b_mean - self.mean
+        total = self.count + b_count
+        m2 = self.var * self.count + b_var * b_count + delta**2 * self.count * b_count / total
+        self.mean += delta * b_count / total
+        self.var = m2 / total
+        self.count = total
+
+
 @dataclass
 class RolloutStats:
     """Summary of the episodes finished in one rollout (raw env rewards)."""
@@ -143,7 +160,7 @@ class PPO:
             seed=seed,
         )
         self.optimizer = torch.optim.Adam(
-            self.policy.parameters(), lr=self.cfg.learning_rate, eps=self.cfg.adam_eps
+            self.policy.parameters(), lr=self.cfg.learning_rate, eps=self.cfg.adam_eps, foreach=True
         )
         bb = self.policy.backbone
         self.buffer = RolloutBuffer(
@@ -157,7 +174,7 @@ class PPO:
         self.generator = torch.Generator().manual_seed(seed)
         self.seed = seed
         self.env_seed: int | None = seed  # seed of the first env.reset (None: the env's own)
-        self.ret_rms = RunningNorm(1, enabled=self.cfg.norm_reward)  # std of the discounted return
+        self.ret_rms = ReturnNorm()  # running variance of the discounted return
         self.num_timesteps = 0
         self.n_updates = 0
         # rollout carry-over
@@ -186,9 +203,9 @@ class PPO:
         if not self.cfg.norm_reward:
             return reward
         self._disc_return = self._disc_return * self.cfg.gamma + reward
-        self.ret_rms.update(torch.as_tensor(self._disc_return, dtype=torch.float64)[:, None])
+        self.ret_rms.update(self._disc_return)
         self._disc_return[done] = 0.0
-        std = math.sqrt(float(self.ret_rms.var[0]) + 1e-8)
+        std = math.sqrt(self.ret_rms.var + 1e-8)
         return np.clip(reward / std, -self.cfg.reward_clip, self.cfg.reward_clip)
 
     def collect_rollouts(self) -> RolloutStats:
@@ -223,7 +240,7 @@ class PPO:
                     idx = np.flatnonzero(truncated)
                     tidx = torch.as_tensor(idx)
                     fo = obs_to_tensor(final_obs_rows(info, idx))
-                    f_feat, _ = bb.step(fo, torch.zeros(len(idx), dtype=torch.bool), state.index(tidx))
+                    f_feat, _ = bb.step(fo, torch.zeros(len(idx), dtype=torch.bool), state.select(tidx))
                     final_value[tidx] = pol.heads(f_feat)[1]
                 # episode bookkeeping on raw rewards
                 self._ep_return += reward
@@ -399,9 +416,9 @@ class PPO:
         for pid, st in opt["state"].items():
             for name, val in st.items():
                 tensors[f"optim.{pid}.{name}"] = torch.as_tensor(val).clone()
-        tensors["ret_rms.mean"] = self.ret_rms.mean.clone()
-        tensors["ret_rms.var"] = self.ret_rms.var.clone()
-        tensors["ret_rms.count"] = self.ret_rms.count.clone()
+        tensors["ret_rms"] = torch.tensor(
+            [self.ret_rms.mean, self.ret_rms.var, self.ret_rms.count], dtype=torch.float64
+        )
         tensors["rng.torch"] = self.generator.get_state()
         meta = {
             "param_groups": opt["param_groups"],
@@ -417,9 +434,7 @@ class PPO:
                 _, pid, name = key.split(".", 2)
                 state.setdefault(int(pid), {})[name] = val
         self.optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
-        self.ret_rms.mean.copy_(tensors["ret_rms.mean"])
-        self.ret_rms.var.copy_(tensors["ret_rms.var"])
-        self.ret_rms.count.copy_(tensors["ret_rms.count"])
+        self.ret_rms.mean, self.ret_rms.var, self.ret_rms.count = (float(x) for x in tensors["ret_rms"])
         self.generator.set_state(tensors["rng.torch"])
         self.num_timesteps = int(meta["num_timesteps"])
         self.n_updates = int(meta["n_updates"])

@@ -16,8 +16,8 @@ Pipeline per time step (paper §III-D, Alg. 1):
 
 Two forward modes compute the same function (tested to agree numerically):
 
-* :meth:`Backbone.step` — streaming, for acting: per-env ring buffers of the last τ
-  transformer inputs (GRU: the hidden state), cleared where ``starts`` is set.
+* :meth:`Backbone.step` — streaming, for acting: per-env ring buffers (a KV cache) of
+  the last τ steps (GRU: the hidden state), cleared where ``starts`` is set.
 * :meth:`Backbone.sequence` — for training: a rollout chunk (T, E) at once, the
   spatial encoder batched over all T·E steps and a banded causal attention mask of
   width τ that also stops at episode starts.
@@ -44,7 +44,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import gymnasium as gym
 import numpy as np
@@ -78,16 +78,19 @@ _NEG = -1e9  # finite "minus infinity": a fully masked row stays finite (its wei
 class NetworkConfig:
     """Architecture of the policy/value network (one frozen dataclass for all variants).
 
-    Widths default to what runs fast on a 2-core CPU: d = 64 everywhere (about 75 k
-    parameters for the default MarineFormer, see ``ActorCritic.num_parameters``);
-    the authors' code uses 256–512, which costs ~16x the FLOPs per step.
+    Widths default to what trains fast on a 2-core CPU: d = 64 for queries, attention
+    outputs and the transformer (d_ff 128), 32 for the per-node hidden layers and the
+    flow CNN. Parameter counts (actor-critic, default obs layout): marineformer
+    76,540; gru 67,892; mlp 99,461; no_flow 70,012; no_align 75,565. The authors'
+    code uses 256–512, about 16x the FLOPs per step.
     """
 
     arch: str = "marineformer"  # "marineformer" | "gru" | "mlp"
     no_flow: bool = False  # ablation: drop the cf node, queries from the ego embedding
     no_align: bool = False  # ablation: ao nodes without their alignment-matrix rows
-    d_model: int = 64  # width of every embedding, attention and the temporal core
-    cnn_channels: tuple[int, int] = (32, 32)  # flow CNN: 3x3 stride-2 conv, then 1x1 conv
+    d_model: int = 64  # width of the queries, attention outputs, h0 parts and the temporal core
+    node_hidden: int = 32  # width of the per-node hidden layer under K/V (sonar beams, obstacles)
+    cnn_channels: tuple[int, int] = (32, 32)  # flow CNN: 3x3 stride-2 conv, then 1x1 conv (channels)
     tau: int = 8  # temporal window: the transformer attends over the last tau steps
     n_layers: int = 1  # transformer layers
     n_heads: int = 1  # transformer heads
@@ -101,6 +104,8 @@ class NetworkConfig:
             raise ConfigError(f"network.arch={self.arch!r} is invalid: allowed {ARCHS}")
         if not 4 <= self.d_model <= 1024:
             raise ConfigError(f"network.d_model={self.d_model} is invalid: allowed 4..1024")
+        if not 1 <= self.node_hidden <= 1024:
+            raise ConfigError(f"network.node_hidden={self.node_hidden} is invalid: allowed 1..1024")
         if not 1 <= self.tau <= 512:
             raise ConfigError(f"network.tau={self.tau} is invalid: allowed 1..512")
         if not 1 <= self.n_layers <= 8:
@@ -129,14 +134,15 @@ class NetworkConfig:
         unknown = set(data) - known
         if unknown:
             raise ConfigError(f"unknown network config keys {sorted(unknown)}: allowed {sorted(known)}")
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         return cls(**values).validate()
 
 
 class MemoryState(NamedTuple):
     """Streaming memory of a batch of E envs (fields unused by a core are empty).
 
-    tokens: (L, E, tau, d) inputs of each transformer layer for the last tau steps, newest last.
+    tokens: (L, E, tau, 2d) keys|values of each transformer layer for the last tau steps, newest
+            last (a KV cache: recomputed from raw observations after a weight update).
     valid:  (E, tau) bool, slot holds a step of the env's current episode.
     hidden: (E, d) GRU hidden state.
     """
@@ -145,7 +151,7 @@ class MemoryState(NamedTuple):
     valid: Tensor
     hidden: Tensor
 
-    def index(self, idx: Tensor) -> MemoryState:
+    def select(self, idx: Tensor) -> MemoryState:
         """The memory of the envs ``idx`` (an index tensor)."""
         return MemoryState(self.tokens[:, idx], self.valid[idx], self.hidden[idx])
 
@@ -168,11 +174,12 @@ def masked_attention(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None = None
     q (B, d), k and v (B, N, d), mask (B, N) bool (True = attend). Masked keys get zero
     weight; a row with no valid key returns exactly zero (finite, no NaN).
     """
-    scores = torch.einsum("bd,bnd->bn", q, k) * (1.0 / math.sqrt(q.shape[-1]))
+    scores = torch.bmm(k, q[:, :, None]).squeeze(-1) * (1.0 / math.sqrt(q.shape[-1]))
     if mask is None:
-        return torch.einsum("bn,bnd->bd", torch.softmax(scores, dim=-1), v)
-    w = torch.softmax(scores.masked_fill(~mask, _NEG), dim=-1) * mask
-    return torch.einsum("bn,bnd->bd", w, v)
+        w = torch.softmax(scores, dim=-1)
+    else:
+        w = torch.softmax(scores.masked_fill(~mask, _NEG), dim=-1) * mask
+    return torch.bmm(w[:, None, :], v).squeeze(1)
 
 
 class KVAttention(nn.Module):
@@ -194,12 +201,13 @@ class KVAttention(nn.Module):
 
     def forward(self, q: Tensor, phi: Tensor, mask: Tensor | None = None) -> Tensor:
         """q (B, d), φ (B, N, h), mask (B, N) bool -> (B, d); a row with no valid key gives 0."""
-        scores = torch.einsum("bh,bnh->bn", q @ self.key.weight, phi) * self.scale
+        # (bmm rather than einsum: on CPU einsum picks a 2x slower path for these shapes)
+        scores = torch.bmm(phi, (q @ self.key.weight)[:, :, None]).squeeze(-1) * self.scale
         if mask is None:
             w = torch.softmax(scores, -1)
-            return self.value(torch.einsum("bn,bnh->bh", w, phi))
+            return self.value(torch.bmm(w[:, None, :], phi).squeeze(1))
         w = torch.softmax(scores.masked_fill(~mask, _NEG), -1) * mask
-        z = torch.einsum("bn,bnh->bh", w, phi)
+        z = torch.bmm(w[:, None, :], phi).squeeze(1)
         return z @ self.value.weight.T + w.sum(-1, keepdim=True) * self.value.bias
 
 
@@ -210,6 +218,10 @@ class RunningNorm(nn.Module):
     buffers travel with the network's state dict, so a loaded policy normalises exactly
     as it did in training.
     """
+
+    mean: Tensor
+    var: Tensor
+    count: Tensor
 
     def __init__(self, dim: int, enabled: bool = True, clip: float = 10.0, eps: float = 1e-8) -> None:
         super().__init__()
@@ -261,6 +273,8 @@ class InputScaling(nn.Module):
     velocities / ``max_steer_speed``; the obstacle radius stays in metres.
     """
 
+    ao_inv_scale: Tensor
+
     def __init__(self, env_cfg: EnvConfig) -> None:
         super().__init__()
         s, w = env_cfg.sensors, env_cfg.world
@@ -305,6 +319,9 @@ class InputScaling(nn.Module):
 class MarineEncoder(nn.Module):
     """Spatial part of Alg. 1 (steps 1–2): one step's observation dict -> h₀ (B, 3d)."""
 
+    patch_index: Tensor
+    beam_dir: Tensor
+
     def __init__(self, cfg: NetworkConfig, env_cfg: EnvConfig) -> None:
         super().__init__()
         d = cfg.d_model
@@ -315,21 +332,27 @@ class MarineEncoder(nn.Module):
 
         # ego -> Q_cf = Φ_Q^cf(N_ego) (without the flow node: the ego embedding, query source)
         self.ego_net = _mlp([EGO_FEATURES, d, d])
-        # cf: tanh(flow) + 2 coordinate channels -> CNN -> C_t tokens -> K_cf, V_cf
+        # cf: tanh(flow) -> CNN -> C_t tokens (one per output cell) -> K_cf, V_cf
         self.use_flow = not cfg.no_flow
         if self.use_flow:
             g = s.flow_grid
             c1, c2 = cfg.cnn_channels
-            # CoordConv: the attention over cells is permutation invariant, so the cell
-            # position must be part of its features for the net to know where a flow is.
-            lin = (torch.arange(g, dtype=torch.float32) + 0.5) / g * 2 - 1
-            ii, jj = torch.meshgrid(lin, lin, indexing="ij")
-            self.register_buffer("coords", torch.stack([ii, jj])[None], persistent=False)
-            # Φ_cf: a 3x3 stride-2 convolution (as im2col + Linear: the input needs no
-            # gradient, so this is one matmul forward and backward, much faster on CPU than
-            # a convolution kernel on an 8x8 map), then a 1x1 convolution -> C_t.
-            self.cf_stride = 2 if g >= 4 else 1
-            self.cnn = nn.Sequential(nn.Linear(4 * 9, c1), nn.ReLU(), nn.Linear(c1, c2), nn.ReLU())
+            # Φ_cf: a 3x3 stride-2 convolution (padding 1), written as a patch gather +
+            # Linear: the input needs no gradient, so forward and backward are one matmul
+            # each, several times faster on CPU than a convolution kernel on an 8x8 map.
+            # Then a 1x1 convolution -> C_t.
+            stride = 2 if g >= 4 else 1
+            starts = torch.arange(0, g, stride)
+            offs = torch.arange(3)
+            rows = (starts[:, None, None, None] + offs[None, None, :, None]).expand(-1, len(starts), 3, 3)
+            cols = (starts[None, :, None, None] + offs[None, None, None, :]).expand(len(starts), -1, 3, 3)
+            self.register_buffer("patch_index", (rows * (g + 2) + cols).reshape(-1), persistent=False)
+            self.n_cells = len(starts) ** 2
+            self.cnn_in = nn.Linear(2 * 9, c1)
+            # attention over cells is blind to their order, so each output cell gets a
+            # learned position embedding (what CoordConv's coordinate channels amount to)
+            self.cell_embed = nn.Parameter(torch.zeros(self.n_cells, c1))
+            self.cnn_out = nn.Sequential(nn.ReLU(), nn.Linear(c1, c2), nn.ReLU())
             self.cf_attn = KVAttention(c2, d)  # K_cf, V_cf: 1x1-conv heads on C_t
             self.cf_norm = nn.LayerNorm(d)
         # so: per beam [range, hit, cos a, sin a, range*cos a, range*sin a] -> K_so, V_so
@@ -338,24 +361,26 @@ class MarineEncoder(nn.Module):
         ang = torch.linspace(-half, half, s.n_beams) if s.n_beams > 1 else torch.zeros(1)
         self.register_buffer("beam_dir", torch.stack([ang.cos(), ang.sin()], -1), persistent=False)
         # K and V: separate linear heads on one shared hidden layer (cheaper than two MLPs)
-        self.so_hidden = _mlp([6, d], last_act=True)
-        self.so_attn = KVAttention(d, d)
+        hn = cfg.node_hidden
+        self.so_hidden = _mlp([6, hn], last_act=True)
+        self.so_attn = KVAttention(hn, d)
         self.so_q = nn.Linear(d, d)  # Q_so = Φ_Q^so(ε_cf)
         self.so_norm = nn.LayerNorm(d)
         # ao: [scaled O_j, sorted row j of A] -> hidden -> K_ao, V_ao
         self.use_align = not cfg.no_align
         if self.use_align:
             self.align_diag = nn.Parameter(torch.ones(s.ao_features))  # diagonal of D, eq. 6
-        self.ao_in_obs = nn.Linear(s.ao_features, d)
+        self.ao_in_obs = nn.Linear(s.ao_features, hn)
         # the first layer's weights on the alignment row, kept apart so that only the
         # columns of the slots actually in use are multiplied (see forward)
-        self.ao_in_align = nn.Linear(s.max_tracked, d, bias=False) if self.use_align else None
-        self.ao_attn = KVAttention(d, d)
+        self.ao_in_align = nn.Linear(s.max_tracked, hn, bias=False) if self.use_align else None
+        self.ao_attn = KVAttention(hn, d)
         self.ao_q = nn.Linear(d, d)  # Q_ao = Φ_Q^ao(ε_cf)
         self.ao_norm = nn.LayerNorm(d)
         self.out_dim = 3 * d
 
-    def update_normalizer(self, obs: dict[str, Tensor]) -> None:
+    def update_normalizer(self, obs: Obs) -> None:
+        assert isinstance(obs, dict)
         self.ego_norm.update(self.scaling.ego_features(obs["ego"].reshape(-1, EGO_DIM)))
 
     def alignment(self, o: Tensor, mask: Tensor) -> Tensor:
@@ -382,10 +407,11 @@ class MarineEncoder(nn.Module):
         # a transformer block. The residual carries the ego state (goal!) into h0;
         # without it the goal would only steer attention weights over flow cells.
         if self.use_flow:
-            cf = torch.tanh(obs["cf"]).permute(0, 3, 1, 2)  # (B, 2, G, G), i along the heading
-            x = torch.cat([cf, self.coords.expand(bsz, -1, -1, -1)], 1)
-            patches = nn.functional.unfold(x, 3, padding=1, stride=self.cf_stride).transpose(1, 2)
-            c_t = self.cnn(patches)  # (B, cells, c2)
+            cf = torch.tanh(obs["cf"]).permute(0, 3, 1, 2)  # (B, 2, G, G), rows i along the heading
+            pad = nn.functional.pad(cf, (1, 1, 1, 1)).flatten(2)  # (B, 2, (G+2)^2)
+            patches = pad.index_select(2, self.patch_index).view(bsz, 2, self.n_cells, 9)
+            patches = patches.transpose(1, 2).reshape(bsz, self.n_cells, 18)
+            c_t = self.cnn_out(self.cnn_in(patches) + self.cell_embed)  # (B, cells, c2)
             eps_cf = self.cf_norm(e_ego + self.cf_attn(e_ego, c_t))
         else:
             eps_cf = e_ego  # no_flow ablation: obstacle queries from the ego embedding
@@ -491,21 +517,30 @@ class TransformerLayer(nn.Module):
         self.ln2 = nn.LayerNorm(d)
         self.ff = nn.Sequential(nn.Linear(d, d_ff), nn.ReLU(), nn.Linear(d_ff, d))
 
-    def forward(self, x: Tensor, ctx: Tensor, mask: Tensor) -> Tensor:
-        """x (N, d) queries; ctx (N, tau, d) the window (oldest first, x itself last); mask (N, tau)."""
-        n, d = x.shape
-        q = self.qkv(self.ln1(x))[:, :d]
-        kv = self.qkv(self.ln1(ctx))[..., d:]
-        return self._attend(x, q, kv, mask)
+    def qkv_of(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """(..., d) layer input -> query (..., d) and keys|values (..., 2d)."""
+        qkv = self.qkv(self.ln1(x))
+        d = x.shape[-1]
+        return qkv[..., :d], qkv[..., d:]
 
-    def _attend(self, x: Tensor, q: Tensor, kv: Tensor, mask: Tensor) -> Tensor:
-        n, d = x.shape
-        k, v = kv.view(n, self.tau, 2, self.h, self.dh).unbind(2)  # (N, tau, H, dh)
-        q = q.view(n, self.h, self.dh)
-        logits = torch.einsum("nhe,nthe->nht", q, k) * (1.0 / math.sqrt(self.dh))
+    def attend(self, x: Tensor, q: Tensor, kv: list[Tensor], mask: Tensor) -> Tensor:
+        """Residual attention + feed-forward for queries of any leading shape.
+
+        x, q (..., d); kv: tau tensors (..., 2d), the window's keys|values, oldest first;
+        mask (..., tau). Written as tau multiply-reduce steps over aligned tensors, so
+        the sequence forward can pass shifted *views* of one (T, E) tensor and never
+        materialises the (T, E, tau, d) windows.
+        """
+        d = x.shape[-1]
+        lead = x.shape[:-1]
+        qh = q.reshape(*lead, self.h, self.dh) * (1.0 / math.sqrt(self.dh))
+        logits = torch.stack([(qh * k[..., :d].reshape(*lead, self.h, self.dh)).sum(-1) for k in kv], -1)
         logits = logits + self.age_bias.flip(-1)  # slot j has age tau-1-j
-        w = torch.softmax(logits.masked_fill(~mask[:, None, :], _NEG), -1) * mask[:, None, :]
-        y = x + self.out(torch.einsum("nht,nthe->nhe", w, v).reshape(n, d))
+        m = mask[..., None, :]
+        w = torch.softmax(logits.masked_fill(~m, _NEG), -1) * m  # (..., H, tau)
+        att = sum(w[..., j, None] * v[..., d:].reshape(*lead, self.h, self.dh) for j, v in enumerate(kv))
+        assert isinstance(att, Tensor)
+        y = x + self.out(att.reshape(*lead, d))
         return y + self.ff(self.ln2(y))
 
 
@@ -525,9 +560,12 @@ class TransformerCore(nn.Module):
         # exact streaming == sequence needs this many preceding raw steps before a chunk
         self.context_len = cfg.n_layers * (cfg.tau - 1)
 
+    def _layers(self) -> list[TransformerLayer]:
+        return cast(list[TransformerLayer], list(self.layers))
+
     def initial_state(self, n: int, device: torch.device) -> MemoryState:
         return MemoryState(
-            torch.zeros(self.n_layers, n, self.tau, self.d, device=device),
+            torch.zeros(self.n_layers, n, self.tau, 2 * self.d, device=device),
             torch.zeros(n, self.tau, dtype=torch.bool, device=device),
             torch.zeros(n, 0, device=device),
         )
@@ -535,12 +573,13 @@ class TransformerCore(nn.Module):
     def step(self, h0: Tensor, starts: Tensor, state: MemoryState) -> tuple[Tensor, MemoryState]:
         valid = torch.cat([state.valid[:, 1:] & ~starts[:, None], starts.new_ones(starts.shape[0], 1)], 1)
         x = self.proj(h0)
-        new_tokens = []
-        for layer, buf in zip(self.layers, state.tokens, strict=True):
-            ctx = torch.cat([buf[:, 1:], x[:, None]], 1)
-            new_tokens.append(ctx)
-            x = layer(x, ctx, valid)
-        return self.ln_f(x), MemoryState(torch.stack(new_tokens), valid, state.hidden)
+        new_kv = []
+        for layer, buf in zip(self._layers(), state.tokens, strict=True):
+            q, kv = layer.qkv_of(x)
+            window = torch.cat([buf[:, 1:], kv[:, None]], 1)  # cached keys|values, newest last
+            new_kv.append(window)
+            x = layer.attend(x, q, list(window.unbind(1)), valid)
+        return self.ln_f(x), MemoryState(torch.stack(new_kv), valid, state.hidden)
 
     def sequence(self, h0: Tensor, starts: Tensor, hidden0: Tensor | None = None) -> Tensor:
         """h0 (T, E, in), starts (T, E) bool -> (T, E, d) with a banded episode-aware mask."""
@@ -549,15 +588,14 @@ class TransformerCore(nn.Module):
         ep = torch.cumsum(starts.long(), 0)  # episode id per step
         ep_pad = torch.cat([ep.new_full((tau - 1, e), -1), ep], 0)
         ep_win = ep_pad.unfold(0, tau, 1)  # (T, E, tau): ids of the window's steps, oldest first
-        mask = (ep_win == ep[:, :, None]).reshape(t_len * e, tau)
+        mask = ep_win == ep[:, :, None]
         x = self.proj(h0)
-        for layer in self.layers:
-            d = self.d
-            qkv = layer.qkv(layer.ln1(x))  # K, V of every step computed once, then windowed
-            kv_pad = torch.cat([qkv.new_zeros(tau - 1, e, 2 * d), qkv[..., d:]], 0)
-            kv_win = kv_pad.unfold(0, tau, 1).permute(0, 1, 3, 2).reshape(t_len * e, tau, 2 * d)
-            x = layer._attend(x.reshape(t_len * e, d), qkv[..., :d].reshape(t_len * e, d), kv_win, mask)
-            x = x.view(t_len, e, d)
+        d = self.d
+        for layer in self._layers():
+            q, kv = layer.qkv_of(x)  # K, V of every step computed once
+            kv_pad = torch.cat([kv.new_zeros(tau - 1, e, 2 * d), kv], 0)
+            # window slot j of step t is step t-(tau-1)+j: a shifted view of kv_pad
+            x = layer.attend(x, q, [kv_pad[j : j + t_len] for j in range(tau)], mask)
         return self.ln_f(x)
 
 
@@ -635,14 +673,14 @@ class Backbone(nn.Module):
         self.cfg = cfg
         is_marine = isinstance(obs_space, gym.spaces.Dict)
         if cfg.arch == "mlp" or not is_marine:
-            self.encoder: nn.Module = FlatEncoder(cfg, obs_space, env_cfg)
+            self.encoder: MarineEncoder | FlatEncoder = FlatEncoder(cfg, obs_space, env_cfg)
         else:
             if env_cfg is None:
                 raise ConfigError("the marineformer/gru encoders need the EnvConfig of the observations")
             self.encoder = MarineEncoder(cfg, env_cfg)
         in_dim = int(self.encoder.out_dim)
         if cfg.arch == "marineformer":
-            self.core: nn.Module = TransformerCore(in_dim, cfg)
+            self.core: TransformerCore | GRUCore | NoCore = TransformerCore(in_dim, cfg)
         elif cfg.arch == "gru":
             self.core = GRUCore(in_dim, cfg)
         else:

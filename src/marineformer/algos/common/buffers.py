@@ -118,7 +118,9 @@ def compute_gae(
 
 def _alloc(space: gym.Space, lead: tuple[int, ...]) -> Obs:
     if isinstance(space, gym.spaces.Dict):
-        return {k: torch.zeros(*lead, *sp.shape, dtype=torch.float32) for k, sp in space.spaces.items()}
+        return {
+            k: torch.zeros(*lead, *(sp.shape or ()), dtype=torch.float32) for k, sp in space.spaces.items()
+        }
     assert space.shape is not None
     return torch.zeros(*lead, *space.shape, dtype=torch.float32)
 

@@ -1,0 +1,189 @@
+#!/usr/bin/env python3
+"""ROS latency benchmark: sensor messages in -> command out, inference alone, lock-step loop rate.
+
+    python bench/ros_latency.py [--steps 2000] [--model apf|DIR|""] [--out FILE.json]
+
+* ``sensor_to_cmd``: this process plays the lock-step simulator (the core env via
+  ``marine_sim.core.SimCore``, test-2 episodes in order): it publishes one step's
+  five sensor messages and times until the ``policy_node`` (a separate process,
+  loopback DDS) answers with the command stamped for that step; p50 / p99 over
+  ``--steps`` steps (target p99 <= 5 ms).
+* ``inference``: the policy's ``act`` alone at batch 1 on one torch thread, over the
+  same observations (target p99 <= 2 ms): the node's model, and the MarineFormer
+  network (its default config; untrained weights time like trained ones) when the
+  node's model is a classical method.
+* ``loop_steps_per_second``: lock-step steps per second including the env step.
+
+Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+for _p in ("marine_msgs_py", "marine_sim", "marine_nav"):
+    sys.path.insert(0, str(REPO / _p))
+
+import rosnodes  # noqa: E402
+
+
+def _pct(x: list[float]) -> dict[str, float]:
+    a = np.asarray(x) * 1e3
+    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max()), "n": int(a.size)}
+
+
+def inference_latency(policy, observations: list[dict], repeats: int = 1) -> dict[str, float]:
+    import torch
+
+    torch.set_num_threads(1)
+    policy.reset(np.ones(1, bool))
+    times = []
+    for _ in range(repeats):
+        for obs in observations:
+            batch = {k: v[None] for k, v in obs.items()}
+            t0 = time.perf_counter()
+            policy.act(batch)
+            times.append(time.perf_counter() - t0)
+    return _pct(times)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--model", default="", help="policy_node model (default: shipped MF-PPO, else apf)")
+    ap.add_argument("--test-set", default="test-2")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+
+    import os
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_DOMAIN_ID"] = str(rosnodes.domain_id())
+    import rclpy
+    from geometry_msgs.msg import TwistStamped
+    from marine_msgs_py.observation import SensorLayout, StepAssembler, build_observation
+    from marine_sim.core import SimCore
+    from marine_sim.node_messages import goal_message, step_messages
+    from rclpy.executors import SingleThreadedExecutor
+
+    from marine_msgs_py import codecs, qos, topics
+    from marineformer.bag_eval import make_node_policy
+
+    install = rosnodes.default_install()
+    env = rosnodes.node_env(install, int(os.environ["ROS_DOMAIN_ID"]))
+    log = Path("/tmp") / f"ros_latency_policy_{os.getpid()}.log"
+    proc = rosnodes.start("marine_nav", "policy_node", {"model": args.model, "test_set": args.test_set,
+                                                        "lock_step": True}, env, install, log)
+    rclpy.init()
+    node = rclpy.create_node("ros_latency_bench")
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    got: dict[int, float] = {}
+    cmd_msgs: dict[int, TwistStamped] = {}
+
+    def on_cmd(msg: TwistStamped) -> None:
+        s = codecs.stamp_to_ns(msg.header.stamp)
+        got.setdefault(s, time.perf_counter())
+        cmd_msgs.setdefault(s, msg)
+
+    node.create_subscription(TwistStamped, topics.topic(topics.CMD), on_cmd, qos.CMD_QOS)
+    pubs = {n: node.create_publisher(rosnodes_msg(n), topics.topic(n), qos.LOCKSTEP_SENSOR_QOS)
+            for n in topics.SENSOR_TOPICS}
+    goal_pub = node.create_publisher(rosnodes_msg(topics.GOAL), topics.topic(topics.GOAL), qos.LATCHED_QOS)
+    ep_pub = node.create_publisher(rosnodes_msg(topics.EPISODE), topics.topic(topics.EPISODE), qos.LATCHED_QOS)
+    core = SimCore(args.test_set, start=0, count=0)
+    layout = SensorLayout.from_config(core.cfg)
+    observations = []
+    lat, timeouts = [], 0
+    try:
+        t_wait = time.monotonic() + 30
+        while time.monotonic() < t_wait and not (
+            all(p.get_subscription_count() for p in pubs.values()) and node.count_subscribers(ep_pub.topic_name)
+        ):
+            ex.spin_once(timeout_sec=0.05)
+        time.sleep(0.5)
+        stamp = 1_000_000_000
+        t_loop = time.perf_counter()
+        steps = 0
+        while steps < args.steps:
+            if core.done:
+                k = core.next_episode()
+                ep_pub.publish(codecs.encode_episode({"event": "start", "episode": k, "stamp_ns": stamp}))
+                ep_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=1.0))
+                goal_pub.publish(goal_message(core.payload(), stamp))
+            payload = core.payload()
+            msgs = step_messages(payload, stamp, core.cfg)
+            if len(observations) < 500:
+                asm = StepAssembler(layout)
+                asm.add("goal", goal_message(payload, stamp))
+                for n, m in msgs:
+                    asm.add(n, m)
+                observations.append(build_observation(asm.pop_complete(), layout))
+            t0 = time.perf_counter()
+            for n, m in msgs:
+                pubs[n].publish(m)
+            deadline = t0 + 2.0
+            while stamp not in got and time.perf_counter() < deadline:
+                ex.spin_once(timeout_sec=0.01)
+            if stamp in got:
+                lat.append(got[stamp] - t0)
+                _, speed, dth = codecs.decode_cmd(cmd_msgs[stamp], core.cfg.world.dt)
+                action = core.action_from_cmd(speed, dth)
+            else:
+                timeouts += 1
+                action = np.zeros(2, np.float32)
+            core.step(action)
+            stamp += 250_000_000
+            steps += 1
+        loop_rate = steps / (time.perf_counter() - t_loop)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        rosnodes.stop(proc)
+    policy, label, cfg = make_node_policy(args.model, core.cfg)
+    result = {
+        "policy": label,
+        "steps": args.steps,
+        "sensor_to_cmd": _pct(lat),
+        "cmd_timeouts": timeouts,
+        "loop_steps_per_second": loop_rate,
+        "inference": {label: inference_latency(policy, observations, repeats=4)},
+        "targets": {"sensor_to_cmd_p99_ms": 5.0, "inference_p99_ms": 2.0},
+    }
+    if not label.startswith("checkpoint"):
+        from marineformer.config import env_config_for
+        from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
+        from marineformer.policy import MarineBatchPolicy
+
+        cfg = env_config_for(args.test_set)
+        net = build_actor_critic(NetworkConfig(), cfg, seed=0)
+        result["inference"]["marineformer (default config, untrained)"] = inference_latency(
+            MarineBatchPolicy(net, cfg, 1), observations, repeats=4
+        )
+    text = json.dumps(result, indent=1)
+    print(text)
+    if args.out:
+        args.out.write_text(text)
+    return 0
+
+
+def rosnodes_msg(name: str) -> type:
+    import importlib
+
+    from marine_msgs_py import topics
+
+    pkg, _, cls = topics.MSG_TYPES[name].split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,111 @@
+"""``ros2 run marine_nav recorder_node -p output:=bags/run``: rosbag2-compatible MCAP of the USV topics.
+
+Records every topic of the interface (``<ns>/…`` and /clock, /diagnostics by
+default) with ``rosbags``: ``Writer(path, version=9, storage_plugin=MCAP)`` and the
+``Stores.ROS2_JAZZY`` type store, messages as the serialized CDR that arrives
+(``raw=True`` subscriptions: nothing is deserialised), stamped with the receive
+time (ns). SIGINT or SIGTERM closes the bag (MCAP summary and metadata.yaml), so
+it is readable by rosbags, ``ros2 bag`` and mcap tools.
+
+Parameters: output (bag directory, must not exist; default bags/rec-<time>),
+namespace, lock_step (reliable sensor subscriptions, as the lock-step simulator
+publishes; otherwise best effort), diagnostics (also record /diagnostics),
+markers (also record <ns>/markers).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from marine_msgs_py import qos, topics
+
+__all__ = ["RecorderNode", "main"]
+
+_LATCHED_RX = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("recorder_node", **kwargs)
+        self.declare_parameter("output", "")
+        self.declare_parameter("namespace", topics.DEFAULT_NAMESPACE)
+        self.declare_parameter("lock_step", False)
+        self.declare_parameter("diagnostics", True)
+        self.declare_parameter("markers", True)
+        p = self.get_parameter
+        out = str(p("output").value) or f"bags/rec-{time.strftime('%Y%m%d-%H%M%S')}"
+        self.path = Path(out)
+        if self.path.exists():
+            raise FileExistsError(f"bag {self.path} exists already: choose another -p output:=…")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        ns = str(p("namespace").value)
+        wanted = topics.recorded_topics(ns, diagnostics=bool(p("diagnostics").value))
+        if not bool(p("markers").value):
+            wanted.pop(topics.topic(topics.MARKERS, ns))
+        self.typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        self.count = 0
+        sensor_rx = qos.sensor_qos(bool(p("lock_step").value))
+        rel = {topics.topic(n, ns) for n in (topics.GOAL, topics.EPISODE)}
+        sensors = {topics.topic(n, ns) for n in topics.SENSOR_TOPICS}
+        for name, msgtype in wanted.items():
+            conn = self.writer.add_connection(name, msgtype, typestore=self.typestore)
+            profile = _LATCHED_RX if name in rel else sensor_rx if name in sensors else qos.CMD_QOS
+            self.create_subscription(_msg_class(msgtype), name, self._writer_cb(conn), profile, raw=True)
+        self.get_logger().info(f"recording {len(wanted)} topics to {self.path}")
+
+    def _writer_cb(self, conn: Any):  # noqa: ANN202
+        def cb(raw: bytes) -> None:
+            self.writer.write(conn, time.time_ns(), raw)
+            self.count += 1
+
+        return cb
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+            # the ROS context may already be shut down (signal): report on stderr
+            print(f"recorder_node: closed {self.path} ({self.count} messages)", file=sys.stderr, flush=True)
+
+
+def _msg_class(msgtype: str) -> type:
+    import importlib
+
+    pkg, _, cls = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = RecorderNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

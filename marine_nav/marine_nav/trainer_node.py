@@ -1,0 +1,151 @@
+"""``ros2 run marine_nav trainer_node``: train a policy with the simulator in the loop or from bags.
+
+``mode:=sim``: the core's vector env and the same PPO trainer as ``marineformer
+train`` (:func:`marineformer.training.train`), publishing progress (steps,
+episodes, recent success rate, steps/s) as JSON on ``<ns>/training`` and in
+/diagnostics; checkpoints go to ``out`` (a run directory with ``latest.json``).
+
+``mode:=bags``: rebuilds (observation, action, reward, done) sequences from the
+recorded MCAP bags given in ``bags`` (comma-separated paths) and trains the actor
+by behaviour cloning (:mod:`marine_nav.bc`), e.g. from a bag of APF runs; writes a
+checkpoint (safetensors + JSON) that ``policy_node -p model:=…`` and
+``marineformer.load_policy`` load.
+
+Parameters: mode (sim | bags), out, arch (marineformer | gru | mlp), test_set,
+steps, num_envs, seed, bags, epochs, namespace. The node exits when training ends.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from marine_msgs_py import qos, topics
+
+__all__ = ["TrainerNode", "main"]
+
+
+class _ProgressEnv:
+    """Vector-env wrapper that reports training progress after every step (delegates the rest)."""
+
+    def __init__(self, env: Any, report: Any) -> None:
+        self._env, self._report = env, report
+        self.steps = 0
+        self.episodes = 0
+        self.successes: list[float] = []
+        self._t0 = time.perf_counter()
+        self._last = 0.0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._env, name)
+
+    def step(self, actions: np.ndarray) -> Any:
+        out = self._env.step(actions)
+        _, _, term, trunc, info = out
+        done = np.asarray(term) | np.asarray(trunc)
+        self.steps += int(np.size(done))
+        if done.any():
+            self.episodes += int(done.sum())
+            self.successes += [float(o == 1) for o in np.asarray(info["outcome"])[done]]
+            self.successes = self.successes[-200:]
+        now = time.perf_counter()
+        if now - self._last > 1.0:
+            self._last = now
+            self._report(
+                {
+                    "mode": "sim",
+                    "steps": self.steps,
+                    "episodes": self.episodes,
+                    "success_rate_recent": float(np.mean(self.successes)) if self.successes else None,
+                    "steps_per_second": self.steps / max(now - self._t0, 1e-9),
+                }
+            )
+        return out
+
+
+class TrainerNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("trainer_node", **kwargs)
+        self.declare_parameter("mode", "sim")
+        self.declare_parameter("out", "runs/ros-train")
+        self.declare_parameter("arch", "marineformer")
+        self.declare_parameter("test_set", "test-2")
+        self.declare_parameter("steps", 100_000)
+        self.declare_parameter("num_envs", 16)
+        self.declare_parameter("seed", 0)
+        self.declare_parameter("bags", "")
+        self.declare_parameter("epochs", 20)
+        self.declare_parameter("namespace", topics.DEFAULT_NAMESPACE)
+        mode = str(self.get_parameter("mode").value)
+        if mode not in ("sim", "bags"):
+            raise ValueError(f"mode must be 'sim' or 'bags', got {mode!r}")
+        ns = str(self.get_parameter("namespace").value)
+        self.pub = self.create_publisher(String, topics.topic("training", ns), qos.LATCHED_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
+        self.result: Path | None = None
+
+    def report(self, progress: dict[str, Any]) -> None:
+        self.pub.publish(String(data=json.dumps(progress)))
+        st = DiagnosticStatus(level=DiagnosticStatus.OK, name="trainer_node: progress",
+                              hardware_id=self.get_fully_qualified_name(),
+                              message=", ".join(f"{k}={v}" for k, v in progress.items()))
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in progress.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
+        self.get_logger().info(st.message, throttle_duration_sec=5.0)
+
+    def run(self) -> Path:
+        p = self.get_parameter
+        out = Path(str(p("out").value))
+        arch = str(p("arch").value)
+        if str(p("mode").value) == "bags":
+            from marine_nav.bc import behaviour_clone
+
+            bags = [Path(b.strip()) for b in str(p("bags").value).split(",") if b.strip()]
+            if not bags:
+                raise ValueError("mode:=bags needs -p bags:=BAG[,BAG...]")
+            ckpt = behaviour_clone(bags, out, arch=arch, epochs=int(p("epochs").value),
+                                   seed=int(p("seed").value), progress=self.report)
+        else:
+            from marineformer.training import train
+            from marineformer.vector_env import MarineNavVectorEnv
+
+            def factory(cfg: Any, n: int, test_set: str, seed: int) -> Any:
+                return _ProgressEnv(MarineNavVectorEnv(cfg, n, test_set, seed), self.report)
+
+            train(out, arch=arch, test_set=str(p("test_set").value), steps=int(p("steps").value),
+                  seed=int(p("seed").value), num_envs=int(p("num_envs").value), progress=False,
+                  tensorboard=False, env_factory=factory)
+            ckpt = out
+        self.report({"mode": str(p("mode").value), "done": True, "checkpoint": str(ckpt)})
+        self.result = ckpt
+        return ckpt
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TrainerNode()
+        ckpt = node.run()
+        print(f"trainer_node: wrote {ckpt}", flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,158 @@
+#!/usr/bin/env python3
+"""Run N lock-step episodes over ROS 2: sim_node + policy_node + recorder_node, then bag-eval.
+
+    python scripts/run_episodes.py --test-set test-2 --start 0 --episodes 3 --policy apf \
+        --bag bags/run-apf --out bags/run-apf.json --plot bags/run-apf.png
+
+Starts the recorder, the policy node and the simulator (lock-step, ends itself
+after the last episode) as separate processes, each in its own process group,
+DDS discovery on loopback and one ROS_DOMAIN_ID; stops the others by signalling
+their groups; then evaluates the bag (:mod:`marineformer.bag_eval`) and prints
+its per-episode outcomes, which equal ``marineformer eval``'s for the same
+episodes (``--check`` runs the core evaluation and compares), writes the JSON
+report and a trajectory plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import rosnodes  # noqa: E402
+
+from marineformer.bag_eval import bag_episodes, evaluate_bag, format_episodes, read_bag  # noqa: E402
+
+__all__ = ["run", "plot_bag", "main"]
+
+
+def run(
+    test_set: str, start: int, episodes: int, policy: str, bag: Path, logs: Path,
+    install: Path | None = None, timeout: float = 600.0, step_timeout: float = 2.0,
+) -> dict:
+    """Run the episodes, record ``bag``; returns the bag evaluation report."""
+    install = install if install is not None else rosnodes.default_install()
+    env = rosnodes.node_env(install, rosnodes.domain_id())
+    logs.mkdir(parents=True, exist_ok=True)
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    procs = []
+    try:
+        rec = rosnodes.start("marine_nav", "recorder_node", {"output": bag.resolve(), "lock_step": True},
+                             env, install, logs / "recorder.log")
+        procs.append(rec)
+        pol = rosnodes.start("marine_nav", "policy_node", {"model": policy, "test_set": test_set,
+                                                           "lock_step": True}, env, install, logs / "policy.log")
+        procs.append(pol)
+        sim = rosnodes.start(
+            "marine_sim", "sim_node",
+            {"test_set": test_set, "episode_start": start, "episode_count": episodes, "lock_step": True,
+             "wait_for_subscribers": 2, "shutdown_when_done": True, "step_timeout": step_timeout},
+            env, install, logs / "sim.log",
+        )
+        procs.append(sim)
+        t0 = time.monotonic()
+        while sim.poll() is None:
+            if time.monotonic() - t0 > timeout:
+                raise TimeoutError(f"the episodes did not finish within {timeout} s: see {logs}/*.log")
+            for p, name in ((rec, "recorder"), (pol, "policy")):
+                if p.poll() is not None:
+                    raise RuntimeError(f"{name}_node exited with {p.returncode}: see {logs}/{name}.log")
+            time.sleep(0.1)
+        if sim.returncode != 0:
+            raise RuntimeError(f"sim_node exited with {sim.returncode}: see {logs}/sim.log")
+    finally:
+        for p in reversed(procs):
+            rosnodes.stop(p)
+    return evaluate_bag(bag)
+
+
+def plot_bag(bag: Path, png: Path) -> Path:
+    """Trajectory plot of every complete episode of a bag: path, start, goal, static obstacles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    contents = read_bag(bag)
+    episodes, ns = bag_episodes(contents)
+    statics: dict[int, list[tuple[float, float, float]]] = {}  # episode start stamp -> circles
+    for _, arr in contents.messages.get(f"{ns}/markers", []):
+        for m in arr.markers:
+            if m.ns == "static_obstacles":
+                stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                statics.setdefault(stamp, []).append((m.pose.position.x, m.pose.position.y, 0.5 * m.scale.x))
+    fig, ax = plt.subplots(figsize=(7, 7))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, ep in enumerate(episodes):
+        c = colors[i % len(colors)]
+        pts = [(m["odom"].pose.pose.position.x, m["odom"].pose.pose.position.y)
+               for _, m in sorted(ep.steps.items()) if "odom" in m]
+        if not pts:
+            continue
+        x, y = zip(*pts, strict=True)
+        ax.plot(x, y, color=c, lw=1.5, label=f"ep {ep.end['episode']}: {ep.end['outcome']}")
+        ax.plot(x[0], y[0], "o", color=c)
+        if ep.goal is not None:
+            ax.plot(ep.goal.pose.position.x, ep.goal.pose.position.y, "*", color=c, ms=14)
+        for cx, cy, r in statics.get(int(ep.start["stamp_ns"]), []):
+            ax.add_patch(plt.Circle((cx, cy), r, facecolor=c, edgecolor="0.2", alpha=0.35))
+    ax.set_aspect("equal")
+    ax.set_xlim(-25, 25)
+    ax.set_ylim(-25, 25)
+    ax.set_xlabel("x (m, map)")
+    ax.set_ylabel("y (m, map)")
+    ax.set_title(f"{bag.name}: USV trajectories (o start, * goal, discs: static obstacles)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return png
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--test-set", default="test-2")
+    ap.add_argument("--start", type=int, default=0)
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--policy", default="", help="checkpoint dir or method (default: shipped MF-PPO, else apf)")
+    ap.add_argument("--bag", type=Path, default=None, help="bag directory to create (default bags/run-<time>)")
+    ap.add_argument("--out", type=Path, default=None, help="bag evaluation JSON (default <bag>.json)")
+    ap.add_argument("--plot", type=Path, default=None, help="trajectory PNG (default <bag>.png)")
+    ap.add_argument("--install", type=Path, default=None, help="colcon install tree (default ./install)")
+    ap.add_argument("--timeout", type=float, default=600.0)
+    ap.add_argument("--check", action="store_true", help="also run marineformer eval and compare outcomes")
+    args = ap.parse_args(argv)
+    bag = args.bag or rosnodes.REPO / "bags" / f"run-{time.strftime('%Y%m%d-%H%M%S')}"
+    report = run(args.test_set, args.start, args.episodes, args.policy, bag, bag.parent / f"{bag.name}.logs",
+                 args.install, args.timeout)
+    print(format_episodes(report["episodes"]))
+    s = report["summary"]
+    print(f"SR {s['success_rate'] * 100:.1f}%  collision {s['collision_rate'] * 100:.1f}%  "
+          f"timeout {s['timeout_rate'] * 100:.1f}%  PL {s['path_length']}")
+    out = args.out or bag.parent / f"{bag.name}.json"
+    out.write_text(json.dumps(report, indent=1))
+    png = plot_bag(bag, args.plot or bag.parent / f"{bag.name}.png")
+    print(f"bag {bag}\nreport {out}\nplot {png}")
+    for err in report["errors"]:
+        print(f"error: {err}", file=sys.stderr)
+    if args.check:
+        from marineformer.bag_eval import make_node_policy
+        from marineformer.config import env_config_for
+        from marineformer.evaluation import evaluate
+
+        spec = make_node_policy(args.policy, env_config_for(args.test_set))[1]
+        method, ckpt = (spec, None) if not spec.startswith("checkpoint ") else ("mf-ppo", spec[11:])
+        ref = evaluate(method, args.test_set, args.episodes, args.start, checkpoint=ckpt)
+        want = [(e["index"], e["outcome"], e["steps"]) for e in ref["episodes"]]
+        got = [(e["index"], e["outcome"], e["steps"]) for e in report["episodes"]]
+        print("marineformer eval agrees" if want == got else f"MISMATCH: eval {want} vs ROS {got}")
+        return 0 if want == got else 1
+    return 1 if report["errors"] else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,250 @@
+"""Real nodes in separate processes: install layout, lock-step fidelity, safety, recording, bag-eval.
+
+Every node runs from a colcon install built for this session (what ``ros2 run``
+starts), in its own process group, with loopback-only discovery and this run's
+ROS_DOMAIN_ID; each is stopped by signalling its group.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import ros_helpers as rh
+
+EXECUTABLES = {
+    "marine_msgs_py": [],
+    "marine_sim": ["sim_node"],
+    "marine_nav": ["policy_node", "trainer_node", "recorder_node", "bag_eval"],
+}
+
+
+def test_install_has_what_ros2_run_needs(ros_install: Path, ros_env: dict[str, str]) -> None:
+    for pkg, exes in EXECUTABLES.items():
+        assert (ros_install / pkg / "share" / "ament_index" / "resource_index" / "packages" / pkg).is_file()
+        assert (ros_install / pkg / "share" / pkg / "package.xml").is_file()
+        for exe in exes:
+            path = ros_install / pkg / "lib" / pkg / exe
+            assert path.is_file() and path.stat().st_mode & 0o111, path
+    # ament_index finds the packages and the venv's rclpy once install/setup.bash is sourced
+    code = (
+        "from ament_index_python.packages import get_package_prefix as g;"
+        "print(g('marine_nav'), g('marine_sim'), g('rclpy'))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], env=ros_env, capture_output=True, text=True, check=True)
+    nav, sim, rclpy_prefix = out.stdout.split()
+    assert nav == str(ros_install / "marine_nav") and sim == str(ros_install / "marine_sim")
+    assert Path(rclpy_prefix) == Path(sys.prefix)
+
+
+def _run_episodes(ros_install: Path, ros_env: dict[str, str], tmp: Path, start: int, n: int,
+                  policy: str = "apf") -> tuple[Path, dict]:
+    sys.path.insert(0, str(rh.REPO / "scripts"))
+    import run_episodes
+
+    bag = tmp / "bag"
+    report = run_episodes.run("test-2", start, n, policy, bag, tmp / "logs", install=ros_install,
+                              timeout=180.0)
+    return bag, report
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(ros_install: Path, domain_id: int, tmp_path_factory: pytest.TempPathFactory):
+    import os
+
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id)
+    tmp = tmp_path_factory.mktemp("lockstep")
+    env = rh.node_env(ros_install, domain_id)
+    return _run_episodes(ros_install, env, tmp, start=0, n=3)
+
+
+def test_lockstep_reproduces_marineformer_eval(lockstep_run) -> None:
+    from marineformer.evaluation import evaluate
+
+    _, report = lockstep_run
+    assert report["errors"] == []
+    ref = evaluate("apf", "test-2", episodes=3, start=0, num_envs=3)
+    want = [(e["index"], e["outcome"], e["steps"], e["path_length"]) for e in ref["episodes"]]
+    got = [(e["index"], e["outcome"], e["steps"], e["path_length"]) for e in report["episodes"]]
+    assert got == want
+    assert report["summary"]["success_rate"] == ref["summary"]["success_rate"]
+
+
+def test_bag_readable_by_rosbags_and_mcap_ros2(lockstep_run) -> None:
+    from mcap_ros2.reader import read_ros2_messages
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag, _ = lockstep_run
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics["/usv/odom"] == "nav_msgs/msg/Odometry"
+        assert {"/clock", "/usv/sonar", "/usv/obstacles", "/usv/flow", "/usv/cmd", "/usv/episode",
+                "/usv/goal", "/usv/water_speed"} <= set(topics)
+        conns = [c for c in reader.connections if c.topic == "/usv/sonar"]
+        _, _, raw = next(reader.messages(connections=conns))
+        scan = ts.deserialize_cdr(raw, "sensor_msgs/msg/LaserScan")
+        assert len(scan.ranges) == 11 and scan.range_max == 5.0
+    mcap_file = next(bag.glob("*.mcap"))
+    n_odom, events = 0, []
+    for m in read_ros2_messages(str(mcap_file), topics=["/usv/odom", "/usv/episode"]):
+        if m.channel.topic == "/usv/odom":
+            n_odom += 1
+            assert m.ros_msg.child_frame_id == "base_link"
+        else:
+            events.append(json.loads(m.ros_msg.data)["event"])
+    assert n_odom > 10 and events.count("end") == 3
+
+
+def test_bag_eval_cli_and_replay(lockstep_run, ros_install: Path, ros_env: dict[str, str], tmp_path: Path) -> None:
+    bag, report = lockstep_run
+    out = tmp_path / "eval.json"
+    res = subprocess.run(
+        [str(ros_install / "marine_nav" / "lib" / "marine_nav" / "bag_eval"), str(bag), "--policy", "apf",
+         "--out", str(out)],
+        env=ros_env, capture_output=True, text=True, timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    data = json.loads(out.read_text())
+    assert [e["outcome"] for e in data["episodes"]] == [e["outcome"] for e in report["episodes"]]
+    assert data["replay"]["summary"]["identical_fraction"] == 1.0
+
+
+def test_truncated_bag_gives_error_and_complete_episodes(lockstep_run, tmp_path: Path) -> None:
+    from marineformer.bag_eval import evaluate_bag, main
+
+    bag, report = lockstep_run
+    data = next(bag.glob("*.mcap")).read_bytes()
+    for cut in (0.6, 0.97):
+        trunc = tmp_path / f"cut{cut}.mcap"
+        trunc.write_bytes(data[: int(len(data) * cut)])
+        r = evaluate_bag(trunc)
+        assert r["errors"] and not r["complete"]
+        n = len(r["episodes"])
+        assert r["episodes"] == report["episodes"][:n]
+        assert main([str(trunc)]) == 1
+    foreign = tmp_path / "foreign.mcap"
+    foreign.write_bytes(b"not a bag at all")
+    assert main([str(foreign)]) == 2
+
+
+def _wait_topic(node, executor, pred, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+        if pred():
+            return True
+    return False
+
+
+def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+    from marine_msgs_py.topics import topic
+    from rclpy.executors import SingleThreadedExecutor
+
+    from marine_msgs_py import codecs, qos
+
+    proc = rh.start_node(ros_install, "marine_nav", "policy_node", ros_env,
+                         {"model": "apf", "lock_step": True}, log=tmp_path / "policy.log")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node("probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        cmds: list = []
+        diags: list = []
+        node.create_subscription(TwistStamped, topic("cmd"), cmds.append, qos.CMD_QOS)
+        node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, qos.DIAGNOSTICS_QOS)
+        pubs = {name: node.create_publisher(type(msg), topic(name), qos.LOCKSTEP_SENSOR_QOS)
+                for name, msg in _sensor_msgs(1).items()}
+        goal_pub = node.create_publisher(type(codecs.encode_goal(0, [0, 0])), topic("goal"), qos.LATCHED_QOS)
+        assert _wait_topic(node, ex, lambda: all(p.get_subscription_count() for p in pubs.values()), 20.0)
+        goal_pub.publish(codecs.encode_goal(0, [10.0, 5.0]))
+        # a malformed flow cloud (4 x 4) and a NaN sonar are rejected with a diagnostic
+        bad = _sensor_msgs(2)
+        bad["flow"] = codecs.encode_flow(2, np.zeros((4, 4, 2), np.float32), 5.0)
+        for name, msg in bad.items():
+            pubs[name].publish(msg)
+        nan_scan = _sensor_msgs(3)["sonar"]
+        nan_scan.ranges = [math.nan] * 11
+        pubs["sonar"].publish(nan_scan)
+
+        def rejected(text: str) -> bool:
+            return any(st.level == b"\x02" and text in st.message for d in diags for st in d.status)
+
+        assert _wait_topic(node, ex, lambda: rejected("flow") and rejected("sonar"), 10.0)
+        assert proc.poll() is None, "the node must survive malformed input"
+        # a complete, valid step gets a command with its stamp
+        for name, msg in _sensor_msgs(5).items():
+            pubs[name].publish(msg)
+        assert _wait_topic(node, ex, lambda: any(codecs.stamp_to_ns(c.header.stamp) == 5 for c in cmds), 10.0)
+        speed = next(c for c in cmds if codecs.stamp_to_ns(c.header.stamp) == 5).twist.linear.x
+        # then silence: safe commands (no turning, slowing down) and a WARN diagnostic
+        n0 = len(cmds)
+
+        def stale() -> bool:
+            return any(st.level == b"\x01" and "stale" in st.message for d in diags for st in d.status)
+
+        assert _wait_topic(node, ex, lambda: stale() and len(cmds) >= n0 + 2, 10.0)
+        safe = cmds[n0:]
+        assert all(c.twist.angular.z == 0.0 for c in safe)
+        assert safe[-1].twist.linear.x < speed or speed == 0.0
+        assert proc.poll() is None
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        assert rh.stop(proc) in (0, -2, 130), (tmp_path / "policy.log").read_text()[-2000:]
+
+
+def _sensor_msgs(stamp: int) -> dict:
+    from marine_msgs_py import codecs
+
+    so = np.zeros((11, 2), np.float32)
+    so[:, 0] = 5.0
+    return {
+        "odom": codecs.encode_odom(stamp, [0.0, 0.0], 0.3, [0.5, 0.1]),
+        "water_speed": codecs.encode_water_speed(stamp, 1.0),
+        "sonar": codecs.encode_sonar(stamp, so, 5.0, math.pi, 0.25),
+        "obstacles": codecs.encode_obstacles(stamp, np.array([[2.0, 1.0, 0.1, 0.0, 0.3]], np.float32)),
+        "flow": codecs.encode_flow(stamp, np.zeros((8, 8, 2), np.float32), 5.0),
+    }
+
+
+def test_recorder_closes_bag_on_sigterm(ros_install: Path, ros_env: dict[str, str], tmp_path: Path) -> None:
+    import signal
+
+    from rosbags.rosbag2 import Reader
+
+    bag = tmp_path / "free"
+    rec = rh.start_node(ros_install, "marine_nav", "recorder_node", ros_env, {"output": bag},
+                        log=tmp_path / "rec.log")
+    sim = rh.start_node(ros_install, "marine_sim", "sim_node", ros_env,
+                        {"episode_count": 1, "rate": 40.0, "marker_period": 8}, log=tmp_path / "sim.log")
+    try:
+        # wait for the simulator to be up (imports and compiled kernels load slowly on a busy
+        # machine), then let it publish for a while at 40 Hz
+        log = tmp_path / "sim.log"
+        assert rh.wait_for(lambda: log.exists() and b"sim_node:" in log.read_bytes(), 60.0), log.read_text()
+        time.sleep(5.0)
+    finally:
+        rh.stop(sim)
+        import os
+
+        os.killpg(rec.pid, signal.SIGTERM)
+        rec.wait(15)
+    assert (bag / "metadata.yaml").is_file(), (tmp_path / "rec.log").read_text()[-2000:]
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts["/usv/odom"] > 5 and counts["/clock"] > 5 and counts["/usv/markers"] >= 1

@@ -45,7 +45,10 @@ def bench_env(num_envs: int, steps: int, seed: int) -> float:
 
 
 def bench_policy_only(num_envs: int, net_cfg: NetworkConfig, steps: int, seed: int) -> float:
-    """Streaming policy forward alone (inference mode) on real observations, env steps/s."""
+    """Streaming policy forward alone (inference mode) on real observations, env steps/s.
+
+    Measured with one torch thread, as PPO acts (see ``PPO.act_threads``).
+    """
     from marineformer.policy import MarineBatchPolicy
 
     env_cfg = env_config_for("test-2")
@@ -55,10 +58,14 @@ def bench_policy_only(num_envs: int, net_cfg: NetworkConfig, steps: int, seed: i
     for _ in range(5):
         policy.act(obs)
     n = max(1, steps // num_envs)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     t0 = time.perf_counter()
     for _ in range(n):
         policy.act(obs)
-    return n * num_envs / (time.perf_counter() - t0)
+    sps = n * num_envs / (time.perf_counter() - t0)
+    torch.set_num_threads(threads)
+    return sps
 
 
 def bench_ours(args: argparse.Namespace, ppo_cfg: PPOConfig, net_cfg: NetworkConfig) -> dict[str, float]:

@@ -174,6 +174,11 @@ class PPO:
         self.generator = torch.Generator().manual_seed(seed)
         self.seed = seed
         self.env_seed: int | None = seed  # seed of the first env.reset (None: the env's own)
+        # torch threads while acting: a batch of E observations is too small to gain from
+        # intra-op threads (measured equal at 1 and 2 uncontended), and with the CPU
+        # oversubscribed the threads' spin-waits made acting 10x slower. The update runs
+        # with the process setting (torch.set_num_threads).
+        self.act_threads = 1
         self.ret_rms = ReturnNorm()  # running variance of the discounted return
         self.num_timesteps = 0
         self.n_updates = 0
@@ -213,63 +218,15 @@ class PPO:
         t0 = time.perf_counter()
         if self._last_obs is None:
             self._reset_env()
-        buf, bb, pol = self.buffer, self.policy.backbone, self.policy
+        buf = self.buffer
         buf.reset()
         finished: list[tuple[float, int, float]] = []
-        with torch.inference_mode():
-            # the memory for the chunk, recomputed with the current weights (transformer)
-            self._state = bb.state_from_context(buf.ctx_obs, buf.ctx_starts, self._state)
-            buf.hidden0 = self._state.hidden.clone()
-            std = pol.log_std.exp()
-            for _ in range(self.cfg.n_steps):
-                obs_t, starts_t = self._last_obs, self._last_starts
-                feat, state = bb.step(obs_t, starts_t, self._state)
-                mean, value = pol.heads(feat)
-                u = mean + std * torch.randn(mean.shape, generator=self.generator)
-                log_prob = DiagGaussian(mean, pol.log_std).log_prob(u)
-                next_obs, reward, terminated, truncated, info = self.env.step(
-                    scale_action(u, self.action_low, self.action_high)
-                )
-                terminated = np.asarray(terminated, dtype=bool)
-                truncated = np.asarray(truncated, dtype=bool) & ~terminated
-                done = terminated | truncated
-                reward = np.asarray(reward, dtype=np.float64)
-                # bootstrap on truncation: V(final_obs), seen with the ended episode's memory
-                final_value = torch.zeros(self.num_envs)
-                if truncated.any():
-                    idx = np.flatnonzero(truncated)
-                    tidx = torch.as_tensor(idx)
-                    fo = obs_to_tensor(final_obs_rows(info, idx))
-                    f_feat, _ = bb.step(fo, torch.zeros(len(idx), dtype=torch.bool), state.select(tidx))
-                    final_value[tidx] = pol.heads(f_feat)[1]
-                # episode bookkeeping on raw rewards
-                self._ep_return += reward
-                self._ep_len += 1
-                if done.any():
-                    outcome = info.get("outcome")
-                    for i in np.flatnonzero(done):
-                        succ = float(outcome[i] == 1) if outcome is not None else math.nan
-                        finished.append((float(self._ep_return[i]), int(self._ep_len[i]), succ))
-                    self._ep_return[done] = 0.0
-                    self._ep_len[done] = 0
-                r_scaled = self._scale_reward(reward, done)
-                buf.add(
-                    obs_t,
-                    starts_t,
-                    u,
-                    log_prob,
-                    value,
-                    torch.as_tensor(r_scaled, dtype=torch.float32),
-                    torch.as_tensor(terminated),
-                    torch.as_tensor(truncated),
-                    final_value,
-                )
-                self._last_obs = obs_to_tensor(next_obs)
-                self._last_starts = torch.as_tensor(done)
-                self._state = state
-            # value of the observation after the chunk (not committed: the next chunk steps it)
-            feat, _ = bb.step(self._last_obs, self._last_starts, self._state)
-            last_values = pol.heads(feat)[1]
+        threads = torch.get_num_threads()
+        torch.set_num_threads(self.act_threads)
+        try:
+            last_values = self._rollout(finished)
+        finally:
+            torch.set_num_threads(threads)
         buf.compute_returns_and_advantage(last_values, self.cfg.gamma, self.cfg.gae_lambda)
         steps = self.cfg.n_steps * self.num_envs
         self.num_timesteps += steps
@@ -288,6 +245,65 @@ class PPO:
             if finished and not math.isnan(finished[0][2])
             else math.nan,
         )
+
+    @torch.inference_mode()
+    def _rollout(self, finished: list[tuple[float, int, float]]) -> Tensor:
+        """The acting loop of :meth:`collect_rollouts`; returns V(obs after the chunk)."""
+        buf, bb, pol = self.buffer, self.policy.backbone, self.policy
+        # the memory for the chunk, recomputed with the current weights (transformer)
+        self._state = bb.state_from_context(buf.ctx_obs, buf.ctx_starts, self._state)
+        buf.hidden0 = self._state.hidden.clone()
+        std = pol.log_std.exp()
+        for _ in range(self.cfg.n_steps):
+            obs_t, starts_t = self._last_obs, self._last_starts
+            feat, state = bb.step(obs_t, starts_t, self._state)
+            mean, value = pol.heads(feat)
+            u = mean + std * torch.randn(mean.shape, generator=self.generator)
+            log_prob = DiagGaussian(mean, pol.log_std).log_prob(u)
+            next_obs, reward, terminated, truncated, info = self.env.step(
+                scale_action(u, self.action_low, self.action_high)
+            )
+            terminated = np.asarray(terminated, dtype=bool)
+            truncated = np.asarray(truncated, dtype=bool) & ~terminated
+            done = terminated | truncated
+            reward = np.asarray(reward, dtype=np.float64)
+            # bootstrap on truncation: V(final_obs), seen with the ended episode's memory
+            final_value = torch.zeros(self.num_envs)
+            if truncated.any():
+                idx = np.flatnonzero(truncated)
+                tidx = torch.as_tensor(idx)
+                fo = obs_to_tensor(final_obs_rows(info, idx))
+                f_feat, _ = bb.step(fo, torch.zeros(len(idx), dtype=torch.bool), state.select(tidx))
+                final_value[tidx] = pol.heads(f_feat)[1]
+            # episode bookkeeping on raw rewards
+            self._ep_return += reward
+            self._ep_len += 1
+            if done.any():
+                outcome = info.get("outcome")
+                for i in np.flatnonzero(done):
+                    succ = float(outcome[i] == 1) if outcome is not None else math.nan
+                    finished.append((float(self._ep_return[i]), int(self._ep_len[i]), succ))
+                self._ep_return[done] = 0.0
+                self._ep_len[done] = 0
+            r_scaled = self._scale_reward(reward, done)
+            buf.add(
+                obs_t,
+                starts_t,
+                u,
+                log_prob,
+                value,
+                torch.as_tensor(r_scaled, dtype=torch.float32),
+                torch.as_tensor(terminated),
+                torch.as_tensor(truncated),
+                final_value,
+            )
+            self._last_obs = obs_to_tensor(next_obs)
+            self._last_starts = torch.as_tensor(done)
+            self._state = state
+        # value of the observation after the chunk (not committed: the next chunk steps it)
+        feat, _ = bb.step(self._last_obs, self._last_starts, self._state)
+        last_values = pol.heads(feat)[1]
+        return last_values
 
     # ------------------------------------------------------------------ learning
     def train(self, progress_remaining: float = 1.0) -> dict[str, float]:

@@ -174,12 +174,12 @@ def masked_attention(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None = None
     q (B, d), k and v (B, N, d), mask (B, N) bool (True = attend). Masked keys get zero
     weight; a row with no valid key returns exactly zero (finite, no NaN).
     """
-    scores = torch.bmm(k, q[:, :, None]).squeeze(-1) * (1.0 / math.sqrt(q.shape[-1]))
+    scores = (k * q[:, None, :]).sum(-1) * (1.0 / math.sqrt(q.shape[-1]))
     if mask is None:
         w = torch.softmax(scores, dim=-1)
     else:
         w = torch.softmax(scores.masked_fill(~mask, _NEG), dim=-1) * mask
-    return torch.bmm(w[:, None, :], v).squeeze(1)
+    return (w[..., None] * v).sum(1)
 
 
 class KVAttention(nn.Module):
@@ -201,7 +201,7 @@ class KVAttention(nn.Module):
 
     def forward(self, q: Tensor, phi: Tensor, mask: Tensor | None = None) -> Tensor:
         """q (B, d), φ (B, N, h), mask (B, N) bool -> (B, d); a row with no valid key gives 0."""
-        # (bmm rather than einsum: on CPU einsum picks a 2x slower path for these shapes)
+        # bmm rather than einsum (which picks a slower path for these shapes on CPU)
         scores = torch.bmm(phi, (q @ self.key.weight)[:, :, None]).squeeze(-1) * self.scale
         if mask is None:
             w = torch.softmax(scores, -1)

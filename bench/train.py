@@ -144,6 +144,7 @@ def main() -> None:
     p.add_argument("--arch", default="marineformer", choices=["marineformer", "gru", "mlp"])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--skip-sb3", action="store_true")
+    p.add_argument("--out", default=None, help="also write the JSON here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     ppo_cfg = PPOConfig()
@@ -169,7 +170,11 @@ def main() -> None:
     if not args.skip_sb3:
         result["sb3"] = bench_sb3(args, ppo_cfg, net_cfg)
         result["ratio"] = result["ours"]["train_e2e_sps"] / result["sb3"]["train_e2e_sps"]  # type: ignore[index]
-    print(json.dumps(result, indent=2))
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
 
 
 if __name__ == "__main__":

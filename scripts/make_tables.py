@@ -100,9 +100,33 @@ def bench_md() -> str:
     p = RESULTS / "bench-train.json"
     if p.exists():
         b = json.loads(p.read_text())
-        keys = ", ".join(f"{k}: {v:,.1f}" if isinstance(v, float) else f"{k}: {v}" for k, v in b.items())
-        out.append(f"- **Training** (`python bench/train.py --out results/bench-train.json`): {keys}.")
+        line = (
+            f"- **Training** (`python bench/train.py --steps 65536 --out results/bench-train.json`, "
+            f"{b['arch']}, {b['num_envs']} envs, {b['machine']['torch_threads']} torch threads on "
+            f"{b['machine']['cpus']} cores): our PPO **{b['ours']['train_e2e_sps']:,.0f} env-steps/s** end to end "
+            f"(rollouts + updates)"
+        )
+        if "sb3" in b:
+            line += (
+                f"; stable-baselines3 PPO with the same network over stacked τ-frame windows "
+                f"{b['sb3']['train_e2e_sps']:,.0f} env-steps/s; ratio **{b['ratio']:.1f}×** (targets: 5,000 env-steps/s, 5×)."
+            )
+        out.append(line)
+    p = RESULTS / "bench-ros.json"
+    if p.exists():
+        out.append("- **ROS latency** (`python bench/ros_latency.py --out results/bench-ros.json`): " + _ros_line(json.loads(p.read_text())))
     return "\n".join(out) if out else "(no benchmark results yet)"
+
+
+def _ros_line(b: dict) -> str:
+    s2c = b["sensor_to_cmd"]
+    inf = "; ".join(f"{k} p50 {v['p50_ms']:.2f} ms / p99 {v['p99_ms']:.2f} ms" for k, v in b["inference"].items())
+    return (
+        f"sensor message in → command out over {s2c['n']:,} lock-step steps with the {b['policy']} policy: "
+        f"p50 {s2c['p50_ms']:.2f} ms, p99 **{s2c['p99_ms']:.2f} ms** (target ≤ {b['targets']['sensor_to_cmd_p99_ms']:g} ms); "
+        f"inference alone at batch 1, one thread: {inf} (target p99 ≤ {b['targets']['inference_p99_ms']:g} ms); "
+        f"lock-step loop {b['loop_steps_per_second']:,.0f} steps/s."
+    )
 
 
 def _replace(text: str, tag: str, body: str) -> str:

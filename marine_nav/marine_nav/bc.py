@@ -26,8 +26,13 @@ __all__ = ["behaviour_clone"]
 
 
 def behaviour_clone(
-    bags: list[Path], out: Path, arch: str = "marineformer", epochs: int = 20, lr: float = 3e-4,
-    seed: int = 0, progress: Callable[[dict[str, Any]], None] | None = None,
+    bags: list[Path],
+    out: Path,
+    arch: str = "marineformer",
+    epochs: int = 20,
+    lr: float = 3e-4,
+    seed: int = 0,
+    progress: Callable[[dict[str, Any]], None] | None = None,
 ) -> Path:
     """Fit a policy to the bags' recorded commands; returns the checkpoint directory."""
     from marineformer.algos.ppo import PPO
@@ -71,9 +76,17 @@ def behaviour_clone(
             progress({"mode": "bags", "epoch": epoch + 1, "epochs": epochs, "loss": total / n, "samples": n})
     ppo.num_timesteps = n
     ckpt = save_checkpoint(
-        out, ppo, env_cfg,
-        {"test_set": test_set, "seed": seed, "num_envs": 1, "source": "behaviour-cloning",
-         "bags": [str(b) for b in bags], "episodes": len(seqs)},
+        out,
+        ppo,
+        env_cfg,
+        {
+            "test_set": test_set,
+            "seed": seed,
+            "num_envs": 1,
+            "source": "behaviour-cloning",
+            "bags": [str(b) for b in bags],
+            "episodes": len(seqs),
+        },
     )
     env.close()
     return ckpt

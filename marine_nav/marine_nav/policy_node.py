@@ -28,12 +28,11 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from marine_msgs_py.errors import CodecError
 from marine_msgs_py.observation import SensorLayout, StepAssembler, StepData, build_observation
+from marine_msgs_py.runtime import msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from marine_msgs_py import codecs, qos, topics
@@ -75,23 +74,21 @@ class PolicyNode(Node):
         ns = str(p("namespace").value)
         lock = bool(p("lock_step").value)
 
-        self.pub_cmd = self.create_publisher(
-            _msg_class(topics.CMD), topics.topic(topics.CMD, ns), qos.CMD_QOS
-        )
+        self.pub_cmd = self.create_publisher(msg_class(topics.CMD), topics.topic(topics.CMD, ns), qos.CMD_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
         # the episode subscription first: when it and a sensor are ready together, it runs first
         self.create_subscription(
-            _msg_class(topics.EPISODE), topics.topic(topics.EPISODE, ns), self._on_episode, qos.LATCHED_QOS
+            msg_class(topics.EPISODE), topics.topic(topics.EPISODE, ns), self._on_episode, qos.LATCHED_QOS
         )
         self.create_subscription(
-            _msg_class(topics.GOAL), topics.topic(topics.GOAL, ns),
-            lambda m: self._on_input(topics.GOAL, m), qos.LATCHED_QOS,
+            msg_class(topics.GOAL),
+            topics.topic(topics.GOAL, ns),
+            lambda m: self._on_input(topics.GOAL, m),
+            qos.LATCHED_QOS,
         )
         sq = qos.sensor_qos(lock)
         for name in topics.SENSOR_TOPICS:
-            self.create_subscription(
-                _msg_class(name), topics.topic(name, ns), self._input_cb(name), sq
-            )
+            self.create_subscription(msg_class(name), topics.topic(name, ns), self._input_cb(name), sq)
 
         self.first_rx: dict[int, float] = {}  # stamp -> perf_counter of its first message
         self.last_step_wall = 0.0  # monotonic time of the last acted step (0: none yet)
@@ -144,8 +141,14 @@ class PolicyNode(Node):
         self.last_rejection = f"{name}: {reason}"
         self.get_logger().warn(f"rejected {name} message: {reason}", throttle_duration_sec=1.0)
         self._publish_status(
-            [self._status(_ERROR, "input", f"rejected {name} message: {reason}",
-                          {"topic": name, "rejected_total": self.rejected})]
+            [
+                self._status(
+                    _ERROR,
+                    "input",
+                    f"rejected {name} message: {reason}",
+                    {"topic": name, "rejected_total": self.rejected},
+                )
+            ]
         )
 
     def _on_episode(self, msg: Any) -> None:
@@ -236,7 +239,8 @@ class PolicyNode(Node):
             return f"{np.percentile(np.fromiter(d, float), q):.3f}" if d else "nan"
 
         lat = self._status(
-            _OK, "inference",
+            _OK,
+            "inference",
             f"{self.policy_name}: {self.steps} steps",
             {
                 "inference_p50_ms": pct(self.inf_ms, 50),
@@ -254,34 +258,16 @@ class PolicyNode(Node):
             {"rejected_total": self.rejected},
         )
         safe = self._status(
-            _WARN if self.safe_mode else _OK, "safe mode",
+            _WARN if self.safe_mode else _OK,
+            "safe mode",
             "active: holding heading, slowing down" if self.safe_mode else "inactive",
             {"active": self.safe_mode},
         )
         self._publish_status([self._freshness_status(age), lat, inp, safe])
 
 
-def _msg_class(name: str) -> type:
-    import importlib
-
-    pkg, _, cls = topics.MSG_TYPES[name].split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
-
-
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PolicyNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PolicyNode, args=args)
 
 
 if __name__ == "__main__":

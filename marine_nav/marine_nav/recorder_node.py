@@ -20,8 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from marine_msgs_py.runtime import msg_class, run_node
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -32,8 +31,10 @@ from marine_msgs_py import qos, topics
 __all__ = ["RecorderNode", "main"]
 
 _LATCHED_RX = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
 
@@ -65,7 +66,7 @@ class RecorderNode(Node):
         for name, msgtype in wanted.items():
             conn = self.writer.add_connection(name, msgtype, typestore=self.typestore)
             profile = _LATCHED_RX if name in rel else sensor_rx if name in sensors else qos.CMD_QOS
-            self.create_subscription(_msg_class(msgtype), name, self._writer_cb(conn), profile, raw=True)
+            self.create_subscription(msg_class(msgtype), name, self._writer_cb(conn), profile, raw=True)
         self.get_logger().info(f"recording {len(wanted)} topics to {self.path}")
 
     def _writer_cb(self, conn: Any):  # noqa: ANN202
@@ -83,28 +84,8 @@ class RecorderNode(Node):
             print(f"recorder_node: closed {self.path} ({self.count} messages)", file=sys.stderr, flush=True)
 
 
-def _msg_class(msgtype: str) -> type:
-    import importlib
-
-    pkg, _, cls = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
-
-
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecorderNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(RecorderNode, args=args)
 
 
 if __name__ == "__main__":

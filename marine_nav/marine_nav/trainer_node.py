@@ -23,9 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException
+from marine_msgs_py.runtime import run_node
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -95,9 +94,12 @@ class TrainerNode(Node):
 
     def report(self, progress: dict[str, Any]) -> None:
         self.pub.publish(String(data=json.dumps(progress)))
-        st = DiagnosticStatus(level=DiagnosticStatus.OK, name="trainer_node: progress",
-                              hardware_id=self.get_fully_qualified_name(),
-                              message=", ".join(f"{k}={v}" for k, v in progress.items()))
+        st = DiagnosticStatus(
+            level=DiagnosticStatus.OK,
+            name="trainer_node: progress",
+            hardware_id=self.get_fully_qualified_name(),
+            message=", ".join(f"{k}={v}" for k, v in progress.items()),
+        )
         st.values = [KeyValue(key=k, value=str(v)) for k, v in progress.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -114,8 +116,14 @@ class TrainerNode(Node):
             bags = [Path(b.strip()) for b in str(p("bags").value).split(",") if b.strip()]
             if not bags:
                 raise ValueError("mode:=bags needs -p bags:=BAG[,BAG...]")
-            ckpt = behaviour_clone(bags, out, arch=arch, epochs=int(p("epochs").value),
-                                   seed=int(p("seed").value), progress=self.report)
+            ckpt = behaviour_clone(
+                bags,
+                out,
+                arch=arch,
+                epochs=int(p("epochs").value),
+                seed=int(p("seed").value),
+                progress=self.report,
+            )
         else:
             from marineformer.training import train
             from marineformer.vector_env import MarineNavVectorEnv
@@ -123,28 +131,29 @@ class TrainerNode(Node):
             def factory(cfg: Any, n: int, test_set: str, seed: int) -> Any:
                 return _ProgressEnv(MarineNavVectorEnv(cfg, n, test_set, seed), self.report)
 
-            train(out, arch=arch, test_set=str(p("test_set").value), steps=int(p("steps").value),
-                  seed=int(p("seed").value), num_envs=int(p("num_envs").value), progress=False,
-                  tensorboard=False, env_factory=factory)
+            train(
+                out,
+                arch=arch,
+                test_set=str(p("test_set").value),
+                steps=int(p("steps").value),
+                seed=int(p("seed").value),
+                num_envs=int(p("num_envs").value),
+                progress=False,
+                tensorboard=False,
+                env_factory=factory,
+            )
             ckpt = out
         self.report({"mode": str(p("mode").value), "done": True, "checkpoint": str(ckpt)})
         self.result = ckpt
         return ckpt
 
 
+def _train(node: TrainerNode) -> None:
+    print(f"trainer_node: wrote {node.run()}", flush=True)
+
+
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TrainerNode()
-        ckpt = node.run()
-        print(f"trainer_node: wrote {ckpt}", flush=True)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(TrainerNode, _train, args=args)
 
 
 if __name__ == "__main__":

@@ -52,7 +52,11 @@ class SimCore:
     """
 
     def __init__(
-        self, test_set: str = "test-2", start: int = 0, count: int = 1, seed: int = -1,
+        self,
+        test_set: str = "test-2",
+        start: int = 0,
+        count: int = 1,
+        seed: int = -1,
         cfg: EnvConfig | None = None,
     ) -> None:
         self.cfg = cfg if cfg is not None else env_config_for(test_set)
@@ -108,8 +112,14 @@ class SimCore:
         pred = ao[:, 4 : 4 + 2 * k_pred].reshape(n, k_pred, 2).copy()
         # scene indices of the tracked obstacles, in the tracker's order
         count = tracked_indices(
-            float(w.usv_pos[0, 0]), float(w.usv_pos[0, 1]), w.ao_pos[0], w.ao_r[0], w.ao_active[0],
-            self.cfg.sensors.tracker_range, self.cfg.sensors.max_tracked, self._idx,
+            float(w.usv_pos[0, 0]),
+            float(w.usv_pos[0, 1]),
+            w.ao_pos[0],
+            w.ao_r[0],
+            w.ao_active[0],
+            self.cfg.sensors.tracker_range,
+            self.cfg.sensors.max_tracked,
+            self._idx,
         )
         ids = self._idx[: min(count, n)].astype(np.uint32)
         return StepPayload(

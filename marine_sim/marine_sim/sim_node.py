@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 import rclpy
 from marine_msgs_py.errors import CodecError
+from marine_msgs_py.runtime import msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from marine_msgs_py import codecs, qos, topics
@@ -84,19 +85,21 @@ class SimNode(Node):
         ns = str(p("namespace").value)
         sq = qos.sensor_qos(self.lock_step)
         self.pub = {
-            name: self.create_publisher(_msg_class(name), topics.topic(name, ns), sq)
+            name: self.create_publisher(msg_class(name), topics.topic(name, ns), sq)
             for name in topics.SENSOR_TOPICS
         }
-        self.pub_goal = self.create_publisher(_msg_class(topics.GOAL), topics.topic(topics.GOAL, ns), qos.LATCHED_QOS)
+        self.pub_goal = self.create_publisher(
+            msg_class(topics.GOAL), topics.topic(topics.GOAL, ns), qos.LATCHED_QOS
+        )
         self.pub_episode = self.create_publisher(
-            _msg_class(topics.EPISODE), topics.topic(topics.EPISODE, ns), qos.LATCHED_QOS
+            msg_class(topics.EPISODE), topics.topic(topics.EPISODE, ns), qos.LATCHED_QOS
         )
         self.pub_markers = self.create_publisher(
-            _msg_class(topics.MARKERS), topics.topic(topics.MARKERS, ns), qos.MARKER_QOS
+            msg_class(topics.MARKERS), topics.topic(topics.MARKERS, ns), qos.MARKER_QOS
         )
-        self.pub_clock = self.create_publisher(_msg_class(topics.CLOCK), topics.CLOCK, qos.CLOCK_QOS)
+        self.pub_clock = self.create_publisher(msg_class(topics.CLOCK), topics.CLOCK, qos.CLOCK_QOS)
         self.sub_cmd = self.create_subscription(
-            _msg_class(topics.CMD), topics.topic(topics.CMD, ns), self._on_cmd, qos.CMD_QOS
+            msg_class(topics.CMD), topics.topic(topics.CMD, ns), self._on_cmd, qos.CMD_QOS
         )
 
         self.stamp_ns = _T0_NS
@@ -166,8 +169,15 @@ class SimNode(Node):
             self._finish()
             return
         state = self.core.world_state()
-        self._event({"event": "start", "episode": k, "test_set": self.test_set, "seed": self.core.seed,
-                     "stamp_ns": self.stamp_ns})
+        self._event(
+            {
+                "event": "start",
+                "episode": k,
+                "test_set": self.test_set,
+                "seed": self.core.seed,
+                "stamp_ns": self.stamp_ns,
+            }
+        )
         self.pub_goal.publish(goal_message(self.core.payload(), self.stamp_ns))
         if self.marker_period:
             self.pub_markers.publish(scene_markers(state, self.stamp_ns))
@@ -181,8 +191,13 @@ class SimNode(Node):
         if self.marker_period and payload.step % self.marker_period == 0:
             state = self.core.world_state()
             self.pub_markers.publish(
-                dynamic_markers(state, self.stamp_ns, payload.cf, self.cfg.sensors.flow_extent,
-                                self.cfg.obstacles.dynamic_radius)
+                dynamic_markers(
+                    state,
+                    self.stamp_ns,
+                    payload.cf,
+                    self.cfg.sensors.flow_extent,
+                    self.cfg.obstacles.dynamic_radius,
+                )
             )
         if self.lock_step and not self.core.done:
             self.waiting_ns = self.stamp_ns
@@ -223,8 +238,14 @@ class SimNode(Node):
         if self.finished:
             return
         self.finished = True
-        self._event({"event": "done", "episodes": len(self.results), "stamp_ns": self.stamp_ns,
-                     "step_timeouts": self.timeouts})
+        self._event(
+            {
+                "event": "done",
+                "episodes": len(self.results),
+                "stamp_ns": self.stamp_ns,
+                "step_timeouts": self.timeouts,
+            }
+        )
         self.get_logger().info(f"all {len(self.results)} episodes done")
 
     # -- callbacks -------------------------------------------------------------------
@@ -274,28 +295,15 @@ def _density_names() -> list[str]:
     return list(DENSITY_SWEEP)
 
 
-def _msg_class(name: str) -> type:
-    import importlib
-
-    pkg, _, cls = topics.MSG_TYPES[name].split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+def _spin_until_done(node: SimNode) -> None:
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    while rclpy.ok() and not (node.finished and node.shutdown_when_done):
+        executor.spin_once(timeout_sec=0.1)
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not (node.finished and node.shutdown_when_done):
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimNode, _spin_until_done, args=args)
 
 
 if __name__ == "__main__":

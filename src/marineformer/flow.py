@@ -61,25 +61,6 @@ def flow_at_point(
 
 
 @numba.njit(cache=True)
-def _flow_points(
-    points: np.ndarray,
-    uniform: np.ndarray,
-    vort_pos: np.ndarray,
-    vort_str: np.ndarray,
-    src_pos: np.ndarray,
-    src_str: np.ndarray,
-    core_sq: float,
-    out: np.ndarray,
-) -> None:
-    for i in range(points.shape[0]):
-        u, v = flow_at_point(
-            points[i, 0], points[i, 1], uniform, vort_pos, vort_str, src_pos, src_str, core_sq
-        )
-        out[i, 0] = u
-        out[i, 1] = v
-
-
-@numba.njit(cache=True)
 def _flow_points_batch(
     points: np.ndarray,
     uniform: np.ndarray,
@@ -117,15 +98,15 @@ def flow_at(
 ) -> np.ndarray:
     """Flow at ``points`` (..., 2) in world metres for one environment; returns (..., 2) m/s."""
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    flat = pts.reshape(-1, 2)
+    flat = pts.reshape(1, -1, 2)
     out = np.empty_like(flat)
-    _flow_points(
+    _flow_points_batch(
         flat,
-        np.asarray(uniform, np.float64),
-        np.asarray(vort_pos, np.float64).reshape(-1, 2),
-        np.asarray(vort_str, np.float64).reshape(-1),
-        np.asarray(src_pos, np.float64).reshape(-1, 2),
-        np.asarray(src_str, np.float64).reshape(-1),
+        np.asarray(uniform, np.float64).reshape(1, 2),
+        np.asarray(vort_pos, np.float64).reshape(1, -1, 2),
+        np.asarray(vort_str, np.float64).reshape(1, -1),
+        np.asarray(src_pos, np.float64).reshape(1, -1, 2),
+        np.asarray(src_str, np.float64).reshape(1, -1),
         float(core_radius) ** 2,
         out,
     )

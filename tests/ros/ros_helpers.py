@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "scripts"))
+from rosnodes import stop  # noqa: E402  (the scripts' process-group shutdown, shared)
+
+__all__ = ["REPO", "build_install", "node_env", "start_node", "stop", "unique_domain_id", "wait_for"]
 _ENV_CACHE: dict[str, dict[str, str]] = {}
 
 
@@ -70,22 +73,6 @@ def start_node(
             cmd += ["-p", f"{k}:={v}"]
     out = open(log, "wb") if log is not None else subprocess.DEVNULL
     return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
-
-
-def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-    """SIGINT to the process group, then SIGTERM, then SIGKILL; returns the exit code."""
-    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if proc.poll() is not None:
-            break
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            proc.wait(wait)
-        except subprocess.TimeoutExpired:
-            continue
-    return proc.wait(5.0)
 
 
 def wait_for(pred, timeout: float, period: float = 0.05) -> bool:

@@ -1,0 +1,53 @@
+"""Node plumbing shared by every MarineFormer node (needs rclpy).
+
+* :func:`msg_class` — the Python class of a ``pkg/msg/Type`` name (or a topic key of
+  :data:`marine_msgs_py.topics.MSG_TYPES`).
+* :func:`run_node` — the Jazzy ``main`` idiom: ``rclpy.init`` → work (spin by default)
+  → ``KeyboardInterrupt`` / ``ExternalShutdownException`` end it quietly → the node's
+  ``close()`` if it has one, ``destroy_node()`` and ``rclpy.try_shutdown()``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from typing import Any
+
+from marine_msgs_py import topics
+
+__all__ = ["msg_class", "run_node"]
+
+
+def msg_class(name: str) -> type:
+    """``"sensor_msgs/msg/LaserScan"`` (or a topic key such as ``topics.SONAR``) → the class."""
+    type_name = topics.MSG_TYPES.get(name, name)
+    pkg, _, cls = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+
+
+def run_node(
+    make_node: Callable[[], Any], work: Callable[[Any], None] | None = None, args: list[str] | None = None
+) -> None:
+    """Create the node with ``make_node()`` and run ``work(node)`` (default: spin until shutdown)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        if work is None:
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            executor.spin()
+        else:
+            work(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -178,3 +178,16 @@ def test_collision_with_static_obstacle():
     w.so_pos[0, 0] = w.usv_pos[0]
     _, r, term, _, info = env.step(np.zeros(2, np.float32))
     assert term and info["outcome"] == "collision" and r == -20.0
+
+
+def test_substeps_integrate_the_flow_along_the_step():
+    cfg = env_config_for("test-2").replace(world__substeps=4)
+    env = MarineNavEnv(cfg)
+    env.reset(options={"episode": 9})
+    st = env.world_state()
+    env.step(np.array([0.1, 0.0], np.float32))
+    th, v = st["usv_theta"], min(st["usv_v"] + 0.1, 2.0)
+    p = st["usv_pos"].copy()
+    for _ in range(4):
+        p = p + cfg.world.dt / 4 * (env.flow_at(p[None])[0] + v * np.array([math.cos(th), math.sin(th)]))
+    np.testing.assert_allclose(env.world_state()["usv_pos"], p, atol=1e-12)

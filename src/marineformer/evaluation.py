@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from marineformer.config import EnvConfig, env_config_for
+from marineformer.config import DENSITY_SWEEP, TEST_SETS, EnvConfig, env_config_for
 from marineformer.errors import ConfigError
 from marineformer.policies import BatchPolicy, available_methods, make_policy
 from marineformer.scenes import TEST_SET_SIZE, Scene, fixed_scene
@@ -167,7 +167,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def register_cli(sub: Any) -> None:
     p = sub.add_parser("eval", help="evaluate a method on a fixed test set")
     p.add_argument("--method", required=True, help=f"one of {available_methods()}")
-    p.add_argument("--test-set", required=True, choices=["test-1", "test-2"])
+    p.add_argument("--test-set", required=True, choices=[*TEST_SETS, *DENSITY_SWEEP])
     p.add_argument("--episodes", type=int, default=TEST_SET_SIZE)
     p.add_argument("--start", type=int, default=0)
     p.add_argument("--checkpoint", default=None, help="policy directory for learned methods")

@@ -1,0 +1,140 @@
+"""Ship a trained policy under models/: weights + config, its evaluation, its training curve.
+
+    python scripts/ship_policy.py --run /work/runs/mf-ppo --name mf-ppo
+
+Copies the run's latest checkpoint's ``config.json`` and ``model.safetensors`` (not
+the optimizer state) to ``models/<name>/``, evaluates it with ``marineformer eval``
+on both test sets (500 episodes each, deterministic actions) into
+``models/<name>/eval-test-{1,2}.json``, draws ``training_curve.png`` from the run's
+TensorBoard logs, and writes ``models/<name>/report.json`` with the training budget:
+env steps, wall-clock hours (the summed active spans of the TensorBoard log, so
+resumed runs add up), and the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+
+from marineformer.evaluation import evaluate  # noqa: E402
+from marineformer.policy import resolve_checkpoint  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+GAP_S = 600.0  # a pause longer than this between two logged updates is not training time
+
+
+def _scalars(run: Path) -> dict[str, list[tuple[float, int, float]]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out: dict[str, list[tuple[float, int, float]]] = {}
+    for ev in sorted((run / "tb").glob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(ev), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in acc.Tags()["scalars"]:
+            out.setdefault(tag, []).extend((e.wall_time, e.step, e.value) for e in acc.Scalars(tag))
+    for v in out.values():
+        v.sort(key=lambda x: (x[1], x[0]))
+    return out
+
+
+def _active_hours(points: list[tuple[float, int, float]]) -> float:
+    times = sorted(t for t, _, _ in points)
+    return sum(b - a for a, b in zip(times, times[1:]) if b - a < GAP_S) / 3600.0
+
+
+def _curve(scalars: dict[str, list[tuple[float, int, float]]], steps: int, title: str, out: Path) -> None:
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    for ax, tag, label in (
+        (axes[0], "rollout/success_rate", "success rate (last 100 training episodes)"),
+        (axes[1], "rollout/episode_return", "episode return"),
+    ):
+        pts = [p for p in scalars.get(tag, []) if p[1] <= steps]
+        ax.plot([s / 1e6 for _, s, _ in pts], [v for _, _, v in pts], lw=1)
+        ax.set_xlabel("env steps (millions)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", type=Path, required=True, help="training run directory (with latest.json, tb/)")
+    ap.add_argument("--name", required=True, help="models/<name>")
+    ap.add_argument("--episodes", type=int, default=500)
+    args = ap.parse_args()
+
+    ckpt = resolve_checkpoint(args.run)
+    dest = ROOT / "models" / args.name
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in ("config.json", "model.safetensors"):
+        shutil.copy2(ckpt / f, dest / f)
+    config = json.loads((dest / "config.json").read_text())
+    method = config["method"]
+
+    evals = {}
+    for test_set in ("test-1", "test-2"):
+        rep = evaluate(method, test_set, episodes=args.episodes, checkpoint=dest)
+        rep["checkpoint"] = f"models/{args.name}"
+        (dest / f"eval-{test_set}.json").write_text(json.dumps(rep, indent=1))
+        evals[test_set] = rep["summary"]
+        s = rep["summary"]
+        print(f"{args.name} {test_set}: SR {s['success_rate'] * 100:.1f}% PL {s['path_length']}")
+
+    scalars = _scalars(args.run)
+    steps = int(config["num_timesteps"])
+    hours = _active_hours([p for p in scalars.get("time/steps_per_second", []) if p[1] <= steps])
+    _curve(
+        scalars,
+        steps,
+        f"{args.name}: {config['network']['arch']} PPO on {config['test_set']} scenes "
+        f"({steps / 1e6:.1f} M steps, {hours:.2f} h)",
+        dest / "training_curve.png",
+    )
+    report = {
+        "name": args.name,
+        "method": method,
+        "arch": config["network"]["arch"],
+        "trained_on": f"{config['test_set']} distribution, training seeds (seed {config['seed']})",
+        "env_steps": steps,
+        "updates": config["n_updates"],
+        "wall_clock_hours": hours,
+        "machine": {
+            "cpu": _cpu_name(),
+            "cores": os.cpu_count(),
+            "torch": torch.__version__,
+            "python": platform.python_version(),
+        },
+        "parameters": config["num_parameters"],
+        "evaluation": evals,
+        "evaluation_command": f"marineformer eval --method {method} --checkpoint models/{args.name} "
+        f"--test-set SET --episodes {args.episodes}",
+    }
+    (dest / "report.json").write_text(json.dumps(report, indent=1))
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -72,6 +72,9 @@ __all__ = [
     "decode_episode",
     "encode_clock",
     "decode_clock",
+    "DiagStatus",
+    "encode_diagnostics",
+    "decode_diagnostics",
 ]
 
 # sensor_msgs/PointField datatypes
@@ -510,3 +513,46 @@ def encode_clock(stamp_ns: int) -> Any:
 
 def decode_clock(msg: Any) -> int:
     return stamp_to_ns(msg.clock)
+
+
+class DiagStatus(NamedTuple):
+    """One diagnostic_msgs/DiagnosticStatus: level 0 OK, 1 WARN, 2 ERROR, 3 STALE."""
+
+    name: str
+    level: int
+    message: str
+    hardware_id: str
+    values: dict[str, str]
+
+
+def encode_diagnostics(stamp_ns: int, statuses: list[DiagStatus]) -> Any:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    arr = DiagnosticArray()
+    arr.header = _header(stamp_ns, "")
+    for s in statuses:
+        if not 0 <= int(s.level) <= 3:
+            raise CodecError(f"diagnostic level {s.level} of {s.name!r} is invalid: use 0..3")
+        st = DiagnosticStatus(
+            level=bytes([int(s.level)]), name=s.name, message=s.message, hardware_id=s.hardware_id
+        )
+        st.values = [KeyValue(key=str(k), value=str(v)) for k, v in s.values.items()]
+        arr.status.append(st)
+    return arr
+
+
+def decode_diagnostics(msg: Any) -> tuple[int, list[DiagStatus]]:
+    out = []
+    for st in msg.status:
+        level = st.level
+        level = level[0] if isinstance(level, (bytes, bytearray)) else int(level)
+        out.append(
+            DiagStatus(
+                str(st.name),
+                int(level),
+                str(st.message),
+                str(st.hardware_id),
+                {str(kv.key): str(kv.value) for kv in st.values},
+            )
+        )
+    return stamp_to_ns(msg.header.stamp), out

@@ -28,7 +28,7 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from marine_msgs_py.errors import CodecError
 from marine_msgs_py.observation import SensorLayout, StepAssembler, StepData, build_observation
 from marine_msgs_py.runtime import msg_class, run_node
@@ -41,7 +41,7 @@ from marineformer.config import WorldConfig, env_config_for
 
 __all__ = ["PolicyNode", "main"]
 
-_OK, _WARN, _ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+_OK, _WARN, _ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 
 
 class PolicyNode(Node):
@@ -208,16 +208,13 @@ class PolicyNode(Node):
         self._publish_status([self._freshness_status(age)])
 
     # -- diagnostics -----------------------------------------------------------------
-    def _status(self, level: bytes, what: str, message: str, values: dict[str, Any]) -> DiagnosticStatus:
-        st = DiagnosticStatus()
-        st.level = level
-        st.name = f"policy_node: {what}"
-        st.hardware_id = self.get_fully_qualified_name()
-        st.message = message
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        return st
+    def _status(self, level: int, what: str, message: str, values: dict[str, Any]) -> codecs.DiagStatus:
+        return codecs.DiagStatus(
+            f"policy_node: {what}", level, message, self.get_fully_qualified_name(),
+            {k: str(v) for k, v in values.items()},
+        )  # fmt: skip
 
-    def _freshness_status(self, age: float) -> DiagnosticStatus:
+    def _freshness_status(self, age: float) -> codecs.DiagStatus:
         stale = age > self.stale_after
         return self._status(
             _WARN if stale else _OK,
@@ -226,11 +223,8 @@ class PolicyNode(Node):
             {"age_s": f"{age:.3f}", "stale_after_s": f"{self.stale_after:.3f}", "safe_mode": self.safe_mode},
         )
 
-    def _publish_status(self, statuses: list[DiagnosticStatus]) -> None:
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = statuses
-        self.pub_diag.publish(arr)
+    def _publish_status(self, statuses: list[codecs.DiagStatus]) -> None:
+        self.pub_diag.publish(codecs.encode_diagnostics(self.get_clock().now().nanoseconds, statuses))
 
     def _publish_diagnostics(self) -> None:
         age = time.monotonic() - self.last_step_wall if self.last_step_wall else float("inf")

@@ -23,12 +23,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from marine_msgs_py.runtime import run_node
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from marine_msgs_py import qos, topics
+from marine_msgs_py import codecs, qos, topics
 
 __all__ = ["TrainerNode", "main"]
 
@@ -94,16 +94,15 @@ class TrainerNode(Node):
 
     def report(self, progress: dict[str, Any]) -> None:
         self.pub.publish(String(data=json.dumps(progress)))
-        st = DiagnosticStatus(
-            level=DiagnosticStatus.OK,
-            name="trainer_node: progress",
-            hardware_id=self.get_fully_qualified_name(),
-            message=", ".join(f"{k}={v}" for k, v in progress.items()),
+        message = ", ".join(f"{k}={v}" for k, v in progress.items())
+        st = codecs.DiagStatus(
+            "trainer_node: progress",
+            0,
+            message,
+            self.get_fully_qualified_name(),
+            {k: str(v) for k, v in progress.items()},
         )
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in progress.items()]
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(arr)
+        self.pub_diag.publish(codecs.encode_diagnostics(self.get_clock().now().nanoseconds, [st]))
         self.get_logger().info(st.message, throttle_duration_sec=5.0)
 
     def run(self) -> Path:

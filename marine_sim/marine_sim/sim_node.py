@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from marine_msgs_py.errors import CodecError
+from marine_msgs_py.markers import dynamic_markers, scene_markers
 from marine_msgs_py.runtime import msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
@@ -36,7 +37,6 @@ from rclpy.node import Node
 
 from marine_msgs_py import codecs, qos, topics
 from marine_sim.core import SimCore
-from marine_sim.markers import dynamic_markers, scene_markers
 from marine_sim.node_messages import goal_message, step_messages
 from marineformer.config import TEST_SETS, WorldConfig, env_config_for
 

@@ -48,7 +48,9 @@ def node_env(install: Path, domain_id: int) -> dict[str, str]:
     if key not in _ENV_CACHE:
         out = subprocess.run(
             ["bash", "-c", f"source '{install}/setup.bash' && env -0"],
-            capture_output=True, check=True, timeout=60,
+            capture_output=True,
+            check=True,
+            timeout=60,
         ).stdout
         env = dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
         _ENV_CACHE[key] = env
@@ -60,8 +62,13 @@ def node_env(install: Path, domain_id: int) -> dict[str, str]:
 
 
 def start_node(
-    install: Path, pkg: str, exe: str, env: dict[str, str], params: dict[str, object] | None = None,
-    log: Path | None = None, args: list[str] | None = None,
+    install: Path,
+    pkg: str,
+    exe: str,
+    env: dict[str, str],
+    params: dict[str, object] | None = None,
+    log: Path | None = None,
+    args: list[str] | None = None,
 ) -> subprocess.Popen:
     """Start ``install/<pkg>/lib/<pkg>/<exe>`` (what ``ros2 run`` runs) in its own process group."""
     cmd = [str(install / pkg / "lib" / pkg / exe), *(args or [])]

@@ -117,8 +117,20 @@ def test_flow_round_trip_is_organised_grid() -> None:
 
 @pytest.mark.parametrize(
     "case",
-    ["sonar_nan", "sonar_size", "sonar_angles", "obst_nan", "obst_field", "obst_type", "obst_short",
-     "flow_size", "flow_transposed", "odom_nan", "cmd_inf", "episode_json"],
+    [
+        "sonar_nan",
+        "sonar_size",
+        "sonar_angles",
+        "obst_nan",
+        "obst_field",
+        "obst_type",
+        "obst_short",
+        "flow_size",
+        "flow_transposed",
+        "odom_nan",
+        "cmd_inf",
+        "episode_json",
+    ],
 )
 def test_malformed_messages_raise_codec_error(case: str) -> None:
     so = np.zeros((11, 2), np.float32)
@@ -214,3 +226,49 @@ def test_rebuilt_observation_equals_env_observation(test_set: str, episode: int)
         core.step(a)
         steps += 1
     assert n_tracked > 0, "the scene should exercise the obstacle tracker"
+
+
+def test_diagnostics_round_trip() -> None:
+    sts = [
+        codecs.DiagStatus(
+            "policy_node: input freshness", 1, "input stale", "/usv/policy_node", {"age_s": "0.9"}
+        ),
+        codecs.DiagStatus("policy_node: inference latency", 0, "ok", "/usv/policy_node", {"p99_ms": "1.2"}),
+    ]
+    msg = codecs.encode_diagnostics(123_456_789, sts)
+    for m in both(msg, "diagnostic_msgs/msg/DiagnosticArray"):
+        stamp, out = codecs.decode_diagnostics(m)
+        assert stamp == 123_456_789 and out == sts
+    with pytest.raises(CodecError, match="level 7"):
+        codecs.encode_diagnostics(0, [codecs.DiagStatus("x", 7, "", "", {})])
+
+
+def test_markers_round_trip_scene_usv_obstacles_and_flow() -> None:
+    from marine_msgs_py.markers import FLOW_ARROW_SCALE, decode_markers, dynamic_markers, scene_markers
+
+    from marineformer.env import MarineNavEnv
+
+    env = MarineNavEnv()
+    obs, _ = env.reset(options={"episode": 4})
+    for _ in range(5):
+        obs, *_ = env.step(np.array([0.1, 0.05], np.float32))
+    st = env.world_state()
+    scene = scene_markers(st, 10**9)
+    dyn = dynamic_markers(st, 10**9, obs["cf"], env.cfg.sensors.flow_extent, env.cfg.obstacles.dynamic_radius)
+    for m in both(scene, "visualization_msgs/msg/MarkerArray"):
+        d = decode_markers(m)
+        so = sorted(d["static_obstacles"], key=lambda x: x["id"])
+        np.testing.assert_allclose([x["position"][:2] for x in so], st["so_pos"])
+        np.testing.assert_allclose([x["scale"][0] / 2 for x in so], st["so_radius"])
+        np.testing.assert_allclose(d["goal"][0]["position"][:2], st["goal"])
+    for m in both(dyn, "visualization_msgs/msg/MarkerArray"):
+        d = decode_markers(m)
+        usv = d["usv"][0]
+        np.testing.assert_allclose(usv["position"][:2], st["usv_pos"])
+        assert math.isclose(usv["yaw"], float(st["usv_theta"]), abs_tol=1e-9)
+        np.testing.assert_allclose(d["dynamic_obstacles"][0]["points"][:, :2], st["ao_pos"])
+        seg = d["flow"][0]["points"][:, :2].reshape(-1, 2, 2)
+        world = (seg[:, 1] - seg[:, 0]) / FLOW_ARROW_SCALE
+        c, s = math.cos(st["usv_theta"]), math.sin(st["usv_theta"])
+        usv_axes = np.stack([c * world[:, 0] + s * world[:, 1], -s * world[:, 0] + c * world[:, 1]], 1)
+        np.testing.assert_allclose(usv_axes.reshape(obs["cf"].shape), obs["cf"], atol=1e-5)

@@ -37,20 +37,24 @@ def test_install_has_what_ros2_run_needs(ros_install: Path, ros_env: dict[str, s
         "from ament_index_python.packages import get_package_prefix as g;"
         "print(g('marine_nav'), g('marine_sim'), g('rclpy'))"
     )
-    out = subprocess.run([sys.executable, "-c", code], env=ros_env, capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=ros_env, capture_output=True, text=True, check=True
+    )
     nav, sim, rclpy_prefix = out.stdout.split()
     assert nav == str(ros_install / "marine_nav") and sim == str(ros_install / "marine_sim")
     assert Path(rclpy_prefix) == Path(sys.prefix)
 
 
-def _run_episodes(ros_install: Path, ros_env: dict[str, str], tmp: Path, start: int, n: int,
-                  policy: str = "apf") -> tuple[Path, dict]:
+def _run_episodes(
+    ros_install: Path, ros_env: dict[str, str], tmp: Path, start: int, n: int, policy: str = "apf"
+) -> tuple[Path, dict]:
     sys.path.insert(0, str(rh.REPO / "scripts"))
     import run_episodes
 
     bag = tmp / "bag"
-    report = run_episodes.run("test-2", start, n, policy, bag, tmp / "logs", install=ros_install,
-                              timeout=180.0)
+    report = run_episodes.run(
+        "test-2", start, n, policy, bag, tmp / "logs", install=ros_install, timeout=180.0
+    )
     return bag, report
 
 
@@ -86,8 +90,16 @@ def test_bag_readable_by_rosbags_and_mcap_ros2(lockstep_run) -> None:
     with Reader(bag) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
         assert topics["/usv/odom"] == "nav_msgs/msg/Odometry"
-        assert {"/clock", "/usv/sonar", "/usv/obstacles", "/usv/flow", "/usv/cmd", "/usv/episode",
-                "/usv/goal", "/usv/water_speed"} <= set(topics)
+        assert {
+            "/clock",
+            "/usv/sonar",
+            "/usv/obstacles",
+            "/usv/flow",
+            "/usv/cmd",
+            "/usv/episode",
+            "/usv/goal",
+            "/usv/water_speed",
+        } <= set(topics)
         conns = [c for c in reader.connections if c.topic == "/usv/sonar"]
         _, _, raw = next(reader.messages(connections=conns))
         scan = ts.deserialize_cdr(raw, "sensor_msgs/msg/LaserScan")
@@ -103,13 +115,24 @@ def test_bag_readable_by_rosbags_and_mcap_ros2(lockstep_run) -> None:
     assert n_odom > 10 and events.count("end") == 3
 
 
-def test_bag_eval_cli_and_replay(lockstep_run, ros_install: Path, ros_env: dict[str, str], tmp_path: Path) -> None:
+def test_bag_eval_cli_and_replay(
+    lockstep_run, ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
     bag, report = lockstep_run
     out = tmp_path / "eval.json"
     res = subprocess.run(
-        [str(ros_install / "marine_nav" / "lib" / "marine_nav" / "bag_eval"), str(bag), "--policy", "apf",
-         "--out", str(out)],
-        env=ros_env, capture_output=True, text=True, timeout=120,
+        [
+            str(ros_install / "marine_nav" / "lib" / "marine_nav" / "bag_eval"),
+            str(bag),
+            "--policy",
+            "apf",
+            "--out",
+            str(out),
+        ],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert res.returncode == 0, res.stderr
     data = json.loads(out.read_text())
@@ -155,8 +178,14 @@ def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
 
     from marine_msgs_py import codecs, qos
 
-    proc = rh.start_node(ros_install, "marine_nav", "policy_node", ros_env,
-                         {"model": "apf", "lock_step": True}, log=tmp_path / "policy.log")
+    proc = rh.start_node(
+        ros_install,
+        "marine_nav",
+        "policy_node",
+        ros_env,
+        {"model": "apf", "lock_step": True},
+        log=tmp_path / "policy.log",
+    )
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
     node = rclpy.create_node("probe", context=ctx)
@@ -167,8 +196,10 @@ def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
         diags: list = []
         node.create_subscription(TwistStamped, topic("cmd"), cmds.append, qos.CMD_QOS)
         node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, qos.DIAGNOSTICS_QOS)
-        pubs = {name: node.create_publisher(type(msg), topic(name), qos.LOCKSTEP_SENSOR_QOS)
-                for name, msg in _sensor_msgs(1).items()}
+        pubs = {
+            name: node.create_publisher(type(msg), topic(name), qos.LOCKSTEP_SENSOR_QOS)
+            for name, msg in _sensor_msgs(1).items()
+        }
         goal_pub = node.create_publisher(type(codecs.encode_goal(0, [0, 0])), topic("goal"), qos.LATCHED_QOS)
         assert _wait_topic(node, ex, lambda: all(p.get_subscription_count() for p in pubs.values()), 20.0)
         goal_pub.publish(codecs.encode_goal(0, [10.0, 5.0]))
@@ -228,10 +259,17 @@ def test_recorder_closes_bag_on_sigterm(ros_install: Path, ros_env: dict[str, st
     from rosbags.rosbag2 import Reader
 
     bag = tmp_path / "free"
-    rec = rh.start_node(ros_install, "marine_nav", "recorder_node", ros_env, {"output": bag},
-                        log=tmp_path / "rec.log")
-    sim = rh.start_node(ros_install, "marine_sim", "sim_node", ros_env,
-                        {"episode_count": 1, "rate": 40.0, "marker_period": 8}, log=tmp_path / "sim.log")
+    rec = rh.start_node(
+        ros_install, "marine_nav", "recorder_node", ros_env, {"output": bag}, log=tmp_path / "rec.log"
+    )
+    sim = rh.start_node(
+        ros_install,
+        "marine_sim",
+        "sim_node",
+        ros_env,
+        {"episode_count": 1, "rate": 40.0, "marker_period": 8},
+        log=tmp_path / "sim.log",
+    )
     try:
         # wait for the simulator to be up (imports and compiled kernels load slowly on a busy
         # machine), then let it publish for a while at 40 Hz

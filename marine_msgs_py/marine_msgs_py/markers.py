@@ -1,4 +1,10 @@
-"""visualization_msgs/MarkerArray of the scene: obstacles, goal, USV and flow arrows (map frame)."""
+"""visualization_msgs/MarkerArray codec of the scene: obstacles, goal, USV and flow arrows (map frame).
+
+:func:`scene_markers` (episode start: clear all, static obstacles, goal) and
+:func:`dynamic_markers` (each update: USV arrow, dynamic obstacles, flow arrows of
+length ``FLOW_ARROW_SCALE`` m per m/s) build the arrays the simulator publishes, so a
+bag opens meaningfully in Foxglove or RViz; :func:`decode_markers` reads them back.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,9 @@ import numpy as np
 
 from marine_msgs_py import codecs, topics
 
-__all__ = ["scene_markers", "dynamic_markers"]
+__all__ = ["FLOW_ARROW_SCALE", "scene_markers", "dynamic_markers", "decode_markers"]
+
+FLOW_ARROW_SCALE = 0.4  # arrow length (m) per m/s of flow
 
 
 def _marker(ns: str, mid: int, mtype: int, stamp_ns: int, rgba: tuple[float, float, float, float]) -> Any:
@@ -78,7 +86,7 @@ def dynamic_markers(
     px, py = float(state["usv_pos"][0]), float(state["usv_pos"][1])
     fl = _marker("flow", 0, Marker.LINE_LIST, stamp_ns, (0.2, 0.6, 0.9, 0.8))
     fl.scale.x = 0.04
-    scale = 0.4  # arrow length (m) per m/s
+    scale = FLOW_ARROW_SCALE
     pts = []
     for i in range(g):
         for j in range(g):
@@ -89,3 +97,24 @@ def dynamic_markers(
     fl.points = pts
     arr.markers.append(fl)
     return arr
+
+
+def decode_markers(msg: Any) -> dict[str, list[dict[str, Any]]]:
+    """MarkerArray -> per namespace, its markers as dicts: id, type, action, position (3,),
+    yaw (rad), scale (3,), points (n, 3) — float64 arrays in the marker's frame."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for m in msg.markers:
+        p, o, s = m.pose.position, m.pose.orientation, m.scale
+        out.setdefault(str(m.ns), []).append(
+            {
+                "id": int(m.id),
+                "type": int(m.type),
+                "action": int(m.action),
+                "frame": str(m.header.frame_id),
+                "position": np.array([p.x, p.y, p.z], np.float64),
+                "yaw": codecs.quaternion_to_yaw(o.x, o.y, o.z, o.w),
+                "scale": np.array([s.x, s.y, s.z], np.float64),
+                "points": np.array([[q.x, q.y, q.z] for q in m.points], np.float64).reshape(-1, 3),
+            }
+        )
+    return out

@@ -55,7 +55,7 @@ def _active_hours(points: list[tuple[float, int, float]]) -> float:
 def _curve(scalars: dict[str, list[tuple[float, int, float]]], steps: int, title: str, out: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
     for ax, tag, label in (
-        (axes[0], "rollout/success_rate", "success rate (last 100 training episodes)"),
+        (axes[0], "rollout/success_rate", "success rate, recently ended training episodes"),
         (axes[1], "rollout/episode_return", "episode return"),
     ):
         pts = [p for p in scalars.get(tag, []) if p[1] <= steps]
@@ -64,6 +64,14 @@ def _curve(scalars: dict[str, list[tuple[float, int, float]]], steps: int, title
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     fig.suptitle(title)
+    fig.text(
+        0.01,
+        0.01,
+        "training episodes that ended in each window (short episodes end more often, so this "
+        "runs above the test-set success rate)",
+        fontsize=7,
+        color="0.4",
+    )
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)

@@ -5,7 +5,8 @@
 
 Table I rows: APF and ORCA always; MF-PPO and PPO+GRU when their policies are
 shipped under ``models/``. Each row is ``marineformer eval`` on the fixed test
-sets (deterministic actions), written to ``results/<method>-<set>.json``. The
+sets (deterministic actions), written to ``results/<method>-<set>.json`` (for a
+shipped policy: ``models/<name>/eval-<set>.json``, the report of its numbers). The
 benchmark section renders ``results/bench-sim.json`` (``python bench/sim.py
 --out results/bench-sim.json``) and ``results/bench-train.json`` when present.
 """
@@ -33,6 +34,10 @@ SETS = ("test-1", "test-2")
 
 
 def _result_path(method: str, test_set: str) -> Path:
+    """results/<method>-<set>.json; a shipped policy's numbers live beside it in models/<name>/."""
+    for _, m, ckpt, *_ in ROWS:
+        if m == method and ckpt is not None:
+            return ROOT / ckpt / f"eval-{test_set}.json"
     return RESULTS / f"{method}-{test_set}.json"
 
 
@@ -129,6 +134,23 @@ def _ros_line(b: dict) -> str:
     )
 
 
+def policies_md() -> str:
+    rows = []
+    for rep_path in sorted((ROOT / "models").glob("*/report.json")):
+        r = json.loads(rep_path.read_text())
+        ev = r["evaluation"]
+        sr = ", ".join(f"{k} SR {v['success_rate'] * 100:.1f} %" for k, v in ev.items())
+        m = r["machine"]
+        rows.append(
+            f"- **`models/{r['name']}`** ({r['arch']}, {r['parameters']:,} parameters): PPO on the "
+            f"{r['trained_on']}, **{r['env_steps'] / 1e6:.1f} M env steps in {r['wall_clock_hours']:.2f} h** "
+            f"of wall-clock on {m['cores']} cores ({m['cpu']}, torch {m['torch']}); {sr} "
+            f"(500 episodes each, deterministic; `{r['evaluation_command']}`). Files: `config.json`, "
+            f"`model.safetensors`, `eval-test-1.json`, `eval-test-2.json`, `training_curve.png`, `report.json`."
+        )
+    return "\n".join(rows) if rows else "(no policy shipped yet)"
+
+
 def _replace(text: str, tag: str, body: str) -> str:
     pat = re.compile(rf"(<!-- {tag}:start -->\n).*?(\n<!-- {tag}:end -->)", re.S)
     if not pat.search(text):
@@ -146,6 +168,7 @@ def main() -> None:
     readme = ROOT / "README.md"
     text = _replace(readme.read_text(), "table1", table_md())
     text = _replace(text, "bench", bench_md())
+    text = _replace(text, "policies", policies_md())
     readme.write_text(text)
     print(table_md())
     print(bench_md())

@@ -97,18 +97,15 @@ def flow_at(
     core_radius: float,
 ) -> np.ndarray:
     """Flow at ``points`` (..., 2) in world metres for one environment; returns (..., 2) m/s."""
-    pts = np.ascontiguousarray(points, dtype=np.float64)
-    flat = pts.reshape(1, -1, 2)
-    out = np.empty_like(flat)
-    _flow_points_batch(
-        flat,
+    pts = np.asarray(points, dtype=np.float64)
+    out = flow_at_batch(
+        pts.reshape(1, -1, 2),
         np.asarray(uniform, np.float64).reshape(1, 2),
         np.asarray(vort_pos, np.float64).reshape(1, -1, 2),
         np.asarray(vort_str, np.float64).reshape(1, -1),
         np.asarray(src_pos, np.float64).reshape(1, -1, 2),
         np.asarray(src_str, np.float64).reshape(1, -1),
-        float(core_radius) ** 2,
-        out,
+        core_radius,
     )
     return out.reshape(pts.shape)
 

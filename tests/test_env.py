@@ -191,3 +191,31 @@ def test_substeps_integrate_the_flow_along_the_step():
     for _ in range(4):
         p = p + cfg.world.dt / 4 * (env.flow_at(p[None])[0] + v * np.array([math.cos(th), math.sin(th)]))
     np.testing.assert_allclose(env.world_state()["usv_pos"], p, atol=1e-12)
+
+
+def test_collision_reports_what_was_hit():
+    env = MarineNavEnv()
+    env.reset(seed=0)
+    w = env.world
+    w.so_pos[0, 0] = w.usv_pos[0]
+    *_, info = env.step(np.zeros(2, np.float32))
+    assert info["outcome"] == "collision" and info["hit"] == "static"
+
+    env.reset(seed=0)
+    w.so_pos[0] += 100.0  # no static obstacle anywhere near
+    j = int(np.flatnonzero(w.ao_active[0])[0])
+    w.ao_pos[0, j] = w.usv_pos[0]
+    w.ao_speed[0, j] = 0.0  # keep it where it is for this step
+    w.ao_goal[0, j] = w.usv_pos[0]
+    *_, info = env.step(np.zeros(2, np.float32))
+    assert info["outcome"] == "collision" and info["hit"] == "dynamic"
+
+
+def test_vector_env_reports_the_hit_before_the_autoreset():
+    venv = MarineNavVectorEnv(env_config_for("test-2"), num_envs=3, seed=4)
+    venv.reset(seed=4)
+    w = venv.world
+    w.so_pos[1, 0] = w.usv_pos[1]
+    _, _, term, _, info = venv.step(np.zeros((3, 2), np.float32))
+    assert term[1] and info["outcome"][1] == 2 and info["hit"][1] == 1
+    assert info["hit"][[0, 2]].tolist() == [0, 0]

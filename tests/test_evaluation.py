@@ -26,12 +26,23 @@ def test_summary_rates_sum_to_one_and_pl_over_successes():
     eps = [
         {"outcome": "success", "path_length": 10.0, "time": 5.0},
         {"outcome": "success", "path_length": 30.0, "time": 15.0},
-        {"outcome": "collision", "path_length": 99.0, "time": 1.0},
+        {"outcome": "collision", "path_length": 99.0, "time": 1.0, "hit": "dynamic"},
         {"outcome": "timeout", "path_length": 500.0, "time": 110.0},
     ]
     s = summarise(eps)
     assert s["success_rate"] + s["collision_rate"] + s["timeout_rate"] == pytest.approx(1.0)
+    assert s["collision_dynamic_rate"] == 0.25 and s["collision_static_rate"] == 0.0
     assert s["path_length"] == 20.0 and s["time_to_goal"] == 10.0
+
+
+def test_every_collision_says_what_it_hit():
+    r = evaluate("apf", "test-2", episodes=40, start=0)
+    coll = [e for e in r["episodes"] if e["outcome"] == "collision"]
+    assert coll, "APF collides in some of the first 40 test-2 scenes"
+    assert all(e["hit"] in ("static", "dynamic") for e in coll)
+    assert not any("hit" in e for e in r["episodes"] if e["outcome"] != "collision")
+    s = r["summary"]
+    assert s["collision_static_rate"] + s["collision_dynamic_rate"] == pytest.approx(s["collision_rate"])
 
 
 def test_outcomes_do_not_depend_on_batching():

@@ -159,17 +159,23 @@ def read_bag(path: Path | str) -> BagContents:
                     _add(out, typestore, conn.topic, conn.msgtype, ts, raw)
             return out
         except Exception as exc:  # noqa: BLE001 - rosbags raises several types for damaged files
-            out.errors.append(f"rosbags could not read {path} ({type(exc).__name__}: {exc}); scanned its records")
+            out.errors.append(
+                f"rosbags could not read {path} ({type(exc).__name__}: {exc}); scanned its records"
+            )
             out.messages.clear()
     elif path.is_dir():
-        out.errors.append(f"{path} has no metadata.yaml (the recorder did not close the bag); scanned its records")
+        out.errors.append(
+            f"{path} has no metadata.yaml (the recorder did not close the bag); scanned its records"
+        )
     _scan_mcap(_mcap_file(path), out, typestore)
     for msgs in out.messages.values():
         msgs.sort(key=lambda m: m[0])
     return out
 
 
-def _add(out: BagContents, typestore: Any, topic: str, msgtype: str, ts: int, raw: bytes | memoryview) -> None:
+def _add(
+    out: BagContents, typestore: Any, topic: str, msgtype: str, ts: int, raw: bytes | memoryview
+) -> None:
     out.types[topic] = msgtype
     try:
         msg = typestore.deserialize_cdr(bytes(raw), msgtype)
@@ -555,15 +561,18 @@ def _cmd_bag_eval(args: argparse.Namespace) -> int:
 def register_cli(sub: Any) -> None:
     p = sub.add_parser("bag-eval", help="per-episode outcomes and SR / PL from a recorded MCAP bag")
     p.add_argument("bag", type=Path, help="rosbag2 directory or .mcap file (marine_nav recorder_node)")
-    p.add_argument("--policy", default=None, help="replay the bag open-loop through this checkpoint or method")
+    p.add_argument(
+        "--policy", default=None, help="replay the bag open-loop through this checkpoint or method"
+    )
     p.add_argument("--out", default=None, help="write the JSON report here")
     p.set_defaults(func=_cmd_bag_eval)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry point (``ros2 run marine_nav bag_eval BAG``)."""
-    parser = argparse.ArgumentParser(prog="bag_eval", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="bag_eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command")
     register_cli(sub)
     args = parser.parse_args(["bag-eval", *(sys.argv[1:] if argv is None else argv)])
@@ -572,4 +581,3 @@ def main(argv: list[str] | None = None) -> int:
     except MarineFormerError as exc:
         print(f"bag_eval: error: {exc}", file=sys.stderr)
         return 2
-

@@ -26,7 +26,7 @@ from marineformer.flow import flow_at
 from marineformer.scenes import Scene, episode_seed, generate_scene
 from marineformer.spaces import action_space, obs_shapes, observation_space
 from marineformer.vector_env import check_actions
-from marineformer.world import COLLISION, OUTCOME_NAMES, SUCCESS, TIMEOUT, World
+from marineformer.world import COLLISION, HIT_NAMES, OUTCOME_NAMES, SUCCESS, TIMEOUT, World
 
 __all__ = ["MarineNavEnv"]
 
@@ -84,6 +84,8 @@ class MarineNavEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "path_length": float(w.path_len[0]),
             "steps": int(w.steps[0]),
         }
+        if out == COLLISION:
+            info["hit"] = HIT_NAMES[w.hit_kind(0)]  # "static" or "dynamic"
         return self._single_obs(), float(w.reward[0]), terminated, truncated, info
 
     def _single_obs(self) -> dict[str, np.ndarray]:

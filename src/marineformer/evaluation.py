@@ -7,7 +7,9 @@ every method acts deterministically.
 
 Metrics (SPEC §7): success, collision and timeout rates (summing to 1) with a
 95 % Wilson interval on the success rate; path length PL = mean over successful
-episodes of Σ‖p_{t+1} − p_t‖ (m); mean time to goal over successes (s).
+episodes of Σ‖p_{t+1} − p_t‖ (m); mean time to goal over successes (s). The
+collision rate is also split by what was hit (``c-so`` static, ``c-ao`` dynamic
+obstacles), which tells avoidance failures of the two sensors apart.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from marineformer.errors import ConfigError
 from marineformer.policies import BatchPolicy, available_methods, make_policy
 from marineformer.scenes import TEST_SET_SIZE, Scene, fixed_scene
 from marineformer.vector_env import MarineNavVectorEnv
-from marineformer.world import OUTCOME_NAMES
+from marineformer.world import HIT_NAMES, OUTCOME_NAMES
 
 __all__ = ["evaluate", "run_episodes", "summarise", "wilson_interval", "format_table", "register_cli"]
 
@@ -83,6 +85,9 @@ def run_episodes(
                 "time": steps * dt,
                 "return": float(info["episode_return"][i]),
             }
+            hit = HIT_NAMES[int(info["hit"][i])]
+            if hit is not None:
+                results[k]["hit"] = hit  # type: ignore[index]
         policy.reset(done)
     return [r for r in results if r is not None]
 
@@ -98,6 +103,9 @@ def summarise(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "success_ci95": [lo, hi],
         "collision_rate": outcomes.count("collision") / n if n else 0.0,
         "timeout_rate": outcomes.count("timeout") / n if n else 0.0,
+        # the collision rate split by what was hit (episodes without a "hit" record count as neither)
+        "collision_static_rate": sum(e.get("hit") == "static" for e in episodes) / n if n else 0.0,
+        "collision_dynamic_rate": sum(e.get("hit") == "dynamic" for e in episodes) / n if n else 0.0,
         "path_length": float(np.mean([e["path_length"] for e in succ])) if succ else None,
         "time_to_goal": float(np.mean([e["time"] for e in succ])) if succ else None,
     }
@@ -139,14 +147,15 @@ def _fmt(x: float | None, spec: str) -> str:
 
 
 def format_table(reports: list[dict[str, Any]]) -> str:
-    head = f"{'method':<10} {'set':<7} {'N':>4} {'SR':>6} {'SR 95% CI':>15} {'coll':>6} {'tout':>6} {'PL (m)':>8} {'T (s)':>7}"
+    head = f"{'method':<10} {'set':<7} {'N':>4} {'SR':>6} {'SR 95% CI':>15} {'coll':>6} {'c-so':>6} {'c-ao':>6} {'tout':>6} {'PL (m)':>8} {'T (s)':>7}"
     lines = [head, "-" * len(head)]
     for r in reports:
         s = r["summary"]
         ci = f"[{s['success_ci95'][0] * 100:.1f}, {s['success_ci95'][1] * 100:.1f}]"
         lines.append(
             f"{r['method']:<10} {r['test_set']:<7} {s['episodes']:>4} {s['success_rate'] * 100:>5.1f}% {ci:>15} "
-            f"{s['collision_rate'] * 100:>5.1f}% {s['timeout_rate'] * 100:>5.1f}% "
+            f"{s['collision_rate'] * 100:>5.1f}% {s.get('collision_static_rate', math.nan) * 100:>5.1f}% "
+            f"{s.get('collision_dynamic_rate', math.nan) * 100:>5.1f}% {s['timeout_rate'] * 100:>5.1f}% "
             f"{_fmt(s['path_length'], '8.2f')} {_fmt(s['time_to_goal'], '7.2f')}"
         )
     return "\n".join(lines)

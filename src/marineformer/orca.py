@@ -43,6 +43,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+import marineformer._jitcache  # noqa: F401  (numba cache keyed by all kernel sources; before any njit)
+
 __all__ = [
     "RVO_EPSILON",
     "ObstacleArrays",

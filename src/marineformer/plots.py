@@ -94,7 +94,15 @@ def _draw_scene(ax: Any, env: MarineNavEnv, lim: float) -> None:
     scene = env.scene
     assert scene is not None
     ax.plot(*scene.start, marker="o", color="green", ms=9, zorder=5, label="start")
-    ax.add_patch(Circle((float(scene.goal[0]), float(scene.goal[1])), env.cfg.world.goal_tolerance, color="gold", ec="k", zorder=5))
+    ax.add_patch(
+        Circle(
+            (float(scene.goal[0]), float(scene.goal[1])),
+            env.cfg.world.goal_tolerance,
+            color="gold",
+            ec="k",
+            zorder=5,
+        )
+    )
     ax.plot(*scene.goal, marker="*", color="k", ms=10, zorder=6, label="goal")
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)

@@ -28,7 +28,9 @@ Episode end
     last observation is in ``info["final_obs"]`` (dict of arrays, rows valid where
     ``info["_final_obs"]``), and ``info["outcome"]`` (0 running, 1 success,
     2 collision, 3 timeout), ``info["episode_return"]``, ``info["episode_length"]``
-    and ``info["path_length"]`` (m) describe the finished episode. A slot whose
+    and ``info["path_length"]`` (m) describe the finished episode;
+    ``info["hit"]`` says what a collision hit (0 nothing, 1 a static obstacle,
+    2 a dynamic one). A slot whose
     ``scene_source`` returns ``None`` is parked: it is no longer stepped and
     ``info["live"]`` is False for it.
 """
@@ -150,6 +152,10 @@ class MarineNavVectorEnv(gym.vector.VectorEnv):
             info["episode_return"] = np.where(done, w.ep_return, 0.0)
             info["episode_length"] = np.where(done, w.steps, 0)
             info["path_length"] = np.where(done, w.path_len, 0.0)
+            hit = np.zeros(self.num_envs, np.int8)
+            for i in np.flatnonzero(outcome == COLLISION):
+                hit[i] = w.hit_kind(int(i))
+            info["hit"] = hit
             ended = np.flatnonzero(done)
             restarted = np.zeros(self.num_envs, np.bool_)
             for i in ended:

@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+import marineformer._jitcache  # noqa: F401  (numba cache keyed by all kernel sources; before any njit)
 from marineformer import orca
 from marineformer.config import EnvConfig
 from marineformer.flow import flow_at_point
@@ -35,10 +36,24 @@ from marineformer.reward import RewardParams, reward_params, reward_terms
 from marineformer.scenes import Scene
 from marineformer.sensors import flow_grid, sonar_scan, tracked_indices, tracker_features
 
-__all__ = ["World", "OUTCOME_NAMES", "RUNNING", "SUCCESS", "COLLISION", "TIMEOUT"]
+__all__ = [
+    "World",
+    "OUTCOME_NAMES",
+    "RUNNING",
+    "SUCCESS",
+    "COLLISION",
+    "TIMEOUT",
+    "HIT_NONE",
+    "HIT_STATIC",
+    "HIT_DYNAMIC",
+    "HIT_NAMES",
+]
 
 RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
 OUTCOME_NAMES = {RUNNING: "running", SUCCESS: "success", COLLISION: "collision", TIMEOUT: "timeout"}
+# what a collision hit (the kernel tests static obstacles first, so a contact with both is "static")
+HIT_NONE, HIT_STATIC, HIT_DYNAMIC = 0, 1, 2
+HIT_NAMES = {HIT_NONE: None, HIT_STATIC: "static", HIT_DYNAMIC: "dynamic"}
 
 
 class WorldParams(NamedTuple):
@@ -550,6 +565,24 @@ class World:
             out["ao_mask"],
             out["cf"],
         )
+
+    def hit_kind(self, i: int) -> int:
+        """What env ``i``'s USV is in contact with now: HIT_STATIC, HIT_DYNAMIC or HIT_NONE.
+
+        Same test and order as the step kernel's collision check (static first), so
+        right after a step that ended in a collision it names what was hit.
+        """
+        x, y = self.usv_pos[i]
+        r = self.wp.usv_radius
+        S = int(self.n_static[i])
+        d2_so = (self.so_pos[i, :S, 0] - x) ** 2 + (self.so_pos[i, :S, 1] - y) ** 2
+        if bool((d2_so < (r + self.so_r[i, :S]) ** 2).any()):
+            return HIT_STATIC
+        act = self.ao_active[i]
+        d2_ao = (self.ao_pos[i, act, 0] - x) ** 2 + (self.ao_pos[i, act, 1] - y) ** 2
+        if bool((d2_ao < (r + self.ao_r[i, act]) ** 2).any()):
+            return HIT_DYNAMIC
+        return HIT_NONE
 
     def state(self, i: int) -> dict[str, np.ndarray]:
         """Copy of env ``i``'s true state (world frame) for the ROS simulator and plots."""

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+import marineformer._jitcache  # noqa: F401  (numba cache keyed by all kernel sources; before any njit)
 from marineformer import orca
 from marineformer.baselines.common import beam_angles, track_velocity
 from marineformer.config import EnvConfig

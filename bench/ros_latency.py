@@ -37,8 +37,12 @@ import rosnodes  # noqa: E402
 
 def _pct(x: list[float]) -> dict[str, float]:
     a = np.asarray(x) * 1e3
-    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
-            "max_ms": float(a.max()), "n": int(a.size)}
+    return {
+        "p50_ms": float(np.percentile(a, 50)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+        "n": int(a.size),
+    }
 
 
 def inference_latency(policy, observations: list[dict], repeats: int = 1) -> dict[str, float]:
@@ -81,8 +85,14 @@ def main(argv: list[str] | None = None) -> int:
     install = rosnodes.default_install()
     env = rosnodes.node_env(install, int(os.environ["ROS_DOMAIN_ID"]))
     log = Path("/tmp") / f"ros_latency_policy_{os.getpid()}.log"
-    proc = rosnodes.start("marine_nav", "policy_node", {"model": args.model, "test_set": args.test_set,
-                                                        "lock_step": True}, env, install, log)
+    proc = rosnodes.start(
+        "marine_nav",
+        "policy_node",
+        {"model": args.model, "test_set": args.test_set, "lock_step": True},
+        env,
+        install,
+        log,
+    )
     rclpy.init()
     node = rclpy.create_node("ros_latency_bench")
     ex = SingleThreadedExecutor()
@@ -96,10 +106,14 @@ def main(argv: list[str] | None = None) -> int:
         cmd_msgs.setdefault(s, msg)
 
     node.create_subscription(TwistStamped, topics.topic(topics.CMD), on_cmd, qos.CMD_QOS)
-    pubs = {n: node.create_publisher(rosnodes_msg(n), topics.topic(n), qos.LOCKSTEP_SENSOR_QOS)
-            for n in topics.SENSOR_TOPICS}
+    pubs = {
+        n: node.create_publisher(rosnodes_msg(n), topics.topic(n), qos.LOCKSTEP_SENSOR_QOS)
+        for n in topics.SENSOR_TOPICS
+    }
     goal_pub = node.create_publisher(rosnodes_msg(topics.GOAL), topics.topic(topics.GOAL), qos.LATCHED_QOS)
-    ep_pub = node.create_publisher(rosnodes_msg(topics.EPISODE), topics.topic(topics.EPISODE), qos.LATCHED_QOS)
+    ep_pub = node.create_publisher(
+        rosnodes_msg(topics.EPISODE), topics.topic(topics.EPISODE), qos.LATCHED_QOS
+    )
     core = SimCore(args.test_set, start=0, count=0)
     layout = SensorLayout.from_config(core.cfg)
     observations = []
@@ -107,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         t_wait = time.monotonic() + 30
         while time.monotonic() < t_wait and not (
-            all(p.get_subscription_count() for p in pubs.values()) and node.count_subscribers(ep_pub.topic_name)
+            all(p.get_subscription_count() for p in pubs.values())
+            and node.count_subscribers(ep_pub.topic_name)
         ):
             ex.spin_once(timeout_sec=0.05)
         time.sleep(0.5)

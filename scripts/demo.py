@@ -26,7 +26,9 @@ from marineformer.bag_eval import format_episodes  # noqa: E402
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", default="", help="checkpoint dir or method (default: shipped MF-PPO, else apf)")
+    ap.add_argument(
+        "--policy", default="", help="checkpoint dir or method (default: shipped MF-PPO, else apf)"
+    )
     ap.add_argument("--test-set", default="test-2")
     ap.add_argument("--start", type=int, default=2)
     ap.add_argument("--episodes", type=int, default=3)
@@ -48,7 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     report["policy"] = make_node_policy(args.policy, env_config_for(args.test_set))[1]
     (bags / f"{args.name}.json").write_text(json.dumps(report, indent=1))
     png = run_episodes.plot_bag(bag, bags / f"{args.name}.png")
-    print(f"policy {report['policy']}, {args.test_set} episodes {args.start}..{args.start + args.episodes - 1}")
+    print(
+        f"policy {report['policy']}, {args.test_set} episodes {args.start}..{args.start + args.episodes - 1}"
+    )
     print(format_episodes(report["episodes"]))
     size = sum(f.stat().st_size for f in bag.iterdir()) / 1e6
     print(f"bag {bag} ({size:.1f} MB)\nreport {bags / (args.name + '.json')}\nplot {png}")

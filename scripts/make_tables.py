@@ -90,6 +90,27 @@ def table_md() -> str:
     return "\n".join(lines)
 
 
+def outcomes_md() -> str:
+    """How the episodes of each row end: collisions split by what was hit, and timeouts."""
+    lines = [
+        "| method | set | success | collision: static (sonar) | collision: dynamic (tracker) | timeout |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, method, *_ in ROWS:
+        for ts in SETS:
+            p = _result_path(method, ts)
+            if not p.exists():
+                continue
+            s = json.loads(p.read_text())["summary"]
+            if "collision_static_rate" not in s:
+                continue
+            lines.append(
+                f"| {label} | {ts} | {s['success_rate'] * 100:.1f} % | {s['collision_static_rate'] * 100:.1f} % | "
+                f"{s['collision_dynamic_rate'] * 100:.1f} % | {s['timeout_rate'] * 100:.1f} % |"
+            )
+    return "\n".join(lines)
+
+
 def bench_md() -> str:
     out = []
     p = RESULTS / "bench-sim.json"
@@ -119,15 +140,22 @@ def bench_md() -> str:
         out.append(line)
     p = RESULTS / "bench-ros.json"
     if p.exists():
-        out.append("- **ROS latency** (`python bench/ros_latency.py --out results/bench-ros.json`): " + _ros_line(json.loads(p.read_text())))
+        out.append(
+            "- **ROS latency** (`python bench/ros_latency.py --out results/bench-ros.json`): "
+            + _ros_line(json.loads(p.read_text()))
+        )
     return "\n".join(out) if out else "(no benchmark results yet)"
 
 
 def _ros_line(b: dict) -> str:
     s2c = b["sensor_to_cmd"]
-    inf = "; ".join(f"{k} p50 {v['p50_ms']:.2f} ms / p99 {v['p99_ms']:.2f} ms" for k, v in b["inference"].items())
+    inf = "; ".join(
+        f"{k.replace(str(ROOT) + '/', '')} p50 {v['p50_ms']:.2f} ms / p99 {v['p99_ms']:.2f} ms"
+        for k, v in b["inference"].items()
+    )
     return (
-        f"sensor message in → command out over {s2c['n']:,} lock-step steps with the {b['policy']} policy: "
+        f"sensor message in → command out over {s2c['n']:,} lock-step steps with the "
+        f"{b['policy'].replace(str(ROOT) + '/', '')} policy: "
         f"p50 {s2c['p50_ms']:.2f} ms, p99 **{s2c['p99_ms']:.2f} ms** (target ≤ {b['targets']['sensor_to_cmd_p99_ms']:g} ms); "
         f"inference alone at batch 1, one thread: {inf} (target p99 ≤ {b['targets']['inference_p99_ms']:g} ms); "
         f"lock-step loop {b['loop_steps_per_second']:,.0f} steps/s."
@@ -167,10 +195,12 @@ def main() -> None:
         run_evals(args.episodes)
     readme = ROOT / "README.md"
     text = _replace(readme.read_text(), "table1", table_md())
+    text = _replace(text, "outcomes", outcomes_md())
     text = _replace(text, "bench", bench_md())
     text = _replace(text, "policies", policies_md())
     readme.write_text(text)
     print(table_md())
+    print(outcomes_md())
     print(bench_md())
 
 

@@ -55,7 +55,11 @@ def default_install() -> Path | None:
 
 
 def start(
-    pkg: str, exe: str, params: dict[str, object], env: dict[str, str], install: Path | None,
+    pkg: str,
+    exe: str,
+    params: dict[str, object],
+    env: dict[str, str],
+    install: Path | None,
     log: Path | None = None,
 ) -> subprocess.Popen:
     if install is not None and (install / pkg / "lib" / pkg / exe).exists():
@@ -70,7 +74,9 @@ def start(
             continue  # rcl cannot parse an empty override: the node's default ("") applies
         cmd += ["-p", f"{k}:={v}"]
     out = open(log, "wb") if log is not None else subprocess.DEVNULL
-    return subprocess.Popen(cmd, env=env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    return subprocess.Popen(
+        cmd, env=env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+    )
 
 
 def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:

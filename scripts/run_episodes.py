@@ -30,8 +30,15 @@ __all__ = ["run", "plot_bag", "main"]
 
 
 def run(
-    test_set: str, start: int, episodes: int, policy: str, bag: Path, logs: Path,
-    install: Path | None = None, timeout: float = 600.0, step_timeout: float = 2.0,
+    test_set: str,
+    start: int,
+    episodes: int,
+    policy: str,
+    bag: Path,
+    logs: Path,
+    install: Path | None = None,
+    timeout: float = 600.0,
+    step_timeout: float = 2.0,
 ) -> dict:
     """Run the episodes, record ``bag``; returns the bag evaluation report."""
     install = install if install is not None else rosnodes.default_install()
@@ -40,17 +47,39 @@ def run(
     bag.parent.mkdir(parents=True, exist_ok=True)
     procs = []
     try:
-        rec = rosnodes.start("marine_nav", "recorder_node", {"output": bag.resolve(), "lock_step": True},
-                             env, install, logs / "recorder.log")
+        rec = rosnodes.start(
+            "marine_nav",
+            "recorder_node",
+            {"output": bag.resolve(), "lock_step": True},
+            env,
+            install,
+            logs / "recorder.log",
+        )
         procs.append(rec)
-        pol = rosnodes.start("marine_nav", "policy_node", {"model": policy, "test_set": test_set,
-                                                           "lock_step": True}, env, install, logs / "policy.log")
+        pol = rosnodes.start(
+            "marine_nav",
+            "policy_node",
+            {"model": policy, "test_set": test_set, "lock_step": True},
+            env,
+            install,
+            logs / "policy.log",
+        )
         procs.append(pol)
         sim = rosnodes.start(
-            "marine_sim", "sim_node",
-            {"test_set": test_set, "episode_start": start, "episode_count": episodes, "lock_step": True,
-             "wait_for_subscribers": 2, "shutdown_when_done": True, "step_timeout": step_timeout},
-            env, install, logs / "sim.log",
+            "marine_sim",
+            "sim_node",
+            {
+                "test_set": test_set,
+                "episode_start": start,
+                "episode_count": episodes,
+                "lock_step": True,
+                "wait_for_subscribers": 2,
+                "shutdown_when_done": True,
+                "step_timeout": step_timeout,
+            },
+            env,
+            install,
+            logs / "sim.log",
         )
         procs.append(sim)
         t0 = time.monotonic()
@@ -88,8 +117,11 @@ def plot_bag(bag: Path, png: Path) -> Path:
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, ep in enumerate(episodes):
         c = colors[i % len(colors)]
-        pts = [(m["odom"].pose.pose.position.x, m["odom"].pose.pose.position.y)
-               for _, m in sorted(ep.steps.items()) if "odom" in m]
+        pts = [
+            (m["odom"].pose.pose.position.x, m["odom"].pose.pose.position.y)
+            for _, m in sorted(ep.steps.items())
+            if "odom" in m
+        ]
         if not pts:
             continue
         x, y = zip(*pts, strict=True)
@@ -118,8 +150,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-set", default="test-2")
     ap.add_argument("--start", type=int, default=0)
     ap.add_argument("--episodes", type=int, default=3)
-    ap.add_argument("--policy", default="", help="checkpoint dir or method (default: shipped MF-PPO, else apf)")
-    ap.add_argument("--bag", type=Path, default=None, help="bag directory to create (default bags/run-<time>)")
+    ap.add_argument(
+        "--policy", default="", help="checkpoint dir or method (default: shipped MF-PPO, else apf)"
+    )
+    ap.add_argument(
+        "--bag", type=Path, default=None, help="bag directory to create (default bags/run-<time>)"
+    )
     ap.add_argument("--out", type=Path, default=None, help="bag evaluation JSON (default <bag>.json)")
     ap.add_argument("--plot", type=Path, default=None, help="trajectory PNG (default <bag>.png)")
     ap.add_argument("--install", type=Path, default=None, help="colcon install tree (default ./install)")
@@ -127,12 +163,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--check", action="store_true", help="also run marineformer eval and compare outcomes")
     args = ap.parse_args(argv)
     bag = args.bag or rosnodes.REPO / "bags" / f"run-{time.strftime('%Y%m%d-%H%M%S')}"
-    report = run(args.test_set, args.start, args.episodes, args.policy, bag, bag.parent / f"{bag.name}.logs",
-                 args.install, args.timeout)
+    report = run(
+        args.test_set,
+        args.start,
+        args.episodes,
+        args.policy,
+        bag,
+        bag.parent / f"{bag.name}.logs",
+        args.install,
+        args.timeout,
+    )
     print(format_episodes(report["episodes"]))
     s = report["summary"]
-    print(f"SR {s['success_rate'] * 100:.1f}%  collision {s['collision_rate'] * 100:.1f}%  "
-          f"timeout {s['timeout_rate'] * 100:.1f}%  PL {s['path_length']}")
+    print(
+        f"SR {s['success_rate'] * 100:.1f}%  collision {s['collision_rate'] * 100:.1f}%  "
+        f"timeout {s['timeout_rate'] * 100:.1f}%  PL {s['path_length']}"
+    )
     out = args.out or bag.parent / f"{bag.name}.json"
     out.write_text(json.dumps(report, indent=1))
     png = plot_bag(bag, args.plot or bag.parent / f"{bag.name}.png")

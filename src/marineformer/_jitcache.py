@@ -39,4 +39,4 @@ def cache_dir() -> str:
     return os.path.join(base, h.hexdigest()[:16])
 
 
-numba.config.CACHE_DIR = cache_dir()
+numba.config.CACHE_DIR = cache_dir()  # type: ignore[attr-defined]

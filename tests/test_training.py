@@ -197,3 +197,15 @@ def test_refuses_other_env_layout_arch_or_path(trained_run: Path, tmp_path: Path
     (tmp_path / "empty").mkdir()
     with pytest.raises(CheckpointError, match="neither a checkpoint"):
         load_policy(tmp_path / "empty")
+
+
+def test_cli_ppo_options_are_checked(trained_run: Path, tmp_path: Path, capsys) -> None:
+    from marineformer.cli import main
+
+    # a resumed run keeps its checkpoint's hyperparameters
+    assert main(["train", "--resume", str(trained_run), "--steps", "10", "--gamma", "0.9"]) == 2
+    assert "keeps its checkpoint's PPO settings" in capsys.readouterr().err
+    # out-of-range values are refused before any training
+    assert main(["train", "--out", str(tmp_path / "r"), "--steps", "10", "--gamma", "1.5"]) == 2
+    assert "ppo.gamma=1.5 is out of range" in capsys.readouterr().err
+    assert not (tmp_path / "r" / "checkpoints").exists()

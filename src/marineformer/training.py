@@ -280,6 +280,17 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-every", type=int, default=100_000, help="env steps between checkpoints")
     p.add_argument("--rollout-steps", type=int, default=PPOConfig.n_steps, help="steps per env per update")
     p.add_argument("--tau", type=int, default=NetworkConfig.tau, help="temporal window (marineformer)")
+    # PPO hyperparameters of a new run (a resumed run keeps its checkpoint's)
+    p.add_argument(
+        "--lr", type=float, default=None, help=f"learning rate (default {PPOConfig.learning_rate})"
+    )
+    p.add_argument("--gamma", type=float, default=None, help=f"discount (default {PPOConfig.gamma})")
+    p.add_argument(
+        "--ent-coef", type=float, default=None, help=f"entropy bonus (default {PPOConfig.ent_coef})"
+    )
+    p.add_argument(
+        "--n-epochs", type=int, default=None, help=f"epochs per update (default {PPOConfig.n_epochs})"
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
@@ -293,7 +304,22 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--steps, --num-envs and --checkpoint-every must be >= 1")
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    ppo_cfg = PPOConfig(n_steps=args.rollout_steps)
+    overrides = {
+        k: v
+        for k, v in (
+            ("learning_rate", args.lr),
+            ("gamma", args.gamma),
+            ("ent_coef", args.ent_coef),
+            ("n_epochs", args.n_epochs),
+        )
+        if v is not None
+    }
+    if args.resume and overrides:
+        raise ConfigError(
+            f"{', '.join(overrides)}: a resumed run keeps its checkpoint's PPO settings; "
+            "drop these options (or start a new run with --out)"
+        )
+    ppo_cfg = PPOConfig(n_steps=args.rollout_steps, **overrides)
     net_cfg = NetworkConfig(arch=args.arch or "marineformer", tau=args.tau)
     ppo = train(
         out,

@@ -175,6 +175,7 @@ def policies_md() -> str:
             f"of wall-clock on {m['cores']} cores ({m['cpu']}, torch {m['torch']}); {sr} "
             f"(500 episodes each, deterministic; `{r['evaluation_command']}`). Files: `config.json`, "
             f"`model.safetensors`, `eval-test-1.json`, `eval-test-2.json`, `training_curve.png`, `report.json`."
+            + "".join(f" {n}" for n in r.get("training_notes", []))
         )
     return "\n".join(rows) if rows else "(no policy shipped yet)"
 

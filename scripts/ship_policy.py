@@ -92,6 +92,12 @@ def main() -> None:
     ap.add_argument("--run", type=Path, required=True, help="training run directory (with latest.json, tb/)")
     ap.add_argument("--name", required=True, help="models/<name>")
     ap.add_argument("--episodes", type=int, default=500)
+    ap.add_argument(
+        "--note",
+        action="append",
+        default=[],
+        help="a line on how the budget was spent (e.g. cores shared with another run); repeatable",
+    )
     args = ap.parse_args()
 
     ckpt = resolve_checkpoint(args.run)
@@ -137,6 +143,7 @@ def main() -> None:
         },
         "parameters": config["num_parameters"],
         "evaluation": evals,
+        "training_notes": args.note,
         "evaluation_command": f"marineformer eval --method {method} --checkpoint models/{args.name} "
         f"--test-set SET --episodes {args.episodes}",
     }

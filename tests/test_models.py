@@ -1,0 +1,69 @@
+"""Every policy shipped under models/ loads and reproduces the evaluation it ships with."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from marineformer import load_policy
+from marineformer.env import MarineNavEnv
+from marineformer.evaluation import evaluate
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+SHIPPED = sorted(p for p in MODELS.glob("*") if (p / "config.json").exists())
+FILES = (
+    "config.json",
+    "model.safetensors",
+    "eval-test-1.json",
+    "eval-test-2.json",
+    "training_curve.png",
+    "report.json",
+)
+
+
+def test_the_readme_policies_are_shipped():
+    assert {p.name for p in SHIPPED} >= {"mf-ppo", "ppo-gru"}
+
+
+@pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)
+def test_shipped_files_and_budget(model: Path):
+    for f in FILES:
+        assert (model / f).is_file(), f"{model.name}: {f} missing"
+    assert not list(model.glob("*.pt")) and not list(model.glob("*.pkl")), "no pickles in models/"
+    rep = json.loads((model / "report.json").read_text())
+    cfg = json.loads((model / "config.json").read_text())
+    assert rep["env_steps"] == cfg["num_timesteps"] and rep["wall_clock_hours"] > 0
+    for ts in ("test-1", "test-2"):
+        ev = json.loads((model / f"eval-{ts}.json").read_text())
+        assert ev["summary"] == rep["evaluation"][ts] and ev["summary"]["episodes"] == 500
+
+
+@pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)
+def test_shipped_evaluation_reproduces(model: Path):
+    """The first 40 test-2 episodes end as the shipped report says.
+
+    Here they match step for step; the test allows 2 of 40 to differ, since float
+    rounding of another CPU's matmul kernels can tip a chaotic episode.
+    """
+    cfg = json.loads((model / "config.json").read_text())
+    shipped = json.loads((model / "eval-test-2.json").read_text())["episodes"][:40]
+    rerun = evaluate(cfg["method"], "test-2", episodes=40, checkpoint=model)["episodes"]
+    same = sum((a["outcome"], a["steps"]) == (b["outcome"], b["steps"]) for a, b in zip(rerun, shipped))
+    assert same >= 38, f"{model.name}: only {same} of 40 episodes end as in eval-test-2.json"
+
+
+@pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)
+def test_load_policy_acts_in_the_scalar_env(model: Path):
+    pol = load_policy(model)
+    env = MarineNavEnv(test_set="test-2")
+    obs, _ = env.reset(options={"episode": 7})
+    pol.reset()
+    for _ in range(20):
+        a = pol.act(obs)
+        assert a.shape == (2,) and np.all(np.abs(a) <= 0.1 + 1e-6)
+        obs, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            break

@@ -19,34 +19,36 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.evaluation import run_episodes, summarise
-from marineformer.policies import make_policy
+from marineformer.policies import BatchPolicy, make_policy
 from marineformer.scenes import fixed_scene
-from marineformer.vector_env import MarineNavVectorEnv
-from marineformer.world import COLLISION, HIT_DYNAMIC, HIT_STATIC
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def exposure(test_set: str, cfg: EnvConfig, episodes: int) -> dict[str, float]:
-    scenes = iter([fixed_scene(test_set, k, cfg) for k in range(episodes)])
-    env = MarineNavVectorEnv(cfg, num_envs=50, scene_source=lambda i: next(scenes, None))
-    env.reset()
-    hold = np.tile(np.array([-0.1, 0.0], np.float32), (env.num_envs, 1))
-    n = hit_so = hit_ao = 0
-    while env.live.any():
-        _, _, term, trunc, info = env.step(hold)
-        for i in np.flatnonzero(term | trunc):
-            n += 1
-            if info["outcome"][i] == COLLISION:
-                hit_so += int(info["hit"][i] == HIT_STATIC)
-                hit_ao += int(info["hit"][i] == HIT_DYNAMIC)
-    return {"episodes": n, "collision_static_rate": hit_so / n, "collision_dynamic_rate": hit_ao / n}
+class HoldStill:
+    """A batched policy that only ever slows down: the USV never moves under its own power."""
+
+    def __init__(self, num_envs: int) -> None:
+        self._act = np.tile(np.array([-0.1, 0.0], np.float32), (num_envs, 1))
+
+    def reset(self, env_mask: np.ndarray) -> None:
+        pass
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return self._act
+
+
+def _summary(test_set: str, cfg: EnvConfig, episodes: int, policy_of: Callable[[int], BatchPolicy]) -> dict:
+    scenes = [fixed_scene(test_set, k, cfg) for k in range(episodes)]
+    nb = min(64, len(scenes))
+    return summarise(run_episodes(policy_of(nb), cfg, scenes, num_envs=nb))
 
 
 def flow_variants(test_set: str) -> dict[str, EnvConfig]:
@@ -74,7 +76,8 @@ def main() -> None:
         base = env_config_for(ts)
         calm = base.replace(flow__n_vortices=0, flow__n_sources=0, flow__uniform_speed=0.0)
         for label, cfg in (("spec", base), ("off", calm)):
-            e = exposure(ts, cfg, args.episodes)
+            s = _summary(ts, cfg, args.episodes, HoldStill)
+            e = {k: s[k] for k in ("episodes", "collision_static_rate", "collision_dynamic_rate")}
             report["exposure"][f"{ts} current {label}"] = e  # type: ignore[index]
             print(
                 f"| {ts} | {label} | {e['collision_static_rate'] * 100:.1f} % | "
@@ -96,9 +99,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for label, method, ckpt in methods:
         for name, cfg in flow_variants("test-2").items():
-            scenes = [fixed_scene("test-2", k, cfg) for k in range(args.episodes)]
-            nb = min(64, len(scenes))
-            s = summarise(run_episodes(make_policy(method, cfg, nb, ckpt), cfg, scenes, num_envs=nb))
+            s = _summary("test-2", cfg, args.episodes, lambda nb: make_policy(method, cfg, nb, ckpt))  # noqa: B023
             report["flow"][f"{label} / {name}"] = s  # type: ignore[index]
             print(
                 f"| {label} | {name} | {s['success_rate'] * 100:.1f} % | {s['collision_static_rate'] * 100:.1f} % | "

@@ -12,6 +12,9 @@
    ([3π, 6π], reference/PEERS.md) and with no vortices or sources, each split into
    success / static / dynamic collisions / timeouts. The policies were trained on
    the spec's flow only, so the other rows are out of distribution for them.
+3. *Ceiling*: the privileged planner of :mod:`marineformer.oracle` (it knows the
+   obstacles' future, the whole current and every static obstacle) on both test
+   sets: how much of each set SPEC's kinematics allow a controller to solve.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import numpy as np
 
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.evaluation import run_episodes, summarise
+from marineformer.oracle import OracleConfig, OraclePlanner
 from marineformer.policies import BatchPolicy, make_policy
 from marineformer.scenes import fixed_scene
 
@@ -105,6 +109,23 @@ def main() -> None:
                 f"| {label} | {name} | {s['success_rate'] * 100:.1f} % | {s['collision_static_rate'] * 100:.1f} % | "
                 f"{s['collision_dynamic_rate'] * 100:.1f} % | {s['timeout_rate'] * 100:.1f} % |"
             )
+    print()
+    oc = OracleConfig()
+    report["oracle"] = {"config": {"horizon": oc.horizon, "n_noisy": oc.n_noisy, "clearance": oc.clearance}}
+    print(
+        f"3. The privileged planner (knows the future; horizon {oc.horizon} steps) on episodes 0..{args.episodes - 1}"
+    )
+    print("| set | success | collision: static | collision: dynamic | timeout |")
+    print("|---|---|---|---|---|")
+    for ts in ("test-1", "test-2"):
+        cfg = env_config_for(ts)
+        planner = OraclePlanner(cfg, oc)
+        s = summarise([planner.run(fixed_scene(ts, k, cfg), k) for k in range(args.episodes)])
+        report["oracle"][ts] = s  # type: ignore[index]
+        print(
+            f"| {ts} | {s['success_rate'] * 100:.1f} % | {s['collision_static_rate'] * 100:.1f} % | "
+            f"{s['collision_dynamic_rate'] * 100:.1f} % | {s['timeout_rate'] * 100:.1f} % |"
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     print(f"wrote {args.out}")

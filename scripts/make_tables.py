@@ -3,8 +3,9 @@
     python scripts/make_tables.py            # evaluate (500 episodes per set) and update README.md
     python scripts/make_tables.py --no-eval  # only re-render README.md from results/*.json
 
-Table I rows: APF and ORCA always; MF-PPO and PPO+GRU when their policies are
-shipped under ``models/``. Each row is ``marineformer eval`` on the fixed test
+Table I rows: APF and ORCA always; MF-PPO, PPO+GRU and MF-DAgger (MarineFormer
+distilled from the privileged planner, not a row of the paper) when their
+policies are shipped under ``models/``. Each row is ``marineformer eval`` on the fixed test
 sets (deterministic actions), written to ``results/<method>-<set>.json`` (for a
 shipped policy: ``models/<name>/eval-<set>.json``, the report of its numbers). The
 benchmark section renders ``results/bench-sim.json`` (``python bench/sim.py
@@ -29,15 +30,16 @@ ROWS = [
     ("ORCA", "orca", None, 7, 112.46, 5, 105.57),
     ("PPO+GRU", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
     ("MF-PPO", "mf-ppo", "models/mf-ppo", 91, 61.47, 87, 61.93),
+    # not in the paper: MarineFormer imitating the privileged planner (DAgger, `marineformer distill`)
+    ("MF-DAgger (not in the paper)", "mf-dagger", "models/mf-dagger", None, None, None, None),
 ]
 SETS = ("test-1", "test-2")
 
 
-def _result_path(method: str, test_set: str) -> Path:
+def _result_path(method: str, ckpt: str | None, test_set: str) -> Path:
     """results/<method>-<set>.json; a shipped policy's numbers live beside it in models/<name>/."""
-    for _, m, ckpt, *_ in ROWS:
-        if m == method and ckpt is not None:
-            return ROOT / ckpt / f"eval-{test_set}.json"
+    if ckpt is not None:
+        return ROOT / ckpt / f"eval-{test_set}.json"
     return RESULTS / f"{method}-{test_set}.json"
 
 
@@ -49,12 +51,12 @@ def run_evals(episodes: int) -> None:
         for s in SETS:
             rep = evaluate(method, s, episodes=episodes, checkpoint=ROOT / ckpt if ckpt else None)
             rep["checkpoint"] = ckpt
-            _result_path(method, s).write_text(json.dumps(rep, indent=1))
+            _result_path(method, ckpt, s).write_text(json.dumps(rep, indent=1))
             print(f"{label:8s} {s}: SR {rep['summary']['success_rate'] * 100:.1f}%")
 
 
-def _cell(method: str, test_set: str) -> tuple[str, str, str]:
-    p = _result_path(method, test_set)
+def _cell(method: str, ckpt: str | None, test_set: str) -> tuple[str, str, str]:
+    p = _result_path(method, ckpt, test_set)
     if not p.exists():
         return ("—", "—", "—")
     s = json.loads(p.read_text())["summary"]
@@ -68,17 +70,21 @@ def table_md() -> str:
         "| method | ours SR-1 (95 % CI) | ours PL-1 | paper SR-1 | paper PL-1 | ours SR-2 (95 % CI) | ours PL-2 | paper SR-2 | paper PL-2 |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for label, method, _ckpt, sr1, pl1, sr2, pl2 in ROWS:
-        a = _cell(method, "test-1")
-        b = _cell(method, "test-2")
+    for label, method, ckpt, sr1, pl1, sr2, pl2 in ROWS:
+        a = _cell(method, ckpt, "test-1")
+        b = _cell(method, ckpt, "test-2")
         if a[0] == "—" and b[0] == "—":
             continue
+        p1 = "—" if sr1 is None else f"{sr1} %"
+        p2 = "—" if sr2 is None else f"{sr2} %"
+        q1 = "—" if pl1 is None else f"{pl1:.2f}"
+        q2 = "—" if pl2 is None else f"{pl2:.2f}"
         lines.append(
-            f"| {label} | {a[0]} {a[1]} | {a[2]} | {sr1} % | {pl1:.2f} | {b[0]} {b[1]} | {b[2]} | {sr2} % | {pl2:.2f} |"
+            f"| {label} | {a[0]} {a[1]} | {a[2]} | {p1} | {q1} | {b[0]} {b[1]} | {b[2]} | {p2} | {q2} |"
         )
     n = None
-    for _, method, *_ in ROWS:
-        p = _result_path(method, "test-1")
+    for _, method, ckpt, *_ in ROWS:
+        p = _result_path(method, ckpt, "test-1")
         if p.exists():
             n = json.loads(p.read_text())["summary"]["episodes"]
             break
@@ -96,9 +102,9 @@ def outcomes_md() -> str:
         "| method | set | success | collision: static (sonar) | collision: dynamic (tracker) | timeout |",
         "|---|---|---|---|---|---|",
     ]
-    for label, method, *_ in ROWS:
+    for label, method, ckpt, *_ in ROWS:
         for ts in SETS:
-            p = _result_path(method, ts)
+            p = _result_path(method, ckpt, ts)
             if not p.exists():
                 continue
             s = json.loads(p.read_text())["summary"]
@@ -169,8 +175,17 @@ def policies_md() -> str:
         ev = r["evaluation"]
         sr = ", ".join(f"{k} SR {v['success_rate'] * 100:.1f} %" for k, v in ev.items())
         m = r["machine"]
+        stages = r.get("stages", [])
+        how = (
+            " then ".join(
+                f"{st['stage']} ({st['env_steps'] / 1e6:.2f} M steps, {st['wall_clock_hours']:.2f} h)"
+                for st in stages
+            )
+            if len(stages) > 1
+            else "PPO"
+        )
         rows.append(
-            f"- **`models/{r['name']}`** ({r['arch']}, {r['parameters']:,} parameters): PPO on the "
+            f"- **`models/{r['name']}`** ({r['arch']}, {r['parameters']:,} parameters): {how} on the "
             f"{r['trained_on']}, **{r['env_steps'] / 1e6:.1f} M env steps in {r['wall_clock_hours']:.2f} h** "
             f"of wall-clock on {m['cores']} cores ({m['cpu']}, torch {m['torch']}); {sr} "
             f"(500 episodes each, deterministic; `{r['evaluation_command']}`). Files: `config.json`, "

@@ -8,7 +8,9 @@ on both test sets (500 episodes each, deterministic actions) into
 ``models/<name>/eval-test-{1,2}.json``, draws ``training_curve.png`` from the run's
 TensorBoard logs, and writes ``models/<name>/report.json`` with the training budget:
 env steps, wall-clock hours (the summed active spans of the TensorBoard log, so
-resumed runs add up), and the machine.
+resumed runs add up), and the machine. A run started with ``marineformer train
+--init`` from a ``marineformer distill`` student adds the distillation's env steps
+and wall-clock to the budget and lists both stages.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import os
 import platform
 import shutil
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -77,6 +80,31 @@ def _curve(scalars: dict[str, list[tuple[float, int, float]]], steps: int, title
     plt.close(fig)
 
 
+def _distill_curve(config: dict, title: str, out: Path) -> None:
+    """Per DAgger round: the success rate of the episodes the driver (oracle in round 0) ended, and the fit loss."""
+    hist = config["history"]
+    steps = [h["env_steps"] / 1e6 for h in hist]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    axes[0].plot(steps, [h["driver_success_rate"] for h in hist], "o-", lw=1)
+    axes[0].set_ylabel("success rate of the round's episodes")
+    axes[1].plot(steps, [h["loss"] for h in hist], "o-", lw=1)
+    axes[1].set_ylabel("imitation loss after the round's fit")
+    for ax in axes:
+        ax.set_xlabel("env steps (millions)")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.text(
+        0.01,
+        0.01,
+        "round 0: the oracle drives; later rounds: the student drives, the oracle labels",
+        fontsize=7,
+        color="0.4",
+    )
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
 def _cpu_name() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -117,24 +145,44 @@ def main() -> None:
         s = rep["summary"]
         print(f"{args.name} {test_set}: SR {s['success_rate'] * 100:.1f}% PL {s['path_length']}")
 
-    scalars = _scalars(args.run)
-    steps = int(config["num_timesteps"])
-    hours = _active_hours([p for p in scalars.get("time/steps_per_second", []) if p[1] <= steps])
-    _curve(
-        scalars,
-        steps,
-        f"{args.name}: {config['network']['arch']} PPO on {config['test_set']} scenes "
-        f"({steps / 1e6:.1f} M steps, {hours:.2f} h)",
-        dest / "training_curve.png",
-    )
+    init = config.get("init")  # set when the run started from a `marineformer distill` student
+    if config.get("algo") == "distill":  # a DAgger student: its budget and curve are in config.json
+        steps = int(config["env_steps"])
+        hours = float(config["wall_clock_s"]) / 3600.0
+        _distill_curve(
+            config, f"{args.name}: {config['network']['arch']} DAgger student", dest / "training_curve.png"
+        )
+        stages: list[dict[str, Any]] = [{"stage": "distill", "env_steps": steps, "wall_clock_hours": hours}]
+    else:
+        scalars = _scalars(args.run)
+        steps = int(config["num_timesteps"])
+        hours = _active_hours([p for p in scalars.get("time/steps_per_second", []) if p[1] <= steps])
+        _curve(
+            scalars,
+            steps,
+            f"{args.name}: {config['network']['arch']} PPO{' (from distilled weights)' if init else ''} on "
+            f"{config['test_set']} scenes ({steps / 1e6:.1f} M PPO steps, {hours:.2f} h)",
+            dest / "training_curve.png",
+        )
+        stages = [{"stage": "PPO", "env_steps": steps, "wall_clock_hours": hours}]
+    if init is not None:
+        stages.insert(
+            0,
+            {
+                "stage": f"{init['algo']} (initial weights)",
+                "env_steps": int(init["env_steps"]),
+                "wall_clock_hours": float(init["wall_clock_s"] or 0.0) / 3600.0,
+            },
+        )
     report = {
         "name": args.name,
         "method": method,
         "arch": config["network"]["arch"],
         "trained_on": f"{config['test_set']} distribution, training seeds (seed {config['seed']})",
-        "env_steps": steps,
-        "updates": config["n_updates"],
-        "wall_clock_hours": hours,
+        "env_steps": sum(st["env_steps"] for st in stages),
+        "updates": config.get("n_updates", config.get("round")),
+        "wall_clock_hours": sum(st["wall_clock_hours"] for st in stages),
+        "stages": stages,
         "machine": {
             "cpu": _cpu_name(),
             "cores": os.cpu_count(),

@@ -35,7 +35,10 @@ def test_shipped_files_and_budget(model: Path):
     assert not list(model.glob("*.pt")) and not list(model.glob("*.pkl")), "no pickles in models/"
     rep = json.loads((model / "report.json").read_text())
     cfg = json.loads((model / "config.json").read_text())
-    assert rep["env_steps"] == cfg["num_timesteps"] and rep["wall_clock_hours"] > 0
+    init_steps = cfg.get("init", {}).get("env_steps", 0)  # a run started from distilled weights
+    own_steps = cfg["env_steps"] if cfg.get("algo") == "distill" else cfg["num_timesteps"]
+    assert rep["env_steps"] == own_steps + init_steps and rep["wall_clock_hours"] > 0
+    assert sum(st["env_steps"] for st in rep.get("stages", [])) in (0, rep["env_steps"])
     for ts in ("test-1", "test-2"):
         ev = json.loads((model / f"eval-{ts}.json").read_text())
         assert ev["summary"] == rep["evaluation"][ts] and ev["summary"]["episodes"] == 500

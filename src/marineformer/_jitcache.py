@@ -24,7 +24,15 @@ import numba
 __all__ = ["KERNEL_MODULES", "cache_dir"]
 
 # every module of the package that defines cached numba functions
-KERNEL_MODULES = ("flow.py", "sensors.py", "orca.py", "reward.py", "world.py", "baselines/orca_policy.py")
+KERNEL_MODULES = (
+    "flow.py",
+    "sensors.py",
+    "orca.py",
+    "reward.py",
+    "world.py",
+    "baselines/orca_policy.py",
+    "oracle.py",
+)
 
 
 def cache_dir() -> str:

@@ -1,4 +1,4 @@
-"""``marineformer`` command line: eval, plot-episode, bench, train, bag-eval.
+"""``marineformer`` command line: eval, plot-episode, bench, train, distill, bag-eval.
 
 Each subcommand lives in the module that implements it; that module exposes
 ``register_cli(subparsers)`` which adds its parser and sets ``func``.
@@ -17,6 +17,7 @@ _COMMAND_MODULES = (
     "marineformer.plots",
     "marineformer.bench",
     "marineformer.training",
+    "marineformer.distillation",
     "marineformer.bag_eval",
 )
 

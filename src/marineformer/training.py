@@ -161,6 +161,8 @@ def train(
     tensorboard: bool = True,
     max_updates: int | None = None,
     env_factory: Callable[[EnvConfig, int, str, int], Any] | None = None,
+    init: Path | str | None = None,
+    init_log_std: float | None = None,
 ) -> PPO:
     """Train with PPO until ``steps`` env steps (counting those of a resumed run).
 
@@ -168,6 +170,9 @@ def train(
 
     ``env_factory(cfg, num_envs, test_set, seed)`` defaults to ``MarineNavVectorEnv``.
     ``max_updates`` stops after that many updates of this call (tests).
+    ``init``: start a new run from that checkpoint's weights (e.g. a ``marineformer distill``
+    student; its network config is used), with the actor's log-std set to ``init_log_std``
+    when given. The new run has its own optimizer and step count.
     """
     from tqdm import tqdm
 
@@ -187,6 +192,17 @@ def train(
                 f"--arch {arch} but the checkpoint in {resume} was trained with arch {net_cfg.arch!r}: "
                 "resume with the same --arch (or start a new run)"
             )
+    init_ckpt = None
+    if init is not None:
+        if resume is not None:
+            raise ConfigError("--init starts a new run; --resume continues one: give only one of them")
+        init_ckpt = read_checkpoint(resolve_checkpoint(init))
+        if arch is not None and arch != init_ckpt.net_cfg.arch:
+            raise CheckpointError(
+                f"--arch {arch} but the --init checkpoint {init_ckpt.path} holds a "
+                f"{init_ckpt.net_cfg.arch!r} network: drop --arch or pass the matching one"
+            )
+        net_cfg = init_ckpt.net_cfg
     arch = arch or (net_cfg.arch if net_cfg is not None else "marineformer")
     net_cfg = (net_cfg or NetworkConfig(arch=arch)).validate()
     if net_cfg.arch != arch:
@@ -201,9 +217,27 @@ def train(
     env = env_factory(env_cfg, num_envs, test_set, _env_seed(seed, start_steps))
     ppo = PPO(env, ppo_cfg, net_cfg, env_cfg, seed=seed)
     ppo.env_seed = _env_seed(seed, start_steps)
+    meta: dict[str, Any] = {"test_set": test_set, "seed": seed, "num_envs": num_envs}
     if resume is not None:
         load_training_state(ppo, resolve_checkpoint(resume))
-    meta = {"test_set": test_set, "seed": seed, "num_envs": num_envs}
+        if start_cfg is not None and "init" in start_cfg:
+            meta["init"] = start_cfg["init"]
+    if init_ckpt is not None:
+        from marineformer.policy import _check_obs_layout, build_from_checkpoint
+
+        _check_obs_layout(init_ckpt, env_cfg)
+        ppo.policy.load_state_dict(build_from_checkpoint(init_ckpt).state_dict())
+        if init_log_std is not None:
+            with torch.no_grad():
+                ppo.policy.log_std.fill_(float(init_log_std))
+        c = init_ckpt.config
+        meta["init"] = {
+            "checkpoint": str(init_ckpt.path),
+            "algo": c.get("algo"),
+            "env_steps": int(c.get("env_steps", c.get("num_timesteps", 0))),
+            "wall_clock_s": c.get("wall_clock_s"),
+            "log_std": init_log_std,
+        }
 
     writer = None
     if tensorboard:
@@ -291,6 +325,17 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--n-epochs", type=int, default=None, help=f"epochs per update (default {PPOConfig.n_epochs})"
     )
+    p.add_argument(
+        "--init",
+        type=Path,
+        help="new run starting from this checkpoint's weights (e.g. `marineformer distill`)",
+    )
+    p.add_argument(
+        "--init-log-std", type=float, default=None, help="with --init: the actor's starting log-std"
+    )
+    p.add_argument(
+        "--critic-warmup", type=int, default=None, help="first updates fit only the critic head (default 0)"
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
@@ -311,6 +356,7 @@ def _run(args: argparse.Namespace) -> int:
             ("gamma", args.gamma),
             ("ent_coef", args.ent_coef),
             ("n_epochs", args.n_epochs),
+            ("critic_warmup_updates", args.critic_warmup),
         )
         if v is not None
     }
@@ -319,6 +365,8 @@ def _run(args: argparse.Namespace) -> int:
             f"{', '.join(overrides)}: a resumed run keeps its checkpoint's PPO settings; "
             "drop these options (or start a new run with --out)"
         )
+    if args.init_log_std is not None and args.init is None:
+        raise ConfigError("--init-log-std needs --init")
     ppo_cfg = PPOConfig(n_steps=args.rollout_steps, **overrides)
     net_cfg = NetworkConfig(arch=args.arch or "marineformer", tau=args.tau)
     ppo = train(
@@ -331,8 +379,10 @@ def _run(args: argparse.Namespace) -> int:
         checkpoint_every=args.checkpoint_every,
         resume=args.resume,
         ppo_cfg=None if args.resume else ppo_cfg,
-        net_cfg=None if args.resume else net_cfg,
+        net_cfg=None if (args.resume or args.init) else net_cfg,
         progress=not args.no_progress,
+        init=args.init,
+        init_log_std=args.init_log_std,
     )
     print(json.dumps({"out": str(out), "num_timesteps": ppo.num_timesteps, "n_updates": ppo.n_updates}))
     return 0

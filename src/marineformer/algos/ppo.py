@@ -67,6 +67,7 @@ class PPOConfig:
     reward_clip: float = 10.0
     target_kl: float | None = None  # stop the epochs early past this approx. KL
     adam_eps: float = 1e-5
+    critic_warmup_updates: int = 0  # first updates fit only the critic head (fine-tuning an imitated actor)
 
     def validate(self) -> PPOConfig:
         checks = {
@@ -79,6 +80,7 @@ class PPOConfig:
             "clip_range": self.clip_range > 0,
             "max_grad_norm": self.max_grad_norm > 0,
             "reward_clip": self.reward_clip > 0,
+            "critic_warmup_updates": self.critic_warmup_updates >= 0,
         }
         for name, ok in checks.items():
             if not ok:
@@ -323,6 +325,8 @@ class PPO:
             for b in batches:
                 # re-run the policy over the minibatch's chunk (context steps discarded)
                 feat = bb.sequence(b.obs, b.starts, b.hidden0)[b.context :]
+                if self.n_updates < cfg.critic_warmup_updates:
+                    feat = feat.detach()  # warm-up: only the critic head learns, the shared backbone stays
                 mean, values = pol.heads(feat)
                 dist = DiagGaussian(mean, pol.log_std)
                 log_prob = dist.log_prob(b.actions)
@@ -352,7 +356,10 @@ class PPO:
                     )
 
                 ent = entropy.mean()
-                loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * ent
+                if self.n_updates < cfg.critic_warmup_updates:
+                    loss = cfg.vf_coef * v_loss  # the actor waits until the critic has learnt its returns
+                else:
+                    loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * ent
 
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()

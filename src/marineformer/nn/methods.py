@@ -6,7 +6,13 @@ method        network arch    Table I row
 ``mf-ppo``    marineformer    MF-PPO
 ``ppo-gru``   gru             PPO+GRU
 ``mlp-ppo``   mlp             (a memoryless MLP baseline, not in the paper)
+``mf-dagger`` marineformer    (DAgger from the privileged planner, not in the paper)
+``gru-dagger`` gru            (the same with the GRU core)
+``mlp-dagger`` mlp            (the same with the MLP)
 ============  ==============  ==================================================
+
+A method name only picks the network a checkpoint must hold; the ``*-dagger``
+names load ``marineformer distill`` students (:mod:`marineformer.distillation`).
 
 ``factory(cfg, num_envs, checkpoint)``: with a checkpoint (a run or checkpoint
 directory of ``marineformer train``) the trained, deterministic policy, refused
@@ -26,7 +32,14 @@ from marineformer.policies import BatchPolicy, register_method
 __all__ = ["UNTRAINED_SEED", "METHOD_ARCH", "make_learned_policy"]
 
 UNTRAINED_SEED = 0
-METHOD_ARCH = {"mf-ppo": "marineformer", "ppo-gru": "gru", "mlp-ppo": "mlp"}
+METHOD_ARCH = {
+    "mf-ppo": "marineformer",
+    "ppo-gru": "gru",
+    "mlp-ppo": "mlp",
+    "mf-dagger": "marineformer",
+    "gru-dagger": "gru",
+    "mlp-dagger": "mlp",
+}
 
 
 def make_learned_policy(arch: str, cfg: EnvConfig, num_envs: int, checkpoint: Path | None) -> BatchPolicy:

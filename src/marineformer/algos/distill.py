@@ -1,0 +1,280 @@
+"""DAgger from the privileged planner: a sensor-only student imitates :mod:`marineformer.oracle`.
+
+The oracle knows the obstacles' future, the whole current and every static
+obstacle; the student (MarineFormer, GRU or MLP) sees only the observation.
+Round 0 lets the oracle drive (behaviour cloning data); later rounds let the
+student drive and the oracle label the states the student reaches (Ross et al.,
+2011), so the student learns to recover from its own mistakes. Every round
+retrains on all data gathered so far.
+
+Loss: squared error between the student's clipped action mean (in the
+pre-scaling space where ±1 is the action limit) and the oracle's action, on
+windows of each episode's own history (the transformer's τ steps are the
+window's first ``context`` steps, as in PPO's sequence minibatches).
+
+The result is an ordinary actor-critic checkpoint (:mod:`marineformer.training`);
+its critic is untrained. ``marineformer train --init DIR`` fine-tunes it with PPO.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from marineformer.algos.common.buffers import obs_to_tensor
+from marineformer.algos.common.distributions import scale_action
+from marineformer.config import EnvConfig
+from marineformer.errors import ConfigError
+from marineformer.nn.marineformer import ActorCritic
+from marineformer.oracle import OracleConfig, OracleLabeler
+from marineformer.spaces import obs_shapes
+
+__all__ = ["DistillConfig", "Dataset", "Distiller"]
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    num_envs: int = 16
+    first_round_labels: int = 100_000  # round 0: the oracle drives
+    round_labels: int = 50_000  # later rounds: the student drives
+    rounds: int = 10  # rounds in all (round 0 included)
+    grad_steps: int = 400  # gradient steps after each round
+    batch: int = 64  # windows per gradient step
+    window: int = 32  # loss steps per window (after the context)
+    learning_rate: float = 1e-3
+    max_grad_norm: float = 1.0
+    student_noise: float = 0.0  # std of the student's action noise while it drives (pre-scaling units)
+    oracle: OracleConfig = OracleConfig(horizon=60, n_noisy=24, clearance=0.3)
+
+    def validate(self) -> DistillConfig:
+        for name in ("num_envs", "first_round_labels", "round_labels", "rounds", "batch", "window"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"distill.{name}={getattr(self, name)} is invalid: allowed >= 1")
+        if self.grad_steps < 0 or not self.learning_rate > 0 or not self.max_grad_norm > 0:
+            raise ConfigError("distill.grad_steps >= 0, learning_rate > 0 and max_grad_norm > 0 are required")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DistillConfig:
+        d = dict(data)
+        if "oracle" in d:
+            o = dict(d["oracle"])
+            if "noise" in o:
+                o["noise"] = tuple(o["noise"])
+            d["oracle"] = OracleConfig(**o)
+        return cls(**d).validate()
+
+
+class Dataset:
+    """Episode-contiguous store of observations, episode starts and oracle actions (pre-scaling units)."""
+
+    def __init__(self, env_cfg: EnvConfig, capacity: int) -> None:
+        self.shapes = obs_shapes(env_cfg)
+        self.capacity = int(capacity)
+        self.obs = {k: np.zeros((self.capacity, *s), np.float32) for k, s in self.shapes.items()}
+        self.starts = np.zeros(self.capacity, np.bool_)
+        self.labels = np.zeros((self.capacity, 2), np.float32)
+        self.size = 0
+
+    def add_episode(self, obs: dict[str, np.ndarray], labels: np.ndarray) -> None:
+        starts = np.zeros(int(labels.shape[0]), np.bool_)
+        starts[:1] = True
+        self.add_block(obs, starts, labels)
+
+    def add_block(self, obs: dict[str, np.ndarray], starts: np.ndarray, labels: np.ndarray) -> None:
+        """Append steps (episode-contiguous; ``starts`` marks each episode's first step)."""
+        n = min(int(labels.shape[0]), self.capacity - self.size)
+        if n <= 0:
+            return
+        if set(obs) != set(self.obs) or any(obs[k].shape[1:] != self.obs[k].shape[1:] for k in obs):
+            raise ConfigError(
+                f"distillation data of shapes { {k: v.shape[1:] for k, v in obs.items()} } does not match "
+                f"this env's observations { {k: v.shape[1:] for k, v in self.obs.items()} }"
+            )
+        s = slice(self.size, self.size + n)
+        for k, v in obs.items():
+            self.obs[k][s] = v[:n]
+        self.starts[s] = starts[:n]
+        self.starts[self.size] = True
+        self.labels[s] = labels[:n]
+        self.size += n
+
+    def block(self, lo: int, hi: int) -> dict[str, np.ndarray]:
+        """Steps lo..hi-1 as flat arrays (``obs.KEY``, ``starts``, ``labels``) for saving."""
+        out: dict[str, np.ndarray] = {f"obs.{k}": v[lo:hi] for k, v in self.obs.items()}
+        out["starts"] = self.starts[lo:hi]
+        out["labels"] = self.labels[lo:hi]
+        return out
+
+
+class Distiller:
+    """Collect with the oracle / the student, label with the oracle, fit the student."""
+
+    def __init__(
+        self,
+        policy: ActorCritic,
+        env: Any,
+        env_cfg: EnvConfig,
+        cfg: DistillConfig | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.policy = policy
+        self.env = env
+        self.env_cfg = env_cfg
+        self.cfg = (cfg or DistillConfig()).validate()
+        self.seed = seed
+        total = self.cfg.first_round_labels + (self.cfg.rounds - 1) * self.cfg.round_labels
+        self.data = Dataset(env_cfg, total + self.cfg.num_envs * env_cfg.world.max_steps)
+        self.optimizer = torch.optim.Adam(policy.parameters(), lr=self.cfg.learning_rate)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        space = env.single_action_space
+        self.low = space.low.astype(np.float32)
+        self.high = space.high.astype(np.float32)
+        self.labeler = OracleLabeler(env.world, self.cfg.oracle)
+        self.env_steps = 0
+        self.round = 0
+        self.history: list[dict[str, float]] = []
+        self._episodes_started = 0
+
+    # ------------------------------------------------------------------ collection
+    def _start(self, i: int) -> None:
+        self.labeler.start(i, seed=self.seed * 7_919 + self._episodes_started)
+        self._episodes_started += 1
+
+    @torch.inference_mode()
+    def collect(self, labels: int, oracle_drives: bool) -> dict[str, float]:
+        """Run episodes until ``labels`` steps are labelled; complete episodes only (the last may be cut)."""
+        env, E = self.env, self.env.num_envs
+        bb, pol = self.policy.backbone, self.policy
+        pol.eval()
+        obs, _ = env.reset(seed=int(self.rng.integers(2**31)))
+        for slot in range(E):
+            self._start(slot)
+        state = bb.initial_state(E)
+        starts = torch.ones(E, dtype=torch.bool)
+        ep_obs: list[list[dict[str, np.ndarray]]] = [[] for _ in range(E)]
+        ep_lab: list[list[np.ndarray]] = [[] for _ in range(E)]
+        got = 0
+        outcomes = {"success": 0, "collision": 0, "timeout": 0}
+        done_all = False
+        while not done_all:
+            live = env.live.copy()
+            teacher = self.labeler.act(live)  # (E, 2) env units, float64
+            u_teacher = np.clip((2.0 * (teacher - self.low) / (self.high - self.low) - 1.0), -1.0, 1.0)
+            feat, state = bb.step(obs_to_tensor(obs), starts, state)
+            mean, _ = pol.heads(feat)
+            if self.cfg.student_noise > 0:
+                mean = mean + self.cfg.student_noise * torch.randn(mean.shape, generator=self.generator)
+            act = teacher.astype(np.float32) if oracle_drives else scale_action(mean, self.low, self.high)
+            for i in np.flatnonzero(live):
+                ep_obs[i].append({k: v[i] for k, v in obs.items()})
+                ep_lab[i].append(u_teacher[i].astype(np.float32))
+            got += int(live.sum())
+            obs, _, term, trunc, info = env.step(act)
+            self.env_steps += int(live.sum())
+            done = (term | trunc) & live
+            starts = torch.as_tensor(done)
+            for i in np.flatnonzero(done):
+                self._flush(ep_obs, ep_lab, int(i))
+                o = int(info["outcome"][i])
+                outcomes[{1: "success", 2: "collision", 3: "timeout"}[o]] += 1
+                if env.live[i]:
+                    self._start(int(i))
+            done_all = got >= labels
+        for slot in range(E):  # the cut episodes are valid prefixes
+            self._flush(ep_obs, ep_lab, slot)
+        n_ep = max(1, sum(outcomes.values()))
+        return {"labels": float(got), "episodes": float(n_ep), "success_rate": outcomes["success"] / n_ep}
+
+    def _flush(
+        self, ep_obs: list[list[dict[str, np.ndarray]]], ep_lab: list[list[np.ndarray]], i: int
+    ) -> None:
+        if not ep_lab[i]:
+            return
+        obs = {k: np.stack([o[k] for o in ep_obs[i]]) for k in ep_obs[i][0]}
+        self.data.add_episode(obs, np.stack(ep_lab[i]))
+        ep_obs[i].clear()
+        ep_lab[i].clear()
+
+    # ------------------------------------------------------------------ fitting
+    def _batch(self) -> tuple[dict[str, Tensor], Tensor, Tensor, Tensor]:
+        d, cfg = self.data, self.cfg
+        ctx = self.policy.backbone.context_len
+        W = ctx + cfg.window
+        hi = max(1, d.size - W)
+        first = self.rng.integers(0, hi, cfg.batch)
+        idx = first[None, :] + np.arange(min(W, d.size))[:, None]  # (W, B)
+        obs = {k: torch.from_numpy(v[idx]) for k, v in d.obs.items()}
+        starts_np = d.starts[idx].copy()
+        seen = np.cumsum(starts_np, 0) > 0  # an episode start at or before the step, inside the window
+        starts_np[0] = True
+        mask = seen | (np.arange(idx.shape[0]) >= ctx)[:, None]
+        return obs, torch.from_numpy(starts_np), torch.from_numpy(d.labels[idx]), torch.from_numpy(mask)
+
+    def fit(self, grad_steps: int) -> dict[str, float]:
+        pol, bb = self.policy, self.policy.backbone
+        pol.train()
+        # the input normaliser follows the data gathered so far (frozen during the steps)
+        n = self.data.size
+        chunk = {k: torch.from_numpy(v[:n]) for k, v in self.data.obs.items()}
+        bb.update_normalizer(chunk)
+        losses = []
+        for _ in range(grad_steps):
+            obs, starts, y, mask = self._batch()
+            feat = bb.sequence(obs, starts)
+            mean = pol.actor_mean(feat)
+            clipped = mean.clamp(-1.0, 1.0)
+            err = (clipped - y).square().sum(-1) + 0.01 * (mean.abs() - 1.0).clamp(min=0.0).square().sum(-1)
+            m = mask.float()
+            loss = (err * m).sum() / m.sum().clamp(min=1.0)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(pol.parameters(), self.cfg.max_grad_norm)
+            self.optimizer.step()
+            losses.append(float(loss.detach()))
+        pol.eval()
+        return {"loss": float(np.mean(losses)) if losses else math.nan}
+
+    def run_round(self) -> dict[str, float]:
+        """One DAgger round: collect (oracle drives in round 0), then fit on everything."""
+        t0 = time.perf_counter()
+        first = self.round == 0
+        n = self.cfg.first_round_labels if first else self.cfg.round_labels
+        col = self.collect(n, oracle_drives=first)
+        t1 = time.perf_counter()
+        fit = self.fit(self.cfg.grad_steps)
+        t2 = time.perf_counter()
+        rec = {
+            "round": float(self.round),
+            "driver_success_rate": col["success_rate"],
+            "labels": col["labels"],
+            "data": float(self.data.size),
+            "loss": fit["loss"],
+            "collect_s": t1 - t0,
+            "fit_s": t2 - t1,
+            "env_steps": float(self.env_steps),
+        }
+        self.history.append(rec)
+        self.round += 1
+        return rec
+
+    def learn(
+        self, callback: Callable[[Distiller, dict[str, float]], bool | None] | None = None
+    ) -> Distiller:
+        while self.round < self.cfg.rounds:
+            rec = self.run_round()
+            if callback is not None and callback(self, rec) is False:
+                break
+        return self

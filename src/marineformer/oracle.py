@@ -1,0 +1,422 @@
+"""A privileged planner: what a controller that knows the future could reach.
+
+The dynamic obstacles ignore the USV (SPEC §4) and their in-episode randomness
+is counter-based (:mod:`marineformer.world`), so a scene's obstacle
+trajectories do not depend on what the USV does. :func:`obstacle_trajectories`
+records them once; :class:`OraclePlanner` then plans with that exact future,
+the true current and the true static obstacles, i.e. with everything no sensor
+gives a real boat. It is *not* a method of the paper's table: it measures how
+much of a test set any policy under SPEC's kinematics (no reverse, |Δv| and
+|Δθ| ≤ 0.1 per step) can solve at all, and where the learned policies stand
+against that.
+
+Planning is receding-horizon random shooting. Every step it scores a fixed set
+of manoeuvres ("hold Δv, Δθ for m steps, then steer for the goal") and noisy
+copies of the previous step's best plan by simulating the USV exactly as the
+world kernel does (same clipping, Euler step and collision test against the
+recorded obstacle positions at the same step), and applies the first action of
+the best: collision-free plans that reach the goal sooner win; a plan that
+collides scores by how late it does; one that ends the horizon scores by the
+distance still to go.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+
+import marineformer._jitcache  # noqa: F401  (numba cache keyed by all kernel sources; before any njit)
+from marineformer.config import EnvConfig
+from marineformer.flow import flow_at_point
+from marineformer.scenes import Scene
+from marineformer.world import COLLISION, HIT_NAMES, OUTCOME_NAMES, RUNNING, World, WorldParams
+
+__all__ = ["OracleConfig", "OracleLabeler", "OraclePlanner", "obstacle_trajectories", "run_oracle_episode"]
+
+_COLLIDE = 1.0e6
+_TIMEOUT = 1.0e5
+_INTRUDE = 2.0  # cost (in steps) of a step at contact distance when a clearance is kept
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    horizon: int = 80  # planning horizon in control steps (20 s)
+    n_noisy: int = 64  # noisy copies of the previous best plan per step
+    noise: tuple[float, float, float] = (0.02, 0.05, 0.1)  # their per-step action noise (σ), cycled
+    clearance: float = 0.0  # soft margin (m): steps closer than contact + clearance cost up to _INTRUDE
+    seed: int = 0
+
+
+def obstacle_trajectories(cfg: EnvConfig, scene: Scene) -> np.ndarray:
+    """Dynamic-obstacle positions of ``scene`` after every step: (max_steps + 1, N, 2), row 0 at the start.
+
+    The obstacles ignore the USV, so any USV motion gives the same rows; the world is stepped
+    past collisions (``live`` stays set) to record all of them.
+    """
+    w = World(cfg, 1)
+    w.load(0, scene)
+    T = cfg.world.max_steps
+    out = np.empty((T + 1,) + w.ao_pos.shape[1:])
+    out[0] = w.ao_pos[0]
+    hold = np.array([[-cfg.world.max_delta_v, 0.0]])
+    live = np.ones(1, np.bool_)
+    for t in range(1, T + 1):
+        w.step(hold, live)
+        out[t] = w.ao_pos[0]
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@numba.njit(cache=True)
+def _rollout(
+    wp: WorldParams,
+    x: float,
+    y: float,
+    th: float,
+    v: float,
+    t0: int,
+    prefix: np.ndarray,
+    m: int,
+    goal: np.ndarray,
+    flow_u: np.ndarray,
+    vort_pos: np.ndarray,
+    vort_str: np.ndarray,
+    src_pos: np.ndarray,
+    src_str: np.ndarray,
+    so_pos: np.ndarray,
+    so_r: np.ndarray,
+    n_static: int,
+    traj: np.ndarray,
+    ao_r: np.ndarray,
+    n_ao: int,
+    clearance: float,
+    out_actions: np.ndarray,
+) -> float:
+    """Cost of ``prefix[:m]`` then steer-for-goal, over the horizon; writes the actions taken."""
+    H = out_actions.shape[0]
+    h = wp.dt / wp.substeps
+    pen = 0.0
+    for k in range(H):
+        t = t0 + k + 1  # the step this action leads to
+        if t > wp.max_steps:
+            return _TIMEOUT + math.hypot(x - goal[0], y - goal[1])
+        if k < m:
+            dv = prefix[k, 0]
+            dth = prefix[k, 1]
+        else:
+            # steer for the goal: cancel the cross-goal current, spend the rest along it
+            gx = goal[0] - x
+            gy = goal[1] - y
+            d = math.hypot(gx, gy) + 1e-12
+            gx /= d
+            gy /= d
+            u, w = flow_at_point(x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq)
+            along = u * gx + w * gy
+            px = u - along * gx
+            py = w - along * gy
+            p2 = px * px + py * py
+            a = math.sqrt(wp.v_max * wp.v_max - p2) if p2 < wp.v_max * wp.v_max else 0.0
+            want = math.atan2(a * gy - py, a * gx - px)
+            dth = _wrap(want - th)
+            dv = wp.dv_max
+        dv = min(max(dv, -wp.dv_max), wp.dv_max)
+        dth = min(max(dth, -wp.dth_max), wp.dth_max)
+        out_actions[k, 0] = dv
+        out_actions[k, 1] = dth
+        v = min(max(v + dv, 0.0), wp.v_max)
+        th = _wrap(th + dth)
+        c = math.cos(th)
+        s = math.sin(th)
+        for _ in range(wp.substeps):
+            u, w = flow_at_point(x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq)
+            x += h * (u + v * c)
+            y += h * (w + v * s)
+        hit = False
+        for i in range(n_static):
+            lim = wp.usv_radius + so_r[i]
+            d2 = (x - so_pos[i, 0]) ** 2 + (y - so_pos[i, 1]) ** 2
+            if d2 < lim * lim:
+                hit = True
+                break
+            if clearance > 0.0 and d2 < (lim + clearance) ** 2:
+                pen += _INTRUDE * (1.0 - (math.sqrt(d2) - lim) / clearance)
+        if not hit:
+            for j in range(n_ao):
+                lim = wp.usv_radius + ao_r[j]
+                d2 = (x - traj[t, j, 0]) ** 2 + (y - traj[t, j, 1]) ** 2
+                if d2 < lim * lim:
+                    hit = True
+                    break
+                if clearance > 0.0 and d2 < (lim + clearance) ** 2:
+                    pen += _INTRUDE * (1.0 - (math.sqrt(d2) - lim) / clearance)
+        done = hit or math.hypot(x - goal[0], y - goal[1]) < wp.goal_tol
+        if done:
+            for kk in range(k + 1, H):
+                out_actions[kk, 0] = 0.0
+                out_actions[kk, 1] = 0.0
+            return _COLLIDE - k if hit else k + 1 + pen
+    # horizon reached: steps used plus the remaining distance at full speed
+    return H + math.hypot(x - goal[0], y - goal[1]) / (wp.v_max * wp.dt) + pen
+
+
+@numba.njit(cache=True)
+def _plan(
+    wp: WorldParams,
+    x: float,
+    y: float,
+    th: float,
+    v: float,
+    t0: int,
+    prev: np.ndarray,
+    goal: np.ndarray,
+    flow_u: np.ndarray,
+    vort_pos: np.ndarray,
+    vort_str: np.ndarray,
+    src_pos: np.ndarray,
+    src_str: np.ndarray,
+    so_pos: np.ndarray,
+    so_r: np.ndarray,
+    n_static: int,
+    traj: np.ndarray,
+    ao_r: np.ndarray,
+    n_ao: int,
+    clearance: float,
+    n_noisy: int,
+    noise: np.ndarray,
+    best_out: np.ndarray,
+) -> float:
+    H = prev.shape[0]
+    cand = np.empty((H, 2))
+    taken = np.empty((H, 2))
+    best = np.inf
+    # 1. the previous best plan, shifted by one step (its tail is steer-for-goal again)
+    for k in range(H - 1):
+        cand[k] = prev[k + 1]
+    cost = _rollout(
+        wp,
+        x,
+        y,
+        th,
+        v,
+        t0,
+        cand,
+        H - 1,
+        goal,
+        flow_u,
+        vort_pos,
+        vort_str,
+        src_pos,
+        src_str,
+        so_pos,
+        so_r,
+        n_static,
+        traj,
+        ao_r,
+        n_ao,
+        clearance,
+        taken,
+    )
+    if cost < best:
+        best = cost
+        best_out[:] = taken
+    # 2. manoeuvres: hold (Δv, Δθ) for m steps, then steer for the goal
+    dvs = (-1.0, 0.0, 1.0)
+    dths = (-1.0, -0.5, 0.0, 0.5, 1.0)
+    ms = (0, 2, 4, 8, 12, 16, 24, 32, 48)
+    for mi in range(len(ms)):
+        m = min(ms[mi], H)
+        for a in range(3):
+            for b in range(5):
+                if m == 0 and (a > 0 or b > 0):
+                    continue
+                for k in range(m):
+                    cand[k, 0] = dvs[a] * wp.dv_max
+                    cand[k, 1] = dths[b] * wp.dth_max
+                cost = _rollout(
+                    wp,
+                    x,
+                    y,
+                    th,
+                    v,
+                    t0,
+                    cand,
+                    m,
+                    goal,
+                    flow_u,
+                    vort_pos,
+                    vort_str,
+                    src_pos,
+                    src_str,
+                    so_pos,
+                    so_r,
+                    n_static,
+                    traj,
+                    ao_r,
+                    n_ao,
+                    clearance,
+                    taken,
+                )
+                if cost < best:
+                    best = cost
+                    best_out[:] = taken
+    # 3. noisy copies of the previous best (whole horizon open loop), smoothed random walks
+    base = best_out.copy()
+    for n in range(n_noisy):
+        sig = noise[n % noise.shape[0]]
+        ev = 0.0
+        eth = 0.0
+        for k in range(H):
+            ev = 0.7 * ev + np.random.normal() * sig  # noqa: NPY002 (numba kernel RNG, seeded by _seed)
+            eth = 0.7 * eth + np.random.normal() * sig  # noqa: NPY002
+            cand[k, 0] = base[k, 0] + ev
+            cand[k, 1] = base[k, 1] + eth
+        cost = _rollout(
+            wp,
+            x,
+            y,
+            th,
+            v,
+            t0,
+            cand,
+            H,
+            goal,
+            flow_u,
+            vort_pos,
+            vort_str,
+            src_pos,
+            src_str,
+            so_pos,
+            so_r,
+            n_static,
+            traj,
+            ao_r,
+            n_ao,
+            clearance,
+            taken,
+        )
+        if cost < best:
+            best = cost
+            best_out[:] = taken
+    return best
+
+
+@numba.njit(cache=True)
+def _seed(s: int) -> None:
+    np.random.seed(s)  # noqa: NPY002 (seeds the RNG numba kernels draw from)
+
+
+class OracleLabeler:
+    """The oracle's action for every env of a :class:`World`, from each env's true current state.
+
+    Call :meth:`start` whenever slot ``i`` has loaded a new scene (it records the scene's
+    obstacle future and clears the warm-start plan), then :meth:`act` every step.
+    The USV may be driven by anything in between (DAgger labels a student's states).
+    """
+
+    def __init__(self, world: World, ocfg: OracleConfig | None = None) -> None:
+        self.world = world
+        self.cfg = world.cfg
+        self.ocfg = ocfg or OracleConfig()
+        self._noise = np.asarray(self.ocfg.noise, np.float64)
+        E = world.num_envs
+        self._plans = np.zeros((E, self.ocfg.horizon, 2))
+        self._traj: list[np.ndarray | None] = [None] * E
+        self._n_ao = np.zeros(E, np.int64)
+        self.cost = np.zeros(E)  # cost of the plan chosen at the last act()
+
+    def start(self, i: int, seed: int = 0) -> None:
+        scene = self.world.scenes[i]
+        if scene is None:
+            raise ValueError(f"env slot {i} holds no scene")
+        self._traj[i] = obstacle_trajectories(self.cfg, scene)
+        self._n_ao[i] = scene.n_dynamic
+        self._plans[i] = 0.0
+        _seed(int(self.ocfg.seed) * 1_000_003 + int(seed))
+
+    def act(self, mask: np.ndarray) -> np.ndarray:
+        """Actions (E, 2) float64 for the envs where ``mask`` (zero elsewhere)."""
+        w, oc = self.world, self.ocfg
+        out = np.zeros((w.num_envs, 2))
+        for i in np.flatnonzero(mask):
+            traj = self._traj[i]
+            if traj is None:
+                raise ValueError(f"env slot {i}: call start({i}) after loading its scene")
+            S = int(w.n_static[i])
+            n_ao = int(self._n_ao[i])
+            plan = self._plans[i]
+            self.cost[i] = _plan(
+                w.wp,
+                w.usv_pos[i, 0],
+                w.usv_pos[i, 1],
+                w.usv_theta[i],
+                w.usv_v[i],
+                int(w.steps[i]),
+                plan,
+                w.goal[i],
+                w.flow_u[i],
+                w.vort_pos[i],
+                w.vort_str[i],
+                w.src_pos[i],
+                w.src_str[i],
+                w.so_pos[i, :S],
+                w.so_r[i, :S],
+                S,
+                traj,
+                w.ao_r[i, :n_ao],
+                n_ao,
+                float(oc.clearance),
+                int(oc.n_noisy),
+                self._noise,
+                plan,
+            )
+            out[i] = plan[0]
+        return out
+
+
+class OraclePlanner:
+    """Plays whole scenes with :class:`OracleLabeler` (see the module docstring)."""
+
+    def __init__(self, cfg: EnvConfig, ocfg: OracleConfig | None = None) -> None:
+        self.cfg = cfg
+        self.ocfg = ocfg or OracleConfig()
+
+    def run(self, scene: Scene, index: int = 0) -> dict[str, Any]:
+        """Play ``scene`` to its end; the same result record as :func:`marineformer.evaluation.run_episodes`."""
+        w = World(self.cfg, 1)
+        w.load(0, scene)
+        lab = OracleLabeler(w, self.ocfg)
+        lab.start(0, seed=index)
+        live = np.ones(1, np.bool_)
+        while True:
+            w.step(lab.act(live), live)
+            outcome = int(w.outcome[0])
+            if outcome != RUNNING:
+                break
+        steps = int(w.steps[0])
+        rec: dict[str, Any] = {
+            "index": index,
+            "outcome": OUTCOME_NAMES[outcome],
+            "path_length": float(w.path_len[0]),
+            "steps": steps,
+            "time": steps * self.cfg.world.dt,
+            "return": float(w.ep_return[0]),
+        }
+        if outcome == COLLISION:
+            hit = HIT_NAMES[w.hit_kind(0)]
+            if hit is not None:
+                rec["hit"] = hit
+        return rec
+
+
+def run_oracle_episode(
+    cfg: EnvConfig, scene: Scene, index: int = 0, ocfg: OracleConfig | None = None
+) -> dict:
+    return OraclePlanner(cfg, ocfg).run(scene, index)

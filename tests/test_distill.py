@@ -1,0 +1,135 @@
+"""DAgger from the oracle: data layout, fitting, checkpoints, resume, and PPO fine-tuning from the student."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from marineformer import load_policy
+from marineformer.algos.distill import Dataset, DistillConfig, Distiller
+from marineformer.config import env_config_for
+from marineformer.distillation import distill
+from marineformer.errors import CheckpointError, ConfigError
+from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
+from marineformer.oracle import OracleConfig
+from marineformer.training import train
+from marineformer.vector_env import MarineNavVectorEnv
+
+TINY = DistillConfig(
+    num_envs=4,
+    first_round_labels=240,
+    round_labels=120,
+    rounds=2,
+    grad_steps=3,
+    batch=8,
+    window=8,
+    oracle=OracleConfig(horizon=30, n_noisy=4),
+)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return env_config_for("test-2")
+
+
+def test_dataset_keeps_episodes_contiguous(cfg):
+    d = Dataset(cfg, 10)
+    shapes = d.shapes
+    for n in (3, 4, 5):
+        obs = {k: np.full((n, *s), float(n), np.float32) for k, s in shapes.items()}
+        d.add_episode(obs, np.full((n, 2), n, np.float32))
+    assert d.size == 10  # the last episode is cut at capacity
+    assert d.starts.tolist() == [True, False, False, True, False, False, False, True, False, False]
+    assert d.labels[:, 0].tolist() == [3] * 3 + [4] * 4 + [5] * 3
+    bad = {k: np.zeros((2, 1), np.float32) for k in shapes}
+    with pytest.raises(ConfigError, match="does not match"):
+        Dataset(cfg, 5).add_block(bad, np.ones(2, bool), np.zeros((2, 2), np.float32))
+
+
+def test_oracle_driven_round_labels_its_own_actions_and_fit_lowers_the_loss(cfg):
+    net = build_actor_critic(NetworkConfig(), cfg, seed=0)
+    env = MarineNavVectorEnv(cfg, 4, seed=5)
+    d = Distiller(net, env, cfg, TINY, seed=0)
+    col = d.collect(240, oracle_drives=True)
+    assert col["labels"] >= 240 and d.data.size == col["labels"]
+    assert d.env_steps == d.data.size
+    lab = d.data.labels[: d.data.size]
+    assert np.all(np.abs(lab) <= 1.0) and lab.std() > 0.05
+    assert d.data.starts[0] and d.data.starts[: d.data.size].sum() >= 4
+    torch.manual_seed(0)
+    first = d.fit(1)["loss"]
+    d.optimizer.param_groups[0]["lr"] = 3e-3
+    d.fit(60)
+    after = d.fit(5)["loss"]
+    assert after < 0.7 * first
+
+
+def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
+    out = tmp_path / "run"
+    d1 = distill(out, cfg=TINY.__class__(**{**TINY.__dict__, "rounds": 1}), seed=3, progress=False)
+    assert d1.round == 1
+    conf = json.loads((out / "checkpoints" / "round-0000" / "config.json").read_text())
+    assert conf["algo"] == "distill" and conf["method"] == "mf-dagger" and conf["labels"] == d1.data.size
+    assert conf["wall_clock_s"] > 0
+    assert (out / "data" / "round-0000.npz").is_file()
+    # resume and extend to 2 rounds: round 0's data is reloaded, round 1's added
+    d2 = distill(out, resume=True, overrides={"rounds": 2}, progress=False)
+    assert d2.round == 2 and len(d2.history) == 2
+    assert d2.data.size > d1.data.size
+    np.testing.assert_array_equal(d2.data.labels[: d1.data.size], d1.data.labels[: d1.data.size])
+    assert json.loads((out / "latest.json").read_text())["checkpoint"] == "checkpoints/round-0001"
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "round-0000",
+        "round-0001",
+    ]  # newest two
+    pol = load_policy(out)
+    pol.reset()
+    env = MarineNavVectorEnv(cfg, 1, seed=1)
+    obs, _ = env.reset()
+    a = pol.act({k: v[0] for k, v in obs.items()})
+    assert a.shape == (2,) and np.all(np.abs(a) <= 0.1 + 1e-6)
+    # a resumed run keeps its settings: the CLI refuses new-run options
+    from marineformer.cli import main
+
+    assert main(["distill", "--resume", str(out), "--seed", "1", "--num-envs", "2"]) == 2
+    # a run whose data went missing says so
+    (out / "data" / "round-0000.npz").unlink()
+    with pytest.raises(CheckpointError, match="round-0000.npz is missing"):
+        distill(out, resume=True, overrides={"rounds": 3}, progress=False)
+
+
+def test_ppo_fine_tune_starts_from_the_student(cfg, tmp_path):
+    out = tmp_path / "student"
+    distill(out, cfg=TINY.__class__(**{**TINY.__dict__, "rounds": 1}), seed=3, progress=False)
+    student = load_file(str(out / "checkpoints" / "round-0000" / "model.safetensors"))
+    from marineformer.algos.ppo import PPOConfig
+
+    ppo = train(
+        tmp_path / "ft",
+        test_set="test-2",
+        steps=10_000,
+        num_envs=4,
+        init=out,
+        init_log_std=-1.5,
+        ppo_cfg=PPOConfig(n_steps=8, critic_warmup_updates=1),
+        progress=False,
+        tensorboard=False,
+        max_updates=1,
+    )
+    sd = ppo.policy.state_dict()
+    # one warm-up update: the actor and the shared backbone are the student's, only the critic moved
+    for k, v in student.items():
+        if k.startswith("critic.") or k == "log_std" or "norm" in k:
+            continue
+        torch.testing.assert_close(sd[k], v, msg=k)
+    assert not torch.equal(sd["critic.weight"], student["critic.weight"])
+    assert torch.allclose(sd["log_std"], torch.full_like(sd["log_std"], -1.5))
+    conf = json.loads((tmp_path / "ft" / "latest.json").read_text())
+    ck = json.loads((tmp_path / "ft" / conf["checkpoint"] / "config.json").read_text())
+    assert ck["init"]["algo"] == "distill" and ck["init"]["env_steps"] > 0
+    with pytest.raises(ConfigError, match="only one of them"):
+        train(tmp_path / "ft2", init=out, resume=tmp_path / "ft", progress=False, tensorboard=False)

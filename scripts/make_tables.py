@@ -182,7 +182,9 @@ def policies_md() -> str:
                 for st in stages
             )
             if len(stages) > 1
-            else "PPO"
+            else {"distill": "DAgger from the privileged planner"}.get(
+                stages[0]["stage"] if stages else "", "PPO"
+            )
         )
         rows.append(
             f"- **`models/{r['name']}`** ({r['arch']}, {r['parameters']:,} parameters): {how} on the "

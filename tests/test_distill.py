@@ -77,8 +77,9 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     assert conf["wall_clock_s"] > 0
     assert (out / "data" / "round-0000.npz").is_file()
     # resume and extend to 2 rounds: round 0's data is reloaded, round 1's added
-    d2 = distill(out, resume=True, overrides={"rounds": 2}, progress=False)
+    d2 = distill(out, resume=True, overrides={"rounds": 2, "learning_rate": 2e-4}, progress=False)
     assert d2.round == 2 and len(d2.history) == 2
+    assert d2.cfg.learning_rate == 2e-4 and d2.optimizer.param_groups[0]["lr"] == 2e-4
     assert d2.data.size > d1.data.size
     np.testing.assert_array_equal(d2.data.labels[: d1.data.size], d1.data.labels[: d1.data.size])
     assert json.loads((out / "latest.json").read_text())["checkpoint"] == "checkpoints/round-0001"

@@ -3,7 +3,10 @@
 * :func:`msg_class` — the Python class of a ``pkg/msg/Type`` name (or a topic key of
   :data:`marine_msgs_py.topics.MSG_TYPES`).
 * :func:`run_node` — the Jazzy ``main`` idiom: ``rclpy.init`` → work (spin by default)
-  → ``KeyboardInterrupt`` / ``ExternalShutdownException`` end it quietly → the node's
+  → ``KeyboardInterrupt`` / ``ExternalShutdownException`` end it quietly, and so does an
+  error raised by a callback that ran while the context was being shut down (rclpy's
+  signal handler invalidates the context before the executor stops, so a timer that
+  publishes at that moment raises "publisher's context is invalid") → the node's
   ``close()`` if it has one, ``destroy_node()`` and ``rclpy.try_shutdown()``.
 """
 
@@ -44,6 +47,10 @@ def run_node(
             work(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():  # a real failure while running
+            raise
+        # the context was shut down (SIGINT / SIGTERM) under a running callback: a normal stop
     finally:
         if node is not None:
             close = getattr(node, "close", None)

@@ -161,7 +161,7 @@ def distill(
     seed: int = 0,
     cfg: DistillConfig | None = None,
     resume: bool = False,
-    overrides: dict[str, int] | None = None,
+    overrides: dict[str, Any] | None = None,
     env_cfg: EnvConfig | None = None,
     net_cfg: NetworkConfig | None = None,
     progress: bool = True,
@@ -178,7 +178,7 @@ def distill(
         env_cfg = EnvConfig.from_dict(prior["env"])
         test_set, seed = prior["test_set"], int(prior["seed"])
     cfg = cfg or DistillConfig()
-    if overrides:  # rounds / round_labels / grad_steps of the rounds still to do
+    if overrides:  # rounds / round_labels / grad_steps / learning_rate of the rounds still to do
         cfg = dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]
     cfg = cfg.validate()
     net_cfg = (net_cfg or NetworkConfig(arch=arch)).validate()
@@ -190,6 +190,8 @@ def distill(
     if resume:
         _restore(d, out)
         wall = float(prior["wall_clock_s"]) if prior else 0.0
+        for group in d.optimizer.param_groups:  # the rounds to come use this run's (maybe new) rate
+            group["lr"] = cfg.learning_rate
     meta: dict[str, Any] = {"test_set": test_set, "seed": seed, "num_envs": cfg.num_envs}
     t0 = time.perf_counter()
     while d.round < cfg.rounds:
@@ -245,6 +247,9 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help=f"gradient steps after each round (default {dc.grad_steps})",
     )
+    p.add_argument(
+        "--lr", type=float, default=None, help=f"Adam learning rate of the fits (default {dc.learning_rate})"
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.set_defaults(func=_run)
 
@@ -258,6 +263,7 @@ def _run(args: argparse.Namespace) -> int:
             ("rounds", args.rounds),
             ("round_labels", args.round_labels),
             ("grad_steps", args.grad_steps),
+            ("learning_rate", args.lr),
         )
         if v is not None
     }

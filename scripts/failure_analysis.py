@@ -14,7 +14,11 @@
    the spec's flow only, so the other rows are out of distribution for them.
 3. *Ceiling*: the privileged planner of :mod:`marineformer.oracle` (it knows the
    obstacles' future, the whole current and every static obstacle) on both test
-   sets: how much of each set SPEC's kinematics allow a controller to solve.
+   sets: how much of each set SPEC's kinematics allow a controller to solve; once
+   planning around every dynamic obstacle, once only around those within the
+   tracker's 5 m at each step.
+
+``--sections oracle`` (etc.) reruns only those sections and keeps the others.
 """
 
 from __future__ import annotations
@@ -64,68 +68,106 @@ def flow_variants(test_set: str) -> dict[str, EnvConfig]:
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=500)
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "failure-analysis.json")
-    args = ap.parse_args()
-    report: dict[str, object] = {"episodes": args.episodes, "exposure": {}, "flow": {}}
-
+def exposure(episodes: int) -> dict[str, dict]:
     print(
         "1. A USV that holds still at its start (no own motion), fraction of episodes ending in a collision"
     )
     print("| set | current | with a static obstacle | with a dynamic obstacle |")
     print("|---|---|---|---|")
+    out = {}
     for ts in ("test-1", "test-2"):
         base = env_config_for(ts)
         calm = base.replace(flow__n_vortices=0, flow__n_sources=0, flow__uniform_speed=0.0)
         for label, cfg in (("spec", base), ("off", calm)):
-            s = _summary(ts, cfg, args.episodes, HoldStill)
+            s = _summary(ts, cfg, episodes, HoldStill)
             e = {k: s[k] for k in ("episodes", "collision_static_rate", "collision_dynamic_rate")}
-            report["exposure"][f"{ts} current {label}"] = e  # type: ignore[index]
+            out[f"{ts} current {label}"] = e
             print(
                 f"| {ts} | {label} | {e['collision_static_rate'] * 100:.1f} % | "
                 f"{e['collision_dynamic_rate'] * 100:.1f} % |"
             )
+    return out
 
+
+def flow(episodes: int) -> dict[str, dict]:
     methods = [("APF", "apf", None)] + [
         (
-            {"mf-ppo": "MF-PPO", "ppo-gru": "PPO+GRU"}.get(p.name, p.name),
+            {"mf-ppo": "MF-PPO", "ppo-gru": "PPO+GRU", "mf-dagger": "MF-DAgger"}.get(p.name, p.name),
             json.loads((p / "config.json").read_text())["method"],
             p,
         )
         for p in sorted((ROOT / "models").glob("*"))
         if (p / "config.json").exists()
     ]
-    print()
-    print(f"2. test-2 episodes 0..{args.episodes - 1} under other currents")
+    print(f"2. test-2 episodes 0..{episodes - 1} under other currents")
     print("| method | current | success | collision: static | collision: dynamic | timeout |")
     print("|---|---|---|---|---|---|")
+    out = {}
     for label, method, ckpt in methods:
         for name, cfg in flow_variants("test-2").items():
-            s = _summary("test-2", cfg, args.episodes, lambda nb: make_policy(method, cfg, nb, ckpt))  # noqa: B023
-            report["flow"][f"{label} / {name}"] = s  # type: ignore[index]
+            s = _summary("test-2", cfg, episodes, lambda nb: make_policy(method, cfg, nb, ckpt))  # noqa: B023
+            out[f"{label} / {name}"] = s
             print(
                 f"| {label} | {name} | {s['success_rate'] * 100:.1f} % | {s['collision_static_rate'] * 100:.1f} % | "
                 f"{s['collision_dynamic_rate'] * 100:.1f} % | {s['timeout_rate'] * 100:.1f} % |"
             )
-    print()
-    oc = OracleConfig()
-    report["oracle"] = {"config": {"horizon": oc.horizon, "n_noisy": oc.n_noisy, "clearance": oc.clearance}}
-    print(
-        f"3. The privileged planner (knows the future; horizon {oc.horizon} steps) on episodes 0..{args.episodes - 1}"
+    return out
+
+
+def oracle(episodes: int) -> dict[str, dict]:
+    """The privileged planner with every obstacle in view, and seeing only the dynamic ones within 5 m now."""
+    variants = {
+        "all obstacles": OracleConfig(),
+        "dynamic obstacles within 5 m": OracleConfig(sense_radius=5.0),
+    }
+    print(f"3. The privileged planner (knows the future) on episodes 0..{episodes - 1}")
+    print("| plans around | set | success | collision: static | collision: dynamic | timeout |")
+    print("|---|---|---|---|---|---|")
+    out: dict[str, dict] = {}
+    for name, oc in variants.items():
+        out[name] = {
+            "config": {
+                "horizon": oc.horizon,
+                "n_noisy": oc.n_noisy,
+                "clearance": oc.clearance,
+                "sense_radius": oc.sense_radius,
+            }
+        }
+        for ts in ("test-1", "test-2"):
+            cfg = env_config_for(ts)
+            planner = OraclePlanner(cfg, oc)
+            s = summarise([planner.run(fixed_scene(ts, k, cfg), k) for k in range(episodes)])
+            out[name][ts] = s
+            print(
+                f"| {name} | {ts} | {s['success_rate'] * 100:.1f} % | {s['collision_static_rate'] * 100:.1f} % | "
+                f"{s['collision_dynamic_rate'] * 100:.1f} % | {s['timeout_rate'] * 100:.1f} % |"
+            )
+    return out
+
+
+SECTIONS = {"exposure": exposure, "flow": flow, "oracle": oracle}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=500)
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "failure-analysis.json")
+    ap.add_argument(
+        "--sections",
+        nargs="+",
+        choices=sorted(SECTIONS),
+        default=list(SECTIONS),
+        help="run only these; the others are kept from --out (when it was written with the same --episodes)",
     )
-    print("| set | success | collision: static | collision: dynamic | timeout |")
-    print("|---|---|---|---|---|")
-    for ts in ("test-1", "test-2"):
-        cfg = env_config_for(ts)
-        planner = OraclePlanner(cfg, oc)
-        s = summarise([planner.run(fixed_scene(ts, k, cfg), k) for k in range(args.episodes)])
-        report["oracle"][ts] = s  # type: ignore[index]
-        print(
-            f"| {ts} | {s['success_rate'] * 100:.1f} % | {s['collision_static_rate'] * 100:.1f} % | "
-            f"{s['collision_dynamic_rate'] * 100:.1f} % | {s['timeout_rate'] * 100:.1f} % |"
-        )
+    args = ap.parse_args()
+    report: dict[str, object] = {"episodes": args.episodes}
+    if args.out.exists():
+        old = json.loads(args.out.read_text())
+        if old.get("episodes") == args.episodes:
+            report.update({k: v for k, v in old.items() if k in SECTIONS})
+    for name in args.sections:
+        report[name] = SECTIONS[name](args.episodes)
+        print()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     print(f"wrote {args.out}")

@@ -97,6 +97,7 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     from marineformer.cli import main
 
     assert main(["distill", "--resume", str(out), "--seed", "1", "--num-envs", "2"]) == 2
+    assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-sense-radius", "0"]) == 2
     # a run whose data went missing says so
     (out / "data" / "round-0000.npz").unlink()
     with pytest.raises(CheckpointError, match="round-0000.npz is missing"):

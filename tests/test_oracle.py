@@ -74,3 +74,27 @@ def test_labeler_needs_its_start(cfg):
         lab.act(np.array([True, False]))
     with pytest.raises(ValueError, match="holds no scene"):
         lab.start(1)
+
+
+def test_sense_radius_limits_what_the_planner_plans_around(cfg):
+    scene = fixed_scene("test-2", 4, cfg)
+
+    def first_actions(radius):  # noqa: ANN001, ANN202
+        w = World(cfg, 1)
+        w.load(0, scene)
+        lab = OracleLabeler(w, OracleConfig(horizon=40, n_noisy=8, sense_radius=radius))
+        lab.start(0)
+        live = np.ones(1, np.bool_)
+        acts = []
+        for _ in range(40):
+            a = lab.act(live)
+            acts.append(a.copy())
+            w.step(a, live)
+        return np.concatenate(acts)
+
+    # a radius that keeps every obstacle plans exactly as no radius
+    np.testing.assert_array_equal(first_actions(None), first_actions(1e9))
+    # a planner that sees only the obstacles within the tracker's 5 m still solves nearly every scene
+    planner = OraclePlanner(cfg, OracleConfig(horizon=60, n_noisy=24, clearance=0.3, sense_radius=5.0))
+    results = [planner.run(fixed_scene("test-2", k, cfg), k) for k in range(12)]
+    assert sum(r["outcome"] == "success" for r in results) >= 11

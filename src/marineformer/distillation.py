@@ -229,6 +229,12 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         help=f"steps of round 0, the oracle drives (default {dc.first_round_labels})",
     )
     p.add_argument("--num-envs", type=int, default=None, help=f"parallel envs (default {dc.num_envs})")
+    p.add_argument(
+        "--oracle-sense-radius",
+        type=float,
+        default=None,
+        help="the planner labels around the dynamic obstacles within this many metres only (default: all)",
+    )
     p.add_argument("--out", type=Path, help="run directory")
     p.add_argument("--resume", type=Path, help="continue the run in this directory")
     # these also apply to the rounds a resumed run has still to do
@@ -278,6 +284,7 @@ def _run(args: argparse.Namespace) -> int:
                 ("--seed", args.seed),
                 ("--first-labels", args.first_labels),
                 ("--num-envs", args.num_envs),
+                ("--oracle-sense-radius", args.oracle_sense_radius),
             )
             if v is not None
         ]
@@ -299,6 +306,14 @@ def _run(args: argparse.Namespace) -> int:
                 if v is not None
             },
         )
+        if args.oracle_sense_radius is not None:
+            if not args.oracle_sense_radius > 0:
+                raise ConfigError(
+                    f"--oracle-sense-radius {args.oracle_sense_radius}: give a radius > 0 (metres)"
+                )
+            cfg = dataclasses.replace(
+                cfg, oracle=dataclasses.replace(cfg.oracle, sense_radius=float(args.oracle_sense_radius))
+            )
         d = distill(
             args.out,
             arch=args.arch or "marineformer",

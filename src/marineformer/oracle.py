@@ -18,6 +18,12 @@ recorded obstacle positions at the same step), and applies the first action of
 the best: collision-free plans that reach the goal sooner win; a plan that
 collides scores by how late it does; one that ends the horizon scores by the
 distance still to go.
+
+``OracleConfig.sense_radius`` restricts the dynamic obstacles it plans around to
+those whose surface is that close at each step. Their futures stay exact, but the
+choice of obstacles is what the tracker shows a real boat, so a student can
+explain the labels from its own observation (``marineformer distill
+--oracle-sense-radius``).
 """
 
 from __future__ import annotations
@@ -48,6 +54,9 @@ class OracleConfig:
     n_noisy: int = 64  # noisy copies of the previous best plan per step
     noise: tuple[float, float, float] = (0.02, 0.05, 0.1)  # their per-step action noise (σ), cycled
     clearance: float = 0.0  # soft margin (m): steps closer than contact + clearance cost up to _INTRUDE
+    # plan only around the dynamic obstacles whose surface is this close now (m; None: all of them).
+    # A radius near the tracker's 5 m gives labels a sensor-only student can explain.
+    sense_radius: float | None = None
     seed: int = 0
 
 
@@ -351,6 +360,19 @@ class OracleLabeler:
                 raise ValueError(f"env slot {i}: call start({i}) after loading its scene")
             S = int(w.n_static[i])
             n_ao = int(self._n_ao[i])
+            ao_r = w.ao_r[i, :n_ao]
+            if oc.sense_radius is not None:
+                near = np.flatnonzero(
+                    np.hypot(
+                        traj[w.steps[i], :n_ao, 0] - w.usv_pos[i, 0],
+                        traj[w.steps[i], :n_ao, 1] - w.usv_pos[i, 1],
+                    )
+                    - ao_r
+                    <= oc.sense_radius
+                )
+                traj = np.ascontiguousarray(traj[:, near])
+                ao_r = np.ascontiguousarray(ao_r[near])
+                n_ao = int(near.size)
             plan = self._plans[i]
             self.cost[i] = _plan(
                 w.wp,
@@ -370,7 +392,7 @@ class OracleLabeler:
                 w.so_r[i, :S],
                 S,
                 traj,
-                w.ao_r[i, :n_ao],
+                ao_r,
                 n_ao,
                 float(oc.clearance),
                 int(oc.n_noisy),

@@ -55,54 +55,49 @@ def _active_hours(points: list[tuple[float, int, float]]) -> float:
     return sum(b - a for a, b in zip(times, times[1:]) if b - a < GAP_S) / 3600.0
 
 
-def _curve(scalars: dict[str, list[tuple[float, int, float]]], steps: int, title: str, out: Path) -> None:
+def _two_panels(
+    panels: list[tuple[list[float], list[float], str, str]], title: str, note: str, out: Path
+) -> None:
+    """A 1x2 figure of (x in millions of env steps, y, y label, line style) panels."""
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
-    for ax, tag, label in (
-        (axes[0], "rollout/success_rate", "success rate, recently ended training episodes"),
-        (axes[1], "rollout/episode_return", "episode return"),
-    ):
-        pts = [p for p in scalars.get(tag, []) if p[1] <= steps]
-        ax.plot([s / 1e6 for _, s, _ in pts], [v for _, _, v in pts], lw=1)
+    for ax, (xs, ys, label, style) in zip(axes, panels, strict=True):
+        ax.plot(xs, ys, style, lw=1)
         ax.set_xlabel("env steps (millions)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     fig.suptitle(title)
-    fig.text(
-        0.01,
-        0.01,
-        "training episodes that ended in each window (short episodes end more often, so this "
-        "runs above the test-set success rate)",
-        fontsize=7,
-        color="0.4",
-    )
+    fig.text(0.01, 0.01, note, fontsize=7, color="0.4")
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
+
+
+def _curve(scalars: dict[str, list[tuple[float, int, float]]], steps: int, title: str, out: Path) -> None:
+    panels = []
+    for tag, label in (
+        ("rollout/success_rate", "success rate, recently ended training episodes"),
+        ("rollout/episode_return", "episode return"),
+    ):
+        pts = [p for p in scalars.get(tag, []) if p[1] <= steps]
+        panels.append(([s / 1e6 for _, s, _ in pts], [v for _, _, v in pts], label, "-"))
+    note = (
+        "training episodes that ended in each window (short episodes end more often, so this "
+        "runs above the test-set success rate)"
+    )
+    _two_panels(panels, title, note, out)
 
 
 def _distill_curve(config: dict, title: str, out: Path) -> None:
     """Per DAgger round: the success rate of the episodes the driver (oracle in round 0) ended, and the fit loss."""
     hist = config["history"]
     steps = [h["env_steps"] / 1e6 for h in hist]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
-    axes[0].plot(steps, [h["driver_success_rate"] for h in hist], "o-", lw=1)
-    axes[0].set_ylabel("success rate of the round's episodes")
-    axes[1].plot(steps, [h["loss"] for h in hist], "o-", lw=1)
-    axes[1].set_ylabel("imitation loss after the round's fit")
-    for ax in axes:
-        ax.set_xlabel("env steps (millions)")
-        ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.text(
-        0.01,
-        0.01,
-        "round 0: the oracle drives; later rounds: the student drives, the oracle labels",
-        fontsize=7,
-        color="0.4",
+    panels = [
+        (steps, [h["driver_success_rate"] for h in hist], "success rate of the round's episodes", "o-"),
+        (steps, [h["loss"] for h in hist], "imitation loss after the round's fit", "o-"),
+    ]
+    _two_panels(
+        panels, title, "round 0: the oracle drives; later rounds: the student drives, the oracle labels", out
     )
-    fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
 
 
 def _cpu_name() -> str:

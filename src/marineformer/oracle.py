@@ -39,9 +39,9 @@ import marineformer._jitcache  # noqa: F401  (numba cache keyed by all kernel so
 from marineformer.config import EnvConfig
 from marineformer.flow import flow_at_point
 from marineformer.scenes import Scene
-from marineformer.world import COLLISION, HIT_NAMES, OUTCOME_NAMES, RUNNING, World, WorldParams
+from marineformer.world import COLLISION, HIT_NAMES, OUTCOME_NAMES, RUNNING, World, WorldParams, usv_move
 
-__all__ = ["OracleConfig", "OracleLabeler", "OraclePlanner", "obstacle_trajectories", "run_oracle_episode"]
+__all__ = ["OracleConfig", "OracleLabeler", "OraclePlanner", "obstacle_trajectories"]
 
 _COLLIDE = 1.0e6
 _TIMEOUT = 1.0e5
@@ -111,7 +111,6 @@ def _rollout(
 ) -> float:
     """Cost of ``prefix[:m]`` then steer-for-goal, over the horizon; writes the actions taken."""
     H = out_actions.shape[0]
-    h = wp.dt / wp.substeps
     pen = 0.0
     for k in range(H):
         t = t0 + k + 1  # the step this action leads to
@@ -136,18 +135,9 @@ def _rollout(
             want = math.atan2(a * gy - py, a * gx - px)
             dth = _wrap(want - th)
             dv = wp.dv_max
-        dv = min(max(dv, -wp.dv_max), wp.dv_max)
-        dth = min(max(dth, -wp.dth_max), wp.dth_max)
-        out_actions[k, 0] = dv
-        out_actions[k, 1] = dth
-        v = min(max(v + dv, 0.0), wp.v_max)
-        th = _wrap(th + dth)
-        c = math.cos(th)
-        s = math.sin(th)
-        for _ in range(wp.substeps):
-            u, w = flow_at_point(x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq)
-            x += h * (u + v * c)
-            y += h * (w + v * s)
+        out_actions[k, 0] = min(max(dv, -wp.dv_max), wp.dv_max)
+        out_actions[k, 1] = min(max(dth, -wp.dth_max), wp.dth_max)
+        x, y, th, v, _, _ = usv_move(wp, x, y, th, v, dv, dth, flow_u, vort_pos, vort_str, src_pos, src_str)
         hit = False
         for i in range(n_static):
             lim = wp.usv_radius + so_r[i]
@@ -206,33 +196,19 @@ def _plan(
     cand = np.empty((H, 2))
     taken = np.empty((H, 2))
     best = np.inf
+
+    def score(
+        m: int,
+    ) -> float:  # cost of the candidate in ``cand`` (its first m actions), actions into ``taken``
+        return _rollout(
+            wp, x, y, th, v, t0, cand, m, goal, flow_u, vort_pos, vort_str, src_pos, src_str,
+            so_pos, so_r, n_static, traj, ao_r, n_ao, clearance, taken,
+        )  # fmt: skip
+
     # 1. the previous best plan, shifted by one step (its tail is steer-for-goal again)
     for k in range(H - 1):
         cand[k] = prev[k + 1]
-    cost = _rollout(
-        wp,
-        x,
-        y,
-        th,
-        v,
-        t0,
-        cand,
-        H - 1,
-        goal,
-        flow_u,
-        vort_pos,
-        vort_str,
-        src_pos,
-        src_str,
-        so_pos,
-        so_r,
-        n_static,
-        traj,
-        ao_r,
-        n_ao,
-        clearance,
-        taken,
-    )
+    cost = score(H - 1)
     if cost < best:
         best = cost
         best_out[:] = taken
@@ -249,30 +225,7 @@ def _plan(
                 for k in range(m):
                     cand[k, 0] = dvs[a] * wp.dv_max
                     cand[k, 1] = dths[b] * wp.dth_max
-                cost = _rollout(
-                    wp,
-                    x,
-                    y,
-                    th,
-                    v,
-                    t0,
-                    cand,
-                    m,
-                    goal,
-                    flow_u,
-                    vort_pos,
-                    vort_str,
-                    src_pos,
-                    src_str,
-                    so_pos,
-                    so_r,
-                    n_static,
-                    traj,
-                    ao_r,
-                    n_ao,
-                    clearance,
-                    taken,
-                )
+                cost = score(m)
                 if cost < best:
                     best = cost
                     best_out[:] = taken
@@ -287,30 +240,7 @@ def _plan(
             eth = 0.7 * eth + np.random.normal() * sig  # noqa: NPY002
             cand[k, 0] = base[k, 0] + ev
             cand[k, 1] = base[k, 1] + eth
-        cost = _rollout(
-            wp,
-            x,
-            y,
-            th,
-            v,
-            t0,
-            cand,
-            H,
-            goal,
-            flow_u,
-            vort_pos,
-            vort_str,
-            src_pos,
-            src_str,
-            so_pos,
-            so_r,
-            n_static,
-            traj,
-            ao_r,
-            n_ao,
-            clearance,
-            taken,
-        )
+        cost = score(H)
         if cost < best:
             best = cost
             best_out[:] = taken
@@ -436,9 +366,3 @@ class OraclePlanner:
             if hit is not None:
                 rec["hit"] = hit
         return rec
-
-
-def run_oracle_episode(
-    cfg: EnvConfig, scene: Scene, index: int = 0, ocfg: OracleConfig | None = None
-) -> dict:
-    return OraclePlanner(cfg, ocfg).run(scene, index)

@@ -38,6 +38,7 @@ from marineformer.sensors import flow_grid, sonar_scan, tracked_indices, tracker
 
 __all__ = [
     "World",
+    "usv_move",
     "OUTCOME_NAMES",
     "RUNNING",
     "SUCCESS",
@@ -153,6 +154,42 @@ def _new_ao_goal(
     return gx, gy
 
 
+@numba.njit(cache=True, inline="always")
+def usv_move(
+    wp: WorldParams,
+    x: float,
+    y: float,
+    th: float,
+    v: float,
+    dv: float,
+    dth: float,
+    flow_u: np.ndarray,
+    vort_pos: np.ndarray,
+    vort_str: np.ndarray,
+    src_pos: np.ndarray,
+    src_str: np.ndarray,
+) -> tuple[float, float, float, float, float, float]:
+    """One control step of the USV (steps 1–2 above) -> (x, y, θ, v, cos θ, sin θ) after it.
+
+    The action is clipped to its limits; the position update is explicit Euler with
+    ``substeps`` sub-steps, the flow re-evaluated at each. Shared by the world kernel
+    and the privileged planner's model (:mod:`marineformer.oracle`), so they cannot drift.
+    """
+    dv = min(max(dv, -wp.dv_max), wp.dv_max)
+    dth = min(max(dth, -wp.dth_max), wp.dth_max)
+    v = min(max(v + dv, 0.0), wp.v_max)
+    th = th + dth
+    th = math.atan2(math.sin(th), math.cos(th))
+    c = math.cos(th)
+    s = math.sin(th)
+    h = wp.dt / wp.substeps
+    for _ in range(wp.substeps):
+        u, w = flow_at_point(x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq)
+        x += h * (u + v * c)
+        y += h * (w + v * s)
+    return x, y, th, v, c, s
+
+
 @numba.njit(cache=True)
 def _step_kernel(
     wp: WorldParams,
@@ -199,28 +236,15 @@ def _step_kernel(
         out_outcome[e] = RUNNING
         if not live[e]:
             continue
-        # 1. USV command
-        dv = min(max(actions[e, 0], -wp.dv_max), wp.dv_max)
-        dth = min(max(actions[e, 1], -wp.dth_max), wp.dth_max)
-        v = min(max(usv_v[e] + dv, 0.0), wp.v_max)
-        th = usv_theta[e] + dth
-        th = math.atan2(math.sin(th), math.cos(th))
-        usv_v[e] = v
-        usv_theta[e] = th
-        c = math.cos(th)
-        s = math.sin(th)
-        # 2. USV position (explicit Euler, optional sub-steps)
+        # 1.–2. USV command and position
         x0 = usv_pos[e, 0]
         y0 = usv_pos[e, 1]
-        x = x0
-        y = y0
-        h = wp.dt / wp.substeps
-        for _ in range(wp.substeps):
-            u, w = flow_at_point(
-                x, y, flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], wp.core_sq
-            )
-            x += h * (u + v * c)
-            y += h * (w + v * s)
+        x, y, th, v, c, s = usv_move(
+            wp, x0, y0, usv_theta[e], usv_v[e], actions[e, 0], actions[e, 1],
+            flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e],
+        )  # fmt: skip
+        usv_v[e] = v
+        usv_theta[e] = th
         usv_pos[e, 0] = x
         usv_pos[e, 1] = y
         path_len[e] += math.sqrt((x - x0) ** 2 + (y - y0) ** 2)

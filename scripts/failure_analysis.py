@@ -17,6 +17,11 @@
    sets: how much of each set SPEC's kinematics allow a controller to solve; once
    planning around every dynamic obstacle, once only around those within the
    tracker's 5 m at each step.
+4. *Information*: the same planner told less and less, down to about what the
+   USV's sensors show (the dynamic obstacles within 5 m predicted at constant
+   velocity, the static ones within 5 m, the current within 2.5 m or only where
+   the USV is, no memory of its own past plans): how much of the ceiling is
+   foresight, and what a student that imitates such a planner could reach.
 
 ``--sections oracle`` (etc.) reruns only those sections and keeps the others.
 """
@@ -24,6 +29,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 from collections.abc import Callable
@@ -121,18 +127,15 @@ def oracle(episodes: int) -> dict[str, dict]:
         "dynamic obstacles within 5 m": OracleConfig(sense_radius=5.0),
     }
     print(f"3. The privileged planner (knows the future) on episodes 0..{episodes - 1}")
-    print("| plans around | set | success | collision: static | collision: dynamic | timeout |")
+    return _oracle_rows(variants, episodes, "plans around")
+
+
+def _oracle_rows(variants: dict[str, OracleConfig], episodes: int, label: str) -> dict[str, dict]:
+    print(f"| {label} | set | success | collision: static | collision: dynamic | timeout |")
     print("|---|---|---|---|---|---|")
     out: dict[str, dict] = {}
     for name, oc in variants.items():
-        out[name] = {
-            "config": {
-                "horizon": oc.horizon,
-                "n_noisy": oc.n_noisy,
-                "clearance": oc.clearance,
-                "sense_radius": oc.sense_radius,
-            }
-        }
+        out[name] = {"config": dataclasses.asdict(oc)}
         for ts in ("test-1", "test-2"):
             cfg = env_config_for(ts)
             planner = OraclePlanner(cfg, oc)
@@ -145,7 +148,25 @@ def oracle(episodes: int) -> dict[str, dict]:
     return out
 
 
-SECTIONS = {"exposure": exposure, "flow": flow, "oracle": oracle}
+def information(episodes: int) -> dict[str, dict]:
+    """The planner told less and less, down to about what the USV's own sensors show."""
+    seen = dict(horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0)
+    told = dict(seen, predict="constant_velocity", static_sense_radius=5.0, smoothness=1.0, warm_start=False)
+    variants = {
+        "dynamic obstacles within 5 m, their true future; the whole current": OracleConfig(**seen),
+        "+ constant-velocity predictions, static obstacles within 5 m, planned afresh each step": (
+            OracleConfig(**told)
+        ),
+        "+ the current known within 2.5 m only (about the flow grid)": OracleConfig(**told, flow_radius=2.5),
+        "+ the current where the USV is only": OracleConfig(**told, flow_radius=0.0),
+    }
+    print(
+        f"4. The planner told less, on episodes 0..{episodes - 1} (horizon 60, 24 noisy plans, 0.6 m margin)"
+    )
+    return _oracle_rows(variants, episodes, "the planner knows")
+
+
+SECTIONS = {"exposure": exposure, "flow": flow, "oracle": oracle, "information": information}
 
 
 def main() -> None:

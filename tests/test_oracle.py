@@ -98,3 +98,143 @@ def test_sense_radius_limits_what_the_planner_plans_around(cfg):
     planner = OraclePlanner(cfg, OracleConfig(horizon=60, n_noisy=24, clearance=0.3, sense_radius=5.0))
     results = [planner.run(fixed_scene("test-2", k, cfg), k) for k in range(12)]
     assert sum(r["outcome"] == "success" for r in results) >= 11
+
+
+def _episode_actions(cfg, scene, ocfg, steps, edit=None):  # noqa: ANN001, ANN202
+    """The labeler's actions over ``steps`` steps of ``scene`` (it drives); ``edit(lab)`` runs after start."""
+    w = World(cfg, 1)
+    w.load(0, scene)
+    lab = OracleLabeler(w, ocfg)
+    lab.start(0)
+    if edit is not None:
+        edit(lab)
+    live = np.ones(1, np.bool_)
+    acts = []
+    for _ in range(steps):
+        a = lab.act(live)
+        acts.append(a[0].copy())
+        w.step(a, live)
+        if w.outcome[0] != RUNNING:
+            break
+    return np.array(acts)
+
+
+def test_constant_velocity_planner_uses_only_what_the_tracker_knows(cfg):
+    """Scrambling the recorded future changes the exact planner's labels, never the constant-velocity one's."""
+    scene = fixed_scene("test-2", 5, cfg)
+
+    def scramble(lab):  # noqa: ANN001, ANN202
+        traj = lab._traj[0]
+        traj[1:] += np.random.default_rng(1).normal(0.0, 3.0, traj[1:].shape)
+
+    for predict, same in (("constant_velocity", True), ("exact", False)):
+        oc = OracleConfig(horizon=40, n_noisy=8, clearance=0.3, sense_radius=5.0, predict=predict)
+        a = _episode_actions(cfg, scene, oc, 80)
+        b = _episode_actions(cfg, scene, oc, 80, scramble)
+        assert (a.shape == b.shape and np.array_equal(a, b)) == same, predict
+    with pytest.raises(ValueError, match="predict"):
+        OracleConfig(predict="oracle")
+
+
+def test_constant_velocity_planner_still_solves_most_scenes(cfg):
+    oc = OracleConfig(horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0, predict="constant_velocity")
+    results = [OraclePlanner(cfg, oc).run(fixed_scene("test-2", k, cfg), k) for k in range(12)]
+    assert sum(r["outcome"] == "success" for r in results) >= 10
+
+
+def test_static_sense_radius_and_smoothness(cfg):
+    scene = fixed_scene("test-2", 4, cfg)  # one where the static obstacles shape the path
+    base = OracleConfig(horizon=40, n_noisy=8)
+    a = _episode_actions(cfg, scene, base, 80)
+    wide = OracleConfig(horizon=40, n_noisy=8, static_sense_radius=1e9)
+    np.testing.assert_array_equal(a, _episode_actions(cfg, scene, wide, 80))
+    # seeing no static obstacle at all changes the plan in a scene that has them
+    assert len(scene.so_pos) > 0
+    blind = _episode_actions(cfg, scene, OracleConfig(horizon=40, n_noisy=8, static_sense_radius=1e-6), 80)
+    assert blind.shape != a.shape or not np.array_equal(a, blind)
+    # a smoothness cost makes the labels change less from step to step
+    lim = np.array([cfg.world.max_delta_v, cfg.world.max_delta_theta])
+    smooth = _episode_actions(cfg, scene, OracleConfig(horizon=40, n_noisy=8, smoothness=1.0), 80)
+
+    def jitter(x):  # noqa: ANN001, ANN202
+        return float(np.square(np.diff(x / lim, axis=0)).sum(1).mean())
+
+    assert jitter(smooth) < 0.7 * jitter(a)
+
+
+def test_smoothness_starts_from_the_action_the_usv_was_given(cfg):
+    """DAgger's student drives: the next label's smoothness cost refers to the action really taken."""
+    lim = np.array([cfg.world.max_delta_v, cfg.world.max_delta_theta])
+
+    def second_label(k, smoothness, recorded_turn):  # noqa: ANN001, ANN202
+        w = World(cfg, 1)
+        w.load(0, fixed_scene("test-2", k, cfg))
+        lab = OracleLabeler(w, OracleConfig(horizon=40, n_noisy=8, smoothness=smoothness))
+        lab.start(0, seed=2)
+        live = np.ones(1, np.bool_)
+        lab.act(live)
+        w.step(np.array([[1.0, 0.0]]) * lim, live)  # the same state whatever is recorded
+        lab.applied(np.array([[3.0, 3.0 * recorded_turn]]) * lim, live)  # recorded clipped, as applied
+        np.testing.assert_allclose(lab._plans[0, 0], np.array([1.0, recorded_turn]) * lim)
+        return lab.act(live)[0]
+
+    gaps = []
+    for k in (1, 3, 4, 5):
+        # without a smoothness cost the record changes nothing
+        np.testing.assert_array_equal(second_label(k, 0.0, -1.0), second_label(k, 0.0, 1.0))
+        gaps.append(second_label(k, 1.0, 1.0)[1] - second_label(k, 1.0, -1.0)[1])
+    # with it, each label leans towards the turn the USV was given
+    assert min(gaps) >= 0.0 and sum(gaps) > lim[1]
+
+
+def test_planning_afresh_makes_the_label_a_function_of_the_present(cfg):
+    """Without a warm start, a labeler that drove 25 steps and a new one label the same state alike."""
+    from marineformer.oracle import _seed
+
+    scene = fixed_scene("test-2", 4, cfg)
+    same = {}
+    for warm in (True, False):
+        oc = OracleConfig(horizon=40, n_noisy=8, smoothness=1.0, predict="constant_velocity", warm_start=warm)
+        w = World(cfg, 1)
+        w.load(0, scene)
+        driver, fresh = OracleLabeler(w, oc), OracleLabeler(w, oc)
+        driver.start(0, seed=1)
+        live = np.ones(1, np.bool_)
+        pairs = []
+        last = np.zeros((1, 2))
+        for t in range(40):
+            if t >= 25:  # the same state, the same random draws, the same last action
+                fresh.start(0, seed=9)
+                fresh.applied(last, live)
+                _seed(t)
+                a = driver.act(live)
+                _seed(t)
+                pairs.append((a[0], fresh.act(live)[0]))
+            else:
+                a = driver.act(live)
+            w.step(a, live)
+            last = a
+            if w.outcome[0] != RUNNING:
+                break
+        assert pairs
+        same[warm] = all(np.array_equal(x, y) for x, y in pairs)
+    assert same == {True: False, False: True}
+
+
+def test_flow_radius_limits_the_current_the_planner_knows(cfg):
+    """Radius 0 (the current where the USV is) is exact in a uniform stream only."""
+    scene_cfg = cfg.replace(flow__n_vortices=0, flow__n_sources=0)
+    oc = dict(horizon=40, n_noisy=8)
+    for c, same in ((scene_cfg, True), (cfg, False)):
+        scene = fixed_scene("test-2", 1, c)
+        a = _episode_actions(c, scene, OracleConfig(**oc), 60)
+        b = _episode_actions(c, scene, OracleConfig(**oc, flow_radius=0.0), 60)
+        assert (a.shape == b.shape and np.array_equal(a, b)) == same
+    # a radius wider than the world is the whole field
+    scene = fixed_scene("test-2", 1, cfg)
+    np.testing.assert_array_equal(
+        _episode_actions(cfg, scene, OracleConfig(**oc), 60),
+        _episode_actions(cfg, scene, OracleConfig(**oc, flow_radius=1e6), 60),
+    )
+    with pytest.raises(ValueError, match="flow_radius"):
+        OracleConfig(flow_radius=-1.0)

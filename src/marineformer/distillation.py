@@ -40,6 +40,7 @@ from marineformer.algos.distill import DistillConfig, Distiller
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
+from marineformer.oracle import PREDICTIONS
 from marineformer.policy import CHECKPOINT_FORMAT, build_from_checkpoint, read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
 
@@ -235,6 +236,53 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="the planner labels around the dynamic obstacles within this many metres only (default: all)",
     )
+    p.add_argument(
+        "--oracle-predict",
+        choices=PREDICTIONS,
+        default=None,
+        help="how the planner knows the dynamic obstacles' future (default exact; constant_velocity: "
+        "what the tracker predicts, so the labels follow from the student's own observation)",
+    )
+    p.add_argument(
+        "--oracle-static-sense-radius",
+        type=float,
+        default=None,
+        help="the planner plans around the static obstacles within this many metres only (default: all)",
+    )
+    p.add_argument(
+        "--oracle-smoothness",
+        type=float,
+        default=None,
+        help="the planner's cost per squared change of its limit-scaled action per step "
+        f"(default {dc.oracle.smoothness}; smoother labels are easier to imitate)",
+    )
+    p.add_argument(
+        "--oracle-flow-radius",
+        type=float,
+        default=None,
+        help="the planner knows the current only within this many metres of the USV (beyond: the current "
+        "at the nearest point of that disc; default: the whole field; 2.5 is about what the flow grid shows)",
+    )
+    p.add_argument(
+        "--oracle-no-warm-start",
+        action="store_true",
+        default=None,
+        help="the planner searches afresh every step instead of from its last plan, so that each label "
+        "follows from the present state and the last action, not from the planner's own past",
+    )
+    p.add_argument(
+        "--oracle-clearance",
+        type=float,
+        default=None,
+        help=f"the planner's soft margin around obstacles, metres (default {dc.oracle.clearance})",
+    )
+    p.add_argument(
+        "--student-noise",
+        type=float,
+        default=None,
+        help="std of the noise added to the student's actions while it drives, in units of the action "
+        f"limit (default {dc.student_noise}): it visits, and is labelled in, states off its own path",
+    )
     p.add_argument("--out", type=Path, help="run directory")
     p.add_argument("--resume", type=Path, help="continue the run in this directory")
     # these also apply to the rounds a resumed run has still to do
@@ -284,7 +332,14 @@ def _run(args: argparse.Namespace) -> int:
                 ("--seed", args.seed),
                 ("--first-labels", args.first_labels),
                 ("--num-envs", args.num_envs),
+                ("--student-noise", args.student_noise),
                 ("--oracle-sense-radius", args.oracle_sense_radius),
+                ("--oracle-predict", args.oracle_predict),
+                ("--oracle-static-sense-radius", args.oracle_static_sense_radius),
+                ("--oracle-smoothness", args.oracle_smoothness),
+                ("--oracle-no-warm-start", args.oracle_no_warm_start),
+                ("--oracle-flow-radius", args.oracle_flow_radius),
+                ("--oracle-clearance", args.oracle_clearance),
             )
             if v is not None
         ]
@@ -302,18 +357,34 @@ def _run(args: argparse.Namespace) -> int:
             **later,
             **{
                 k: v
-                for k, v in (("first_round_labels", args.first_labels), ("num_envs", args.num_envs))
+                for k, v in (
+                    ("first_round_labels", args.first_labels),
+                    ("num_envs", args.num_envs),
+                    ("student_noise", args.student_noise),
+                )
                 if v is not None
             },
         )
-        if args.oracle_sense_radius is not None:
-            if not args.oracle_sense_radius > 0:
-                raise ConfigError(
-                    f"--oracle-sense-radius {args.oracle_sense_radius}: give a radius > 0 (metres)"
-                )
-            cfg = dataclasses.replace(
-                cfg, oracle=dataclasses.replace(cfg.oracle, sense_radius=float(args.oracle_sense_radius))
-            )
+        oracle: dict[str, Any] = {}
+        for flag, key, positive in (
+            ("--oracle-sense-radius", "sense_radius", True),
+            ("--oracle-static-sense-radius", "static_sense_radius", True),
+            ("--oracle-clearance", "clearance", False),
+            ("--oracle-smoothness", "smoothness", False),
+            ("--oracle-flow-radius", "flow_radius", False),
+        ):
+            v = getattr(args, flag[2:].replace("-", "_"))
+            if v is None:
+                continue
+            if not (v > 0 if positive else v >= 0):
+                raise ConfigError(f"{flag} {v}: give a value {'> 0' if positive else '>= 0'}")
+            oracle[key] = float(v)
+        if args.oracle_no_warm_start:
+            oracle["warm_start"] = False
+        if args.oracle_predict is not None:
+            oracle["predict"] = args.oracle_predict
+        if oracle:
+            cfg = dataclasses.replace(cfg, oracle=dataclasses.replace(cfg.oracle, **oracle))
         d = distill(
             args.out,
             arch=args.arch or "marineformer",

@@ -19,11 +19,18 @@ the best: collision-free plans that reach the goal sooner win; a plan that
 collides scores by how late it does; one that ends the horizon scores by the
 distance still to go.
 
-``OracleConfig.sense_radius`` restricts the dynamic obstacles it plans around to
-those whose surface is that close at each step. Their futures stay exact, but the
-choice of obstacles is what the tracker shows a real boat, so a student can
-explain the labels from its own observation (``marineformer distill
---oracle-sense-radius``).
+Options that bring its labels closer to what a sensor-only student can explain
+(``marineformer distill --oracle-...``):
+
+- ``sense_radius`` / ``static_sense_radius``: plan only around the dynamic /
+  static obstacles whose surface is that close at each step (the tracker's and
+  the sonar's 5 m).
+- ``predict="constant_velocity"``: instead of the recorded future, extrapolate
+  each obstacle's current velocity over the horizon, as the tracker's own
+  predictions do; replanning every step corrects the guess.
+- ``smoothness``: a cost on the step-to-step change of the action, so that
+  plans of equal merit do not flip from step to step (random shooting's labels
+  jitter otherwise).
 """
 
 from __future__ import annotations
@@ -37,14 +44,24 @@ import numpy as np
 
 import marineformer._jitcache  # noqa: F401  (numba cache keyed by all kernel sources; before any njit)
 from marineformer.config import EnvConfig
-from marineformer.flow import flow_at_point
 from marineformer.scenes import Scene
-from marineformer.world import COLLISION, HIT_NAMES, OUTCOME_NAMES, RUNNING, World, WorldParams, usv_move
+from marineformer.world import (
+    COLLISION,
+    HIT_NAMES,
+    OUTCOME_NAMES,
+    RUNNING,
+    World,
+    WorldParams,
+    flow_known,
+    usv_move,
+)
 
-__all__ = ["OracleConfig", "OracleLabeler", "OraclePlanner", "obstacle_trajectories"]
+__all__ = ["PREDICTIONS", "OracleConfig", "OracleLabeler", "OraclePlanner", "obstacle_trajectories"]
 
 _COLLIDE = 1.0e6
 _TIMEOUT = 1.0e5
+PREDICTIONS = ("exact", "constant_velocity")
+
 _INTRUDE = 2.0  # cost (in steps) of a step at contact distance when a clearance is kept
 
 
@@ -57,7 +74,30 @@ class OracleConfig:
     # plan only around the dynamic obstacles whose surface is this close now (m; None: all of them).
     # A radius near the tracker's 5 m gives labels a sensor-only student can explain.
     sense_radius: float | None = None
+    # the same for the static obstacles (surface within this distance now; None: all of them)
+    static_sense_radius: float | None = None
+    # cost (in steps) per unit squared change of the limit-scaled action from one step to the next
+    smoothness: float = 0.0
+    # start each step's search from the previous step's best plan (True) or afresh (False). A warm
+    # start is the planner's memory: its labels then depend on its own past plans, which a student
+    # cannot see; planning afresh makes each label a function of the present state and last action
+    warm_start: bool = True
+    # the current the planner's model knows: within this radius (m) of the USV at planning time, and
+    # beyond it the current at the nearest point of that disc (None: the whole field; 0: the current
+    # where the USV is, taken as uniform; 2.5: about what the 5 m x 5 m flow grid shows)
+    flow_radius: float | None = None
+    # how the planner knows the dynamic obstacles' future: "exact" (recorded) or "constant_velocity"
+    # (each step, extrapolate their current velocity over the horizon, as the tracker's predictions do)
+    predict: str = "exact"
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.predict not in PREDICTIONS:
+            raise ValueError(f"OracleConfig.predict={self.predict!r}: allowed {', '.join(PREDICTIONS)}")
+        if self.flow_radius is not None and not self.flow_radius >= 0:
+            raise ValueError(
+                f"OracleConfig.flow_radius={self.flow_radius}: give a radius >= 0 (metres) or None"
+            )
 
 
 def obstacle_trajectories(cfg: EnvConfig, scene: Scene) -> np.ndarray:
@@ -100,6 +140,7 @@ def _rollout(
     vort_str: np.ndarray,
     src_pos: np.ndarray,
     src_str: np.ndarray,
+    known_r: float,
     so_pos: np.ndarray,
     so_r: np.ndarray,
     n_static: int,
@@ -107,11 +148,20 @@ def _rollout(
     ao_r: np.ndarray,
     n_ao: int,
     clearance: float,
+    smooth: float,
+    pv: float,
+    pth: float,
     out_actions: np.ndarray,
 ) -> float:
-    """Cost of ``prefix[:m]`` then steer-for-goal, over the horizon; writes the actions taken."""
+    """Cost of ``prefix[:m]`` then steer-for-goal, over the horizon; writes the actions taken.
+
+    ``smooth`` weighs the squared change of the (limit-scaled) action per step, starting from
+    the previous action (``pv``, ``pth`` scaled the same way).
+    """
     H = out_actions.shape[0]
     pen = 0.0
+    kx = x  # the current is known around where the USV is now (flow_known)
+    ky = y
     for k in range(H):
         t = t0 + k + 1  # the step this action leads to
         if t > wp.max_steps:
@@ -126,7 +176,7 @@ def _rollout(
             d = math.hypot(gx, gy) + 1e-12
             gx /= d
             gy /= d
-            u, w = flow_at_point(x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq)
+            u, w = flow_known(x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq, kx, ky, known_r)
             along = u * gx + w * gy
             px = u - along * gx
             py = w - along * gy
@@ -137,7 +187,15 @@ def _rollout(
             dv = wp.dv_max
         out_actions[k, 0] = min(max(dv, -wp.dv_max), wp.dv_max)
         out_actions[k, 1] = min(max(dth, -wp.dth_max), wp.dth_max)
-        x, y, th, v, _, _ = usv_move(wp, x, y, th, v, dv, dth, flow_u, vort_pos, vort_str, src_pos, src_str)
+        if smooth > 0.0:
+            cv = out_actions[k, 0] / wp.dv_max
+            cth = out_actions[k, 1] / wp.dth_max
+            pen += smooth * ((cv - pv) ** 2 + (cth - pth) ** 2)
+            pv = cv
+            pth = cth
+        x, y, th, v, _, _ = usv_move(
+            wp, x, y, th, v, dv, dth, flow_u, vort_pos, vort_str, src_pos, src_str, kx, ky, known_r
+        )
         hit = False
         for i in range(n_static):
             lim = wp.usv_radius + so_r[i]
@@ -181,6 +239,7 @@ def _plan(
     vort_str: np.ndarray,
     src_pos: np.ndarray,
     src_str: np.ndarray,
+    known_r: float,
     so_pos: np.ndarray,
     so_r: np.ndarray,
     n_static: int,
@@ -188,6 +247,7 @@ def _plan(
     ao_r: np.ndarray,
     n_ao: int,
     clearance: float,
+    smooth: float,
     n_noisy: int,
     noise: np.ndarray,
     best_out: np.ndarray,
@@ -196,13 +256,15 @@ def _plan(
     cand = np.empty((H, 2))
     taken = np.empty((H, 2))
     best = np.inf
+    pv = prev[0, 0] / wp.dv_max  # the action taken at the last step (this plan's first)
+    pth = prev[0, 1] / wp.dth_max
 
     def score(
         m: int,
     ) -> float:  # cost of the candidate in ``cand`` (its first m actions), actions into ``taken``
         return _rollout(
             wp, x, y, th, v, t0, cand, m, goal, flow_u, vort_pos, vort_str, src_pos, src_str,
-            so_pos, so_r, n_static, traj, ao_r, n_ao, clearance, taken,
+            known_r, so_pos, so_r, n_static, traj, ao_r, n_ao, clearance, smooth, pv, pth, taken,
         )  # fmt: skip
 
     # 1. the previous best plan, shifted by one step (its tail is steer-for-goal again)
@@ -275,10 +337,23 @@ class OracleLabeler:
         scene = self.world.scenes[i]
         if scene is None:
             raise ValueError(f"env slot {i} holds no scene")
-        self._traj[i] = obstacle_trajectories(self.cfg, scene)
+        # the constant-velocity planner reads the present from the world and records no future
+        cv = self.ocfg.predict == "constant_velocity"
+        self._traj[i] = np.empty((0, 0, 2)) if cv else obstacle_trajectories(self.cfg, scene)
         self._n_ao[i] = scene.n_dynamic
         self._plans[i] = 0.0
         _seed(int(self.ocfg.seed) * 1_000_003 + int(seed))
+
+    def applied(self, actions: np.ndarray, mask: np.ndarray) -> None:
+        """Record the actions (E, 2, env units) the USVs were given after the last :meth:`act`.
+
+        When something else drives (DAgger's student), the smoothness cost of the next plan
+        then starts from what the USV really did, not from the label it was not given.
+        """
+        w = self.world.wp
+        lim = np.array([w.dv_max, w.dth_max])
+        for i in np.flatnonzero(mask):
+            self._plans[i, 0] = np.clip(actions[i], -lim, lim)
 
     def act(self, mask: np.ndarray) -> np.ndarray:
         """Actions (E, 2) float64 for the envs where ``mask`` (zero elsewhere)."""
@@ -289,28 +364,48 @@ class OracleLabeler:
             if traj is None:
                 raise ValueError(f"env slot {i}: call start({i}) after loading its scene")
             S = int(w.n_static[i])
+            so_pos = w.so_pos[i, :S]
+            so_r = w.so_r[i, :S]
+            if oc.static_sense_radius is not None:
+                seen = (
+                    np.hypot(so_pos[:, 0] - w.usv_pos[i, 0], so_pos[:, 1] - w.usv_pos[i, 1]) - so_r
+                    <= oc.static_sense_radius
+                )
+                so_pos = np.ascontiguousarray(so_pos[seen])
+                so_r = np.ascontiguousarray(so_r[seen])
+                S = int(seen.sum())
             n_ao = int(self._n_ao[i])
             ao_r = w.ao_r[i, :n_ao]
+            t0 = int(w.steps[i])
             if oc.sense_radius is not None:
                 near = np.flatnonzero(
-                    np.hypot(
-                        traj[w.steps[i], :n_ao, 0] - w.usv_pos[i, 0],
-                        traj[w.steps[i], :n_ao, 1] - w.usv_pos[i, 1],
-                    )
+                    np.hypot(w.ao_pos[i, :n_ao, 0] - w.usv_pos[i, 0], w.ao_pos[i, :n_ao, 1] - w.usv_pos[i, 1])
                     - ao_r
                     <= oc.sense_radius
                 )
+            else:
+                near = np.arange(n_ao)
+            ao_r = np.ascontiguousarray(ao_r[near])
+            n_ao = int(near.size)
+            if oc.predict == "constant_velocity":
+                # what the tracker predicts: the obstacles keep their current velocity
+                hi = min(t0 + oc.horizon, self.cfg.world.max_steps) + 1
+                k = np.arange(hi - t0, dtype=np.float64)[:, None, None] * self.cfg.world.dt
+                cv = np.zeros((hi, n_ao, 2))
+                cv[t0:] = w.ao_pos[i, near][None] + k * w.ao_vel[i, near][None]
+                traj = cv
+            else:
                 traj = np.ascontiguousarray(traj[:, near])
-                ao_r = np.ascontiguousarray(ao_r[near])
-                n_ao = int(near.size)
             plan = self._plans[i]
+            if not oc.warm_start:
+                plan[1:] = 0.0  # keep only the action last taken (the smoothness cost starts from it)
             self.cost[i] = _plan(
                 w.wp,
                 w.usv_pos[i, 0],
                 w.usv_pos[i, 1],
                 w.usv_theta[i],
                 w.usv_v[i],
-                int(w.steps[i]),
+                t0,
                 plan,
                 w.goal[i],
                 w.flow_u[i],
@@ -318,13 +413,15 @@ class OracleLabeler:
                 w.vort_str[i],
                 w.src_pos[i],
                 w.src_str[i],
-                w.so_pos[i, :S],
-                w.so_r[i, :S],
+                -1.0 if oc.flow_radius is None else float(oc.flow_radius),
+                so_pos,
+                so_r,
                 S,
                 traj,
                 ao_r,
                 n_ao,
                 float(oc.clearance),
+                float(oc.smoothness),
                 int(oc.n_noisy),
                 self._noise,
                 plan,

@@ -155,6 +155,32 @@ def _new_ao_goal(
 
 
 @numba.njit(cache=True, inline="always")
+def flow_known(
+    x: float,
+    y: float,
+    flow_u: np.ndarray,
+    vort_pos: np.ndarray,
+    vort_str: np.ndarray,
+    src_pos: np.ndarray,
+    src_str: np.ndarray,
+    core_sq: float,
+    known_x: float,
+    known_y: float,
+    known_r: float,
+) -> tuple[float, float]:
+    """The current at (x, y) as a model knows it: exactly when ``known_r`` < 0, else the
+    current at the nearest point of the disc of radius ``known_r`` around (``known_x``, ``known_y``)."""
+    if known_r >= 0.0:
+        ox = x - known_x
+        oy = y - known_y
+        d = math.sqrt(ox * ox + oy * oy)
+        if d > known_r:
+            x = known_x + ox * known_r / d
+            y = known_y + oy * known_r / d
+    return flow_at_point(x, y, flow_u, vort_pos, vort_str, src_pos, src_str, core_sq)
+
+
+@numba.njit(cache=True, inline="always")
 def usv_move(
     wp: WorldParams,
     x: float,
@@ -168,12 +194,18 @@ def usv_move(
     vort_str: np.ndarray,
     src_pos: np.ndarray,
     src_str: np.ndarray,
+    known_x: float,
+    known_y: float,
+    known_r: float,
 ) -> tuple[float, float, float, float, float, float]:
     """One control step of the USV (steps 1–2 above) -> (x, y, θ, v, cos θ, sin θ) after it.
 
     The action is clipped to its limits; the position update is explicit Euler with
     ``substeps`` sub-steps, the flow re-evaluated at each. Shared by the world kernel
     and the privileged planner's model (:mod:`marineformer.oracle`), so they cannot drift.
+    ``known_r`` < 0 is the true current everywhere (the world). Otherwise (a planner's
+    model) the current is known within ``known_r`` of (``known_x``, ``known_y``) and taken,
+    beyond it, as the current at the nearest point of that circle.
     """
     dv = min(max(dv, -wp.dv_max), wp.dv_max)
     dth = min(max(dth, -wp.dth_max), wp.dth_max)
@@ -184,7 +216,9 @@ def usv_move(
     s = math.sin(th)
     h = wp.dt / wp.substeps
     for _ in range(wp.substeps):
-        u, w = flow_at_point(x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq)
+        u, w = flow_known(
+            x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq, known_x, known_y, known_r
+        )
         x += h * (u + v * c)
         y += h * (w + v * s)
     return x, y, th, v, c, s
@@ -241,7 +275,7 @@ def _step_kernel(
         y0 = usv_pos[e, 1]
         x, y, th, v, c, s = usv_move(
             wp, x0, y0, usv_theta[e], usv_v[e], actions[e, 0], actions[e, 1],
-            flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e],
+            flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], 0.0, 0.0, -1.0,
         )  # fmt: skip
         usv_v[e] = v
         usv_theta[e] = th

@@ -58,6 +58,8 @@ class DistillConfig:
         for name in ("num_envs", "first_round_labels", "round_labels", "rounds", "batch", "window"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"distill.{name}={getattr(self, name)} is invalid: allowed >= 1")
+        if not self.student_noise >= 0:
+            raise ConfigError(f"distill.student_noise={self.student_noise} is invalid: allowed >= 0")
         if self.grad_steps < 0 or not self.learning_rate > 0 or not self.max_grad_norm > 0:
             raise ConfigError("distill.grad_steps >= 0, learning_rate > 0 and max_grad_norm > 0 are required")
         return self
@@ -178,6 +180,7 @@ class Distiller:
             if self.cfg.student_noise > 0:
                 mean = mean + self.cfg.student_noise * torch.randn(mean.shape, generator=self.generator)
             act = teacher.astype(np.float32) if oracle_drives else scale_action(mean, self.low, self.high)
+            self.labeler.applied(act, live)
             for i in np.flatnonzero(live):
                 ep_obs[i].append({k: v[i] for k, v in obs.items()})
                 ep_lab[i].append(u_teacher[i].astype(np.float32))

@@ -22,6 +22,10 @@
    velocity, the static ones within 5 m, the current within 2.5 m or only where
    the USV is, no memory of its own past plans): how much of the ceiling is
    foresight, and what a student that imitates such a planner could reach.
+5. *Labels*: on the states a teacher drives through, how far its label is from that
+   of a fresh search (no memory of its past plans, other random draws) and how far
+   two fresh searches are apart: the part of each label that the present state
+   does not determine, which no student can learn.
 
 ``--sections oracle`` (etc.) reruns only those sections and keeps the others.
 """
@@ -37,11 +41,13 @@ from pathlib import Path
 
 import numpy as np
 
+from marineformer.algos.distill import DistillConfig
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.evaluation import run_episodes, summarise
-from marineformer.oracle import OracleConfig, OraclePlanner
+from marineformer.oracle import OracleConfig, OracleLabeler, OraclePlanner
 from marineformer.policies import BatchPolicy, make_policy
 from marineformer.scenes import fixed_scene
+from marineformer.world import RUNNING, World
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -166,7 +172,76 @@ def information(episodes: int) -> dict[str, dict]:
     return _oracle_rows(variants, episodes, "the planner knows")
 
 
-SECTIONS = {"exposure": exposure, "flow": flow, "oracle": oracle, "information": information}
+def _teacher_label_noise(oc: OracleConfig, episodes: int) -> dict[str, float]:
+    cfg = env_config_for("test-2")
+    lim = np.array([cfg.world.max_delta_v, cfg.world.max_delta_theta])
+    fresh_cfg = dataclasses.replace(oc, warm_start=False)
+    labels, d_driver, d_fresh = [], [], []
+    for k in range(episodes):
+        w = World(cfg, 1)
+        w.load(0, fixed_scene("test-2", k, cfg))
+        driver, fresh = OracleLabeler(w, oc), [OracleLabeler(w, fresh_cfg) for _ in range(2)]
+        for j, lab in enumerate([driver, *fresh]):
+            lab.start(0, seed=3 * k + j)
+        live = np.ones(1, np.bool_)
+        last = np.zeros((1, 2))
+        while w.outcome[0] == RUNNING:
+            a = driver.act(live)
+            b = []
+            for j, lab in enumerate(fresh):
+                lab.forget(0)
+                lab.applied(last, live)
+                lab.reseed(1_000 * k + 10 * int(w.steps[0]) + j)
+                b.append(lab.act(live)[0] / lim)
+            u = a[0] / lim
+            labels.append(u)
+            d_driver.append(float(np.square(u - b[0]).sum()))
+            d_fresh.append(float(np.square(b[0] - b[1]).sum()))
+            w.step(a, live)
+            last = a
+    return {
+        "steps": len(labels),
+        "label_variance": float(np.var(np.array(labels), axis=0).sum()),
+        "msd_label_vs_fresh": float(np.mean(d_driver)),
+        "msd_fresh_vs_fresh": float(np.mean(d_fresh)),
+    }
+
+
+def labels(episodes: int) -> dict[str, dict]:
+    """How much of a teacher's label the present state leaves open."""
+    n = min(episodes, 20)
+    told = dict(
+        horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0, predict="constant_velocity",
+        static_sense_radius=5.0, smoothness=1.0, warm_start=False, flow_radius=2.5,
+    )  # fmt: skip
+    teachers = {
+        "models/mf-dagger's teacher": DistillConfig.from_dict(
+            json.loads((ROOT / "models" / "mf-dagger" / "config.json").read_text())["distill"]
+        ).oracle,
+        "the sensor-level teacher (section 4, current within 2.5 m)": OracleConfig(**told),
+    }
+    print(f"5. Teacher labels on the states of its own drive, test-2 episodes 0..{n - 1}")
+    print("(actions in units of their limits; squared differences summed over Δv and Δθ)")
+    print("| teacher | steps | label variance | label vs a fresh search | fresh vs fresh |")
+    print("|---|---|---|---|---|")
+    out = {}
+    for name, oc in teachers.items():
+        r = _teacher_label_noise(oc, n)
+        out[name] = {"config": dataclasses.asdict(oc), **r}
+        print(
+            f"| {name} | {r['steps']} | {r['label_variance']:.3f} | {r['msd_label_vs_fresh']:.3f} | "
+            f"{r['msd_fresh_vs_fresh']:.3f} |"
+        )
+    return out
+
+
+SECTIONS = {
+    "exposure": exposure,
+    "flow": flow,
+    "oracle": oracle,
+    "information": information,
+    "labels": labels,
+}
 
 
 def main() -> None:

@@ -189,8 +189,6 @@ def test_smoothness_starts_from_the_action_the_usv_was_given(cfg):
 
 def test_planning_afresh_makes_the_label_a_function_of_the_present(cfg):
     """Without a warm start, a labeler that drove 25 steps and a new one label the same state alike."""
-    from marineformer.oracle import _seed
-
     scene = fixed_scene("test-2", 4, cfg)
     same = {}
     for warm in (True, False):
@@ -206,9 +204,9 @@ def test_planning_afresh_makes_the_label_a_function_of_the_present(cfg):
             if t >= 25:  # the same state, the same random draws, the same last action
                 fresh.start(0, seed=9)
                 fresh.applied(last, live)
-                _seed(t)
+                driver.reseed(t)
                 a = driver.act(live)
-                _seed(t)
+                fresh.reseed(t)
                 pairs.append((a[0], fresh.act(live)[0]))
             else:
                 a = driver.act(live)

@@ -342,7 +342,15 @@ class OracleLabeler:
         self._traj[i] = np.empty((0, 0, 2)) if cv else obstacle_trajectories(self.cfg, scene)
         self._n_ao[i] = scene.n_dynamic
         self._plans[i] = 0.0
+        self.reseed(seed)
+
+    def reseed(self, seed: int) -> None:
+        """Seed the random draws of the next plans (numba's generator, shared by all labelers)."""
         _seed(int(self.ocfg.seed) * 1_000_003 + int(seed))
+
+    def forget(self, i: int) -> None:
+        """Drop slot ``i``'s plan but the action last taken: the next search starts afresh."""
+        self._plans[i, 1:] = 0.0
 
     def applied(self, actions: np.ndarray, mask: np.ndarray) -> None:
         """Record the actions (E, 2, env units) the USVs were given after the last :meth:`act`.
@@ -398,7 +406,7 @@ class OracleLabeler:
                 traj = np.ascontiguousarray(traj[:, near])
             plan = self._plans[i]
             if not oc.warm_start:
-                plan[1:] = 0.0  # keep only the action last taken (the smoothness cost starts from it)
+                self.forget(i)  # the smoothness cost still starts from the action last taken
             self.cost[i] = _plan(
                 w.wp,
                 w.usv_pos[i, 0],

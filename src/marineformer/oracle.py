@@ -406,7 +406,7 @@ class OracleLabeler:
                 traj = np.ascontiguousarray(traj[:, near])
             plan = self._plans[i]
             if not oc.warm_start:
-                self.forget(i)  # the smoothness cost still starts from the action last taken
+                self.forget(int(i))  # the smoothness cost still starts from the action last taken
             self.cost[i] = _plan(
                 w.wp,
                 w.usv_pos[i, 0],

@@ -314,6 +314,13 @@ def _seed(s: int) -> None:
     np.random.seed(s)  # noqa: NPY002 (seeds the RNG numba kernels draw from)
 
 
+def _within(pos: np.ndarray, radius: np.ndarray, at: np.ndarray, reach: float | None) -> np.ndarray:
+    """Indices of the discs (``pos``, ``radius``) whose surface is within ``reach`` of ``at`` (None: all)."""
+    if reach is None:
+        return np.arange(pos.shape[0])
+    return np.flatnonzero(np.hypot(pos[:, 0] - at[0], pos[:, 1] - at[1]) - radius <= reach)
+
+
 class OracleLabeler:
     """The oracle's action for every env of a :class:`World`, from each env's true current state.
 
@@ -372,29 +379,15 @@ class OracleLabeler:
             if traj is None:
                 raise ValueError(f"env slot {i}: call start({i}) after loading its scene")
             S = int(w.n_static[i])
-            so_pos = w.so_pos[i, :S]
-            so_r = w.so_r[i, :S]
-            if oc.static_sense_radius is not None:
-                seen = (
-                    np.hypot(so_pos[:, 0] - w.usv_pos[i, 0], so_pos[:, 1] - w.usv_pos[i, 1]) - so_r
-                    <= oc.static_sense_radius
-                )
-                so_pos = np.ascontiguousarray(so_pos[seen])
-                so_r = np.ascontiguousarray(so_r[seen])
-                S = int(seen.sum())
+            seen = _within(w.so_pos[i, :S], w.so_r[i, :S], w.usv_pos[i], oc.static_sense_radius)
+            so_pos = np.ascontiguousarray(w.so_pos[i, seen])
+            so_r = np.ascontiguousarray(w.so_r[i, seen])
+            S = int(seen.size)
             n_ao = int(self._n_ao[i])
-            ao_r = w.ao_r[i, :n_ao]
-            t0 = int(w.steps[i])
-            if oc.sense_radius is not None:
-                near = np.flatnonzero(
-                    np.hypot(w.ao_pos[i, :n_ao, 0] - w.usv_pos[i, 0], w.ao_pos[i, :n_ao, 1] - w.usv_pos[i, 1])
-                    - ao_r
-                    <= oc.sense_radius
-                )
-            else:
-                near = np.arange(n_ao)
-            ao_r = np.ascontiguousarray(ao_r[near])
+            near = _within(w.ao_pos[i, :n_ao], w.ao_r[i, :n_ao], w.usv_pos[i], oc.sense_radius)
+            ao_r = np.ascontiguousarray(w.ao_r[i, near])
             n_ao = int(near.size)
+            t0 = int(w.steps[i])
             if oc.predict == "constant_velocity":
                 # what the tracker predicts: the obstacles keep their current velocity
                 hi = min(t0 + oc.horizon, self.cfg.world.max_steps) + 1

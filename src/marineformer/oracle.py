@@ -44,6 +44,7 @@ import numpy as np
 
 import marineformer._jitcache  # noqa: F401  (numba cache keyed by all kernel sources; before any njit)
 from marineformer.config import EnvConfig
+from marineformer.errors import ConfigError
 from marineformer.scenes import Scene
 from marineformer.world import (
     COLLISION,
@@ -93,9 +94,9 @@ class OracleConfig:
 
     def __post_init__(self) -> None:
         if self.predict not in PREDICTIONS:
-            raise ValueError(f"OracleConfig.predict={self.predict!r}: allowed {', '.join(PREDICTIONS)}")
+            raise ConfigError(f"OracleConfig.predict={self.predict!r}: allowed {', '.join(PREDICTIONS)}")
         if self.flow_radius is not None and not self.flow_radius >= 0:
-            raise ValueError(
+            raise ConfigError(
                 f"OracleConfig.flow_radius={self.flow_radius}: give a radius >= 0 (metres) or None"
             )
 
@@ -314,10 +315,13 @@ def _seed(s: int) -> None:
     np.random.seed(s)  # noqa: NPY002 (seeds the RNG numba kernels draw from)
 
 
-def _within(pos: np.ndarray, radius: np.ndarray, at: np.ndarray, reach: float | None) -> np.ndarray:
-    """Indices of the discs (``pos``, ``radius``) whose surface is within ``reach`` of ``at`` (None: all)."""
+def _within(pos: np.ndarray, radius: np.ndarray, at: np.ndarray, reach: float | None) -> np.ndarray | slice:
+    """Index of the discs (``pos``, ``radius``) whose surface is within ``reach`` of ``at``.
+
+    None keeps them all as a plain slice, so indexing with it copies nothing.
+    """
     if reach is None:
-        return np.arange(pos.shape[0])
+        return slice(None)
     return np.flatnonzero(np.hypot(pos[:, 0] - at[0], pos[:, 1] - at[1]) - radius <= reach)
 
 
@@ -380,20 +384,21 @@ class OracleLabeler:
                 raise ValueError(f"env slot {i}: call start({i}) after loading its scene")
             S = int(w.n_static[i])
             seen = _within(w.so_pos[i, :S], w.so_r[i, :S], w.usv_pos[i], oc.static_sense_radius)
-            so_pos = np.ascontiguousarray(w.so_pos[i, seen])
-            so_r = np.ascontiguousarray(w.so_r[i, seen])
-            S = int(seen.size)
+            so_pos = np.ascontiguousarray(w.so_pos[i, :S][seen])
+            so_r = np.ascontiguousarray(w.so_r[i, :S][seen])
+            S = int(so_r.shape[0])
             n_ao = int(self._n_ao[i])
-            near = _within(w.ao_pos[i, :n_ao], w.ao_r[i, :n_ao], w.usv_pos[i], oc.sense_radius)
-            ao_r = np.ascontiguousarray(w.ao_r[i, near])
-            n_ao = int(near.size)
+            ao_pos, ao_vel = w.ao_pos[i, :n_ao], w.ao_vel[i, :n_ao]
+            near = _within(ao_pos, w.ao_r[i, :n_ao], w.usv_pos[i], oc.sense_radius)
+            ao_r = np.ascontiguousarray(w.ao_r[i, :n_ao][near])
+            n_ao = int(ao_r.shape[0])
             t0 = int(w.steps[i])
             if oc.predict == "constant_velocity":
                 # what the tracker predicts: the obstacles keep their current velocity
                 hi = min(t0 + oc.horizon, self.cfg.world.max_steps) + 1
                 k = np.arange(hi - t0, dtype=np.float64)[:, None, None] * self.cfg.world.dt
-                cv = np.zeros((hi, n_ao, 2))
-                cv[t0:] = w.ao_pos[i, near][None] + k * w.ao_vel[i, near][None]
+                cv = np.empty((hi, n_ao, 2))  # rows before t0 are never read
+                cv[t0:] = ao_pos[near][None] + k * ao_vel[near][None]
                 traj = cv
             else:
                 traj = np.ascontiguousarray(traj[:, near])

@@ -19,9 +19,10 @@
    tracker's 5 m at each step.
 4. *Information*: the same planner told less and less, down to about what the
    USV's sensors show (the dynamic obstacles within 5 m predicted at constant
-   velocity, the static ones within 5 m, the current within 2.5 m or only where
-   the USV is, no memory of its own past plans): how much of the ceiling is
-   foresight, and what a student that imitates such a planner could reach.
+   velocity, the static ones within 5 m or only those a sonar beam returns from
+   at that step, the current within 2.5 m or only where the USV is, no memory of
+   its own past plans): how much of the ceiling is foresight, and what a student
+   that imitates such a planner could reach.
 5. *Labels*: on the states a teacher drives through, how far its label is from that
    of a fresh search (no memory of its past plans, other random draws) and how far
    two fresh searches are apart: the part of each label that the present state
@@ -164,7 +165,12 @@ def information(episodes: int) -> dict[str, dict]:
             OracleConfig(**told)
         ),
         "+ the current known within 2.5 m only (about the flow grid)": OracleConfig(**told, flow_radius=2.5),
-        "+ the current where the USV is only": OracleConfig(**told, flow_radius=0.0),
+        "+ static obstacles only while a sonar beam returns from them": OracleConfig(
+            **told, flow_radius=2.5, static_sonar_memory=0
+        ),
+        "as two rows up, but the current known only where the USV is": OracleConfig(
+            **told, flow_radius=0.0
+        ),
     }
     print(
         f"4. The planner told less, on episodes 0..{episodes - 1} (horizon 60, 24 noisy plans, 0.6 m margin)"

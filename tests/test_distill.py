@@ -105,12 +105,12 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     args = ["distill", "--out", str(cli_run), "--first-labels", "60", "--rounds", "1", "--grad-steps", "1"]
     args += ["--num-envs", "2", "--oracle-predict", "constant_velocity", "--oracle-smoothness", "0.5"]
     args += ["--oracle-sense-radius", "5", "--oracle-static-sense-radius", "4", "--oracle-clearance", "0.6"]
-    args += ["--oracle-no-warm-start", "--oracle-flow-radius", "2.5"]
+    args += ["--oracle-no-warm-start", "--oracle-flow-radius", "2.5", "--oracle-static-sonar-memory", "3"]
     assert main(args) == 0
     oc = json.loads((cli_run / "checkpoints" / "round-0000" / "config.json").read_text())["distill"]["oracle"]
     assert (oc["predict"], oc["smoothness"], oc["sense_radius"]) == ("constant_velocity", 0.5, 5.0)
     assert (oc["static_sense_radius"], oc["clearance"], oc["warm_start"]) == (4.0, 0.6, False)
-    assert oc["flow_radius"] == 2.5
+    assert (oc["flow_radius"], oc["static_sonar_memory"]) == (2.5, 3)
     # a run whose data went missing says so
     (out / "data" / "round-0000.npz").unlink()
     with pytest.raises(CheckpointError, match="round-0000.npz is missing"):

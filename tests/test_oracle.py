@@ -236,3 +236,31 @@ def test_flow_radius_limits_the_current_the_planner_knows(cfg):
     )
     with pytest.raises(ValueError, match="flow_radius"):
         OracleConfig(flow_radius=-1.0)
+
+
+def test_static_sonar_memory_plans_around_what_the_sonar_returned_from(cfg):
+    """Only the static obstacles a beam returned from in the last ``memory`` steps are planned around."""
+    w = World(cfg, 1)
+    w.load(0, fixed_scene("test-2", 4, cfg))
+    w.n_static[0] = 3
+    w.so_pos[0, :3] = [[2.0, 0.0], [-2.0, 0.0], [0.0, 12.0]]  # ahead, behind, out of range
+    w.so_r[0, :3] = 0.25
+    w.usv_pos[0] = [0.0, 0.0]
+    labs = {m: OracleLabeler(w, OracleConfig(static_sonar_memory=m)) for m in (None, 0, 3)}
+    for lab in labs.values():
+        lab.start(0)
+    known = {m: [] for m in labs}
+    for t, theta in enumerate([0.0, 0.0, np.pi, np.pi, np.pi, np.pi, np.pi]):
+        w.steps[0], w.usv_theta[0] = t, theta
+        for m, lab in labs.items():
+            k = lab.known_static(0)
+            known[m].append(sorted(range(3)[k]) if isinstance(k, slice) else sorted(k.tolist()))
+    assert known[None] == [[0, 1, 2]] * 7  # no sonar rule: every static obstacle
+    assert known[0] == [[0], [0], [1], [1], [1], [1], [1]]  # what the beams return from now
+    assert known[3] == [[0], [0], [0, 1], [0, 1], [0, 1], [1], [1]]  # ... or did in the last 3 steps
+    with pytest.raises(ValueError, match="static_sonar_memory"):
+        OracleConfig(static_sonar_memory=-1)
+    # told only what its sonar has shown it, the planner still solves most scenes
+    oc = OracleConfig(horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0, static_sonar_memory=0)
+    results = [OraclePlanner(cfg, oc).run(fixed_scene("test-2", k, cfg), k) for k in range(12)]
+    assert sum(r["outcome"] == "success" for r in results) >= 10

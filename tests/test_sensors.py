@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from marineformer.flow import flow_at
-from marineformer.sensors import flow_grid, sonar_scan, tracked_indices, tracker_features
+from marineformer.sensors import flow_grid, sonar_returns, sonar_scan, tracked_indices, tracker_features
 
 
 def _sonar(px, py, theta, centres, radii, n=11, fov=math.pi, rng=5.0):
@@ -50,6 +50,34 @@ def test_sonar_oblique_beam_matches_geometry():
     centre = np.array([3 * math.cos(ang), 3 * math.sin(ang)])
     out = _sonar(0.0, 0.0, 0.0, [centre], [0.4])
     assert out[7, 0] == pytest.approx(2.6, abs=1e-6)
+
+
+def test_sonar_returns_name_the_obstacle_each_beam_ranges():
+    """Beam by beam: a return names the nearest obstacle on that ray, whose surface is at the range read."""
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(200):
+        px, py, th = rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-math.pi, math.pi)
+        c = rng.uniform(-6, 6, (6, 2))
+        r = rng.uniform(0.2, 1.0, 6)
+        if np.any(np.hypot(c[:, 0] - px, c[:, 1] - py) <= r):
+            continue  # inside an obstacle every beam reads 0 (tested with the world)
+        scan = _sonar(px, py, th, c, r)
+        idx = np.zeros(11, np.int64)
+        sonar_returns(px, py, th, c, r, 6, 11, math.pi, 5.0, idx)
+        np.testing.assert_array_equal(idx >= 0, scan[:, 1] == 1.0)
+        for b in np.flatnonzero(idx >= 0):
+            ang = th - math.pi / 2 + b * math.pi / 10
+            d = np.array([math.cos(ang), math.sin(ang)])
+            rel = c - [px, py]
+            along = rel @ d
+            miss = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0])
+            on_ray = (miss < r) & (along > 0)
+            dist = np.where(on_ray, along - np.sqrt(np.maximum(r**2 - miss**2, 0.0)), np.inf)
+            assert idx[b] == int(np.argmin(dist))
+            assert scan[b, 0] == pytest.approx(dist[idx[b]], abs=1e-5)
+            checked += 1
+    assert checked > 100
 
 
 def test_tracker_orders_masks_and_predicts():

@@ -250,6 +250,14 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         help="the planner plans around the static obstacles within this many metres only (default: all)",
     )
     p.add_argument(
+        "--oracle-static-sonar-memory",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="the planner plans around a static obstacle only if a sonar beam returned from it within "
+        "the last STEPS steps (0: at this step; default: no such rule)",
+    )
+    p.add_argument(
         "--oracle-smoothness",
         type=float,
         default=None,
@@ -336,6 +344,7 @@ def _run(args: argparse.Namespace) -> int:
                 ("--oracle-sense-radius", args.oracle_sense_radius),
                 ("--oracle-predict", args.oracle_predict),
                 ("--oracle-static-sense-radius", args.oracle_static_sense_radius),
+                ("--oracle-static-sonar-memory", args.oracle_static_sonar_memory),
                 ("--oracle-smoothness", args.oracle_smoothness),
                 ("--oracle-no-warm-start", args.oracle_no_warm_start),
                 ("--oracle-flow-radius", args.oracle_flow_radius),
@@ -379,6 +388,10 @@ def _run(args: argparse.Namespace) -> int:
             if not (v > 0 if positive else v >= 0):
                 raise ConfigError(f"{flag} {v}: give a value {'> 0' if positive else '>= 0'}")
             oracle[key] = float(v)
+        if args.oracle_static_sonar_memory is not None:
+            if args.oracle_static_sonar_memory < 0:
+                raise ConfigError(f"--oracle-static-sonar-memory {args.oracle_static_sonar_memory}: give steps >= 0")
+            oracle["static_sonar_memory"] = int(args.oracle_static_sonar_memory)
         if args.oracle_no_warm_start:
             oracle["warm_start"] = False
         if args.oracle_predict is not None:

@@ -25,6 +25,9 @@ Options that bring its labels closer to what a sensor-only student can explain
 - ``sense_radius`` / ``static_sense_radius``: plan only around the dynamic /
   static obstacles whose surface is that close at each step (the tracker's and
   the sonar's 5 m).
+- ``static_sonar_memory``: plan only around the static obstacles a sonar beam
+  has returned from in the last few steps, i.e. what the student's sonar and
+  its τ steps of memory could have shown it.
 - ``predict="constant_velocity"``: instead of the recorded future, extrapolate
   each obstacle's current velocity over the horizon, as the tracker's own
   predictions do; replanning every step corrects the guess.
@@ -46,6 +49,7 @@ import marineformer._jitcache  # noqa: F401  (numba cache keyed by all kernel so
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
 from marineformer.scenes import Scene
+from marineformer.sensors import sonar_returns
 from marineformer.world import (
     COLLISION,
     HIT_NAMES,
@@ -77,6 +81,11 @@ class OracleConfig:
     sense_radius: float | None = None
     # the same for the static obstacles (surface within this distance now; None: all of them)
     static_sense_radius: float | None = None
+    # plan around a static obstacle only once a sonar beam has returned from it within the last this
+    # many steps (0: at this step only; None: no such rule). Both static rules apply when both are set.
+    # The 11 beams are 18 degrees apart, so a test-2 obstacle (radius 0.2-0.3 m) further than about
+    # 1.6 m can sit between two beams, and the sonar sees nothing behind the USV.
+    static_sonar_memory: int | None = None
     # cost (in steps) per unit squared change of the limit-scaled action from one step to the next
     smoothness: float = 0.0
     # start each step's search from the previous step's best plan (True) or afresh (False). A warm
@@ -95,6 +104,11 @@ class OracleConfig:
     def __post_init__(self) -> None:
         if self.predict not in PREDICTIONS:
             raise ConfigError(f"OracleConfig.predict={self.predict!r}: allowed {', '.join(PREDICTIONS)}")
+        m = self.static_sonar_memory
+        if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 0):
+            raise ConfigError(
+                f"OracleConfig.static_sonar_memory={m!r}: give a number of steps >= 0 (an int) or None"
+            )
         if self.flow_radius is not None and not self.flow_radius >= 0:
             raise ConfigError(
                 f"OracleConfig.flow_radius={self.flow_radius}: give a radius >= 0 (metres) or None"
@@ -342,6 +356,9 @@ class OracleLabeler:
         self._plans = np.zeros((E, self.ocfg.horizon, 2))
         self._traj: list[np.ndarray | None] = [None] * E
         self._n_ao = np.zeros(E, np.int64)
+        # the step at which the sonar last returned from each static obstacle (static_sonar_memory)
+        self._sonar_seen = np.full((E, world.so_r.shape[1]), np.iinfo(np.int64).min // 2, np.int64)
+        self._beams = np.empty(self.cfg.sensors.n_beams, np.int64)
         self.cost = np.zeros(E)  # cost of the plan chosen at the last act()
 
     def start(self, i: int, seed: int = 0) -> None:
@@ -353,6 +370,7 @@ class OracleLabeler:
         self._traj[i] = np.empty((0, 0, 2)) if cv else obstacle_trajectories(self.cfg, scene)
         self._n_ao[i] = scene.n_dynamic
         self._plans[i] = 0.0
+        self._sonar_seen[i] = np.iinfo(np.int64).min // 2
         self.reseed(seed)
 
     def reseed(self, seed: int) -> None:
@@ -374,6 +392,39 @@ class OracleLabeler:
         for i in np.flatnonzero(mask):
             self._plans[i, 0] = np.clip(actions[i], -lim, lim)
 
+    def known_static(self, i: int) -> np.ndarray | slice:
+        """The static obstacles of slot ``i`` the next plan avoids (an index, or a slice for all).
+
+        With ``static_sonar_memory`` it also records what the sonar returns from at this
+        step (calling it twice in one step changes nothing).
+        """
+        w, oc = self.world, self.ocfg
+        n = int(w.n_static[i])
+        seen = _within(w.so_pos[i, :n], w.so_r[i, :n], w.usv_pos[i], oc.static_sense_radius)
+        if oc.static_sonar_memory is None:
+            return seen
+        recent = self._sonar_recent(i, int(w.steps[i]), n, int(oc.static_sonar_memory))
+        return np.flatnonzero(recent) if isinstance(seen, slice) else seen[recent[seen]]
+
+    def _sonar_recent(self, i: int, t0: int, n_static: int, memory: int) -> np.ndarray:
+        """Record what slot ``i``'s sonar returns from now; which static obstacles it saw in the last steps."""
+        w, s = self.world, self.cfg.sensors
+        sonar_returns(
+            float(w.usv_pos[i, 0]),
+            float(w.usv_pos[i, 1]),
+            float(w.usv_theta[i]),
+            w.so_pos[i],
+            w.so_r[i],
+            n_static,
+            int(s.n_beams),
+            float(s.sonar_fov),
+            float(s.sonar_range),
+            self._beams,
+        )
+        hit = self._beams[self._beams >= 0]
+        self._sonar_seen[i, hit] = t0
+        return self._sonar_seen[i, :n_static] >= t0 - memory
+
     def act(self, mask: np.ndarray) -> np.ndarray:
         """Actions (E, 2) float64 for the envs where ``mask`` (zero elsewhere)."""
         w, oc = self.world, self.ocfg
@@ -383,7 +434,7 @@ class OracleLabeler:
             if traj is None:
                 raise ValueError(f"env slot {i}: call start({i}) after loading its scene")
             S = int(w.n_static[i])
-            seen = _within(w.so_pos[i, :S], w.so_r[i, :S], w.usv_pos[i], oc.static_sense_radius)
+            seen = self.known_static(int(i))
             so_pos = np.ascontiguousarray(w.so_pos[i, :S][seen])
             so_r = np.ascontiguousarray(w.so_r[i, :S][seen])
             S = int(so_r.shape[0])

@@ -28,7 +28,7 @@ import numpy as np
 import marineformer._jitcache  # noqa: F401  (numba cache keyed by all kernel sources; before any njit)
 from marineformer.flow import flow_at_point
 
-__all__ = ["sonar_scan", "tracked_indices", "tracker_features", "flow_grid"]
+__all__ = ["sonar_scan", "sonar_returns", "tracked_indices", "tracker_features", "flow_grid"]
 
 
 @numba.njit(cache=True)
@@ -46,32 +46,64 @@ def sonar_scan(
 ) -> None:
     """Fill ``out`` (n_beams, 2) with (range m, hit flag) per beam."""
     for b in range(n_beams):
-        if n_beams > 1:
-            ang = theta - 0.5 * fov + b * fov / (n_beams - 1)
-        else:
-            ang = theta
-        dx = math.cos(ang)
-        dy = math.sin(ang)
-        best = max_range
-        hit = 0.0
-        for k in range(n_static):
-            fx = px - so_pos[k, 0]
-            fy = py - so_pos[k, 1]
-            c = fx * fx + fy * fy - so_r[k] * so_r[k]
-            if c <= 0.0:  # inside the obstacle
-                best = 0.0
-                hit = 1.0
-                break
-            bb = fx * dx + fy * dy
-            disc = bb * bb - c
-            if disc < 0.0 or bb > 0.0:  # misses, or the circle is behind the sensor
-                continue
-            t = -bb - math.sqrt(disc)
-            if t <= best:
-                best = t
-                hit = 1.0
+        best, k = _beam_return(px, py, _beam_angle(theta, b, n_beams, fov), so_pos, so_r, n_static, max_range)
         out[b, 0] = best
-        out[b, 1] = hit
+        out[b, 1] = 1.0 if k >= 0 else 0.0
+
+
+@numba.njit(cache=True)
+def sonar_returns(
+    px: float,
+    py: float,
+    theta: float,
+    so_pos: np.ndarray,
+    so_r: np.ndarray,
+    n_static: int,
+    n_beams: int,
+    fov: float,
+    max_range: float,
+    out: np.ndarray,
+) -> None:
+    """Fill ``out`` (n_beams,) with the static obstacle each beam returns from (-1: no return).
+
+    The same rays as :func:`sonar_scan`: what the sonar has seen, for a planner told no more.
+    """
+    for b in range(n_beams):
+        _, k = _beam_return(px, py, _beam_angle(theta, b, n_beams, fov), so_pos, so_r, n_static, max_range)
+        out[b] = k
+
+
+@numba.njit(cache=True, inline="always")
+def _beam_angle(theta: float, b: int, n_beams: int, fov: float) -> float:
+    if n_beams > 1:
+        return theta - 0.5 * fov + b * fov / (n_beams - 1)
+    return theta
+
+
+@numba.njit(cache=True, inline="always")
+def _beam_return(
+    px: float, py: float, ang: float, so_pos: np.ndarray, so_r: np.ndarray, n_static: int, max_range: float
+) -> tuple[float, int]:
+    """(range, index) of the first static obstacle surface along one beam; (max_range, -1) if none."""
+    dx = math.cos(ang)
+    dy = math.sin(ang)
+    best = max_range
+    hit = -1
+    for k in range(n_static):
+        fx = px - so_pos[k, 0]
+        fy = py - so_pos[k, 1]
+        c = fx * fx + fy * fy - so_r[k] * so_r[k]
+        if c <= 0.0:  # inside the obstacle
+            return 0.0, k
+        bb = fx * dx + fy * dy
+        disc = bb * bb - c
+        if disc < 0.0 or bb > 0.0:  # misses, or the circle is behind the sensor
+            continue
+        t = -bb - math.sqrt(disc)
+        if t <= best:
+            best = t
+            hit = k
+    return best, hit
 
 
 @numba.njit(cache=True)

@@ -66,6 +66,12 @@ def test_oracle_driven_round_labels_its_own_actions_and_fit_lowers_the_loss(cfg)
     d.fit(60)
     after = d.fit(5)["loss"]
     assert after < 0.7 * first
+    # the input normaliser has seen each labelled step once, however many fits ran
+    norm = net.backbone.encoder.ego_norm
+    assert float(norm.count) == pytest.approx(d.data.size, abs=1e-3)
+    d.collect(120, oracle_drives=True)
+    d.fit(1)
+    assert float(norm.count) == pytest.approx(d.data.size, abs=1e-3)
 
 
 def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
@@ -82,6 +88,8 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     assert d2.cfg.learning_rate == 2e-4 and d2.optimizer.param_groups[0]["lr"] == 2e-4
     assert d2.data.size > d1.data.size
     np.testing.assert_array_equal(d2.data.labels[: d1.data.size], d1.data.labels[: d1.data.size])
+    # the resumed run folds only its new steps into the input normaliser
+    assert float(d2.policy.backbone.encoder.ego_norm.count) == pytest.approx(d2.data.size, abs=1e-3)
     assert json.loads((out / "latest.json").read_text())["checkpoint"] == "checkpoints/round-0001"
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
         "round-0000",

@@ -101,6 +101,7 @@ def save_round(run_dir: Path, d: Distiller, meta: dict[str, Any], data_from: int
         "round": d.round,
         "env_steps": d.env_steps,
         "labels": d.data.size,
+        "normalised": d.normalised,
         "episodes_started": d._episodes_started,
         "history": d.history,
         "optimizer_param_groups": groups,
@@ -151,6 +152,8 @@ def _restore(d: Distiller, run_dir: Path) -> dict[str, Any]:
         raise CheckpointError(
             f"{run_dir}/data holds {d.data.size} labelled steps, the checkpoint expects {cfg['labels']}"
         )
+    # runs written before this was recorded had folded all their data into the normaliser
+    d.normalised = int(cfg.get("normalised", d.data.size))
     d.rng = np.random.default_rng([d.seed, d.round])
     return cfg
 

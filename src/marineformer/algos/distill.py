@@ -146,6 +146,7 @@ class Distiller:
         self.high = space.high.astype(np.float32)
         self.labeler = OracleLabeler(env.world, self.cfg.oracle)
         self.env_steps = 0
+        self.normalised = 0  # labelled steps already folded into the input normaliser
         self.round = 0
         self.history: list[dict[str, float]] = []
         self._episodes_started = 0
@@ -229,10 +230,12 @@ class Distiller:
     def fit(self, grad_steps: int) -> dict[str, float]:
         pol, bb = self.policy, self.policy.backbone
         pol.train()
-        # the input normaliser follows the data gathered so far (frozen during the steps)
+        # the input normaliser follows the data gathered so far (frozen during the steps): each
+        # labelled step is folded in once, by the first fit after it was collected
         n = self.data.size
-        chunk = {k: torch.from_numpy(v[:n]) for k, v in self.data.obs.items()}
-        bb.update_normalizer(chunk)
+        if n > self.normalised:
+            bb.update_normalizer({k: torch.from_numpy(v[self.normalised : n]) for k, v in self.data.obs.items()})
+            self.normalised = n
         losses = []
         for _ in range(grad_steps):
             obs, starts, y, mask = self._batch()

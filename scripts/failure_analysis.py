@@ -168,9 +168,7 @@ def information(episodes: int) -> dict[str, dict]:
         "+ static obstacles only while a sonar beam returns from them": OracleConfig(
             **told, flow_radius=2.5, static_sonar_memory=0
         ),
-        "as two rows up, but the current known only where the USV is": OracleConfig(
-            **told, flow_radius=0.0
-        ),
+        "as two rows up, but the current known only where the USV is": OracleConfig(**told, flow_radius=0.0),
     }
     print(
         f"4. The planner told less, on episodes 0..{episodes - 1} (horizon 60, 24 noisy plans, 0.6 m margin)"

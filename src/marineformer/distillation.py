@@ -393,7 +393,9 @@ def _run(args: argparse.Namespace) -> int:
             oracle[key] = float(v)
         if args.oracle_static_sonar_memory is not None:
             if args.oracle_static_sonar_memory < 0:
-                raise ConfigError(f"--oracle-static-sonar-memory {args.oracle_static_sonar_memory}: give steps >= 0")
+                raise ConfigError(
+                    f"--oracle-static-sonar-memory {args.oracle_static_sonar_memory}: give steps >= 0"
+                )
             oracle["static_sonar_memory"] = int(args.oracle_static_sonar_memory)
         if args.oracle_no_warm_start:
             oracle["warm_start"] = False

@@ -234,7 +234,9 @@ class Distiller:
         # labelled step is folded in once, by the first fit after it was collected
         n = self.data.size
         if n > self.normalised:
-            bb.update_normalizer({k: torch.from_numpy(v[self.normalised : n]) for k, v in self.data.obs.items()})
+            bb.update_normalizer(
+                {k: torch.from_numpy(v[self.normalised : n]) for k, v in self.data.obs.items()}
+            )
             self.normalised = n
         losses = []
         for _ in range(grad_steps):

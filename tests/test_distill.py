@@ -60,6 +60,14 @@ def test_oracle_driven_round_labels_its_own_actions_and_fit_lowers_the_loss(cfg)
     lab = d.data.labels[: d.data.size]
     assert np.all(np.abs(lab) <= 1.0) and lab.std() > 0.05
     assert d.data.starts[0] and d.data.starts[: d.data.size].sum() >= 4
+    # Δv is labelled by the change it makes: never past full speed or below zero
+    v = d.data.obs["ego"][: d.data.size, 6].astype(np.float64)
+    dv = lab[:, 0] * cfg.world.max_delta_v
+    assert np.all(v + dv <= cfg.world.max_steer_speed + 1e-5) and np.all(v + dv >= -1e-5)
+    full = v >= cfg.world.max_steer_speed - 1e-6
+    assert full.sum() > 20 and np.all(lab[full, 0] <= 1e-5)
+    # configs written before the option keep the planner's own Δv
+    assert DistillConfig.from_dict({}).effective_labels is False and DistillConfig().effective_labels
     torch.manual_seed(0)
     first = d.fit(1)["loss"]
     d.optimizer.param_groups[0]["lr"] = 3e-3

@@ -8,7 +8,8 @@ student drive and the oracle label the states the student reaches (Ross et al.,
 retrains on all data gathered so far.
 
 Loss: squared error between the student's clipped action mean (in the
-pre-scaling space where ±1 is the action limit) and the oracle's action, on
+pre-scaling space where ±1 is the action limit) and the oracle's action (its Δv
+as the change it makes to the speed, see ``DistillConfig.effective_labels``), on
 windows of each episode's own history (the transformer's τ steps are the
 window's first ``context`` steps, as in PPO's sequence minibatches).
 
@@ -52,6 +53,10 @@ class DistillConfig:
     learning_rate: float = 1e-3
     max_grad_norm: float = 1.0
     student_noise: float = 0.0  # std of the student's action noise while it drives (pre-scaling units)
+    # label Δv by the change it makes, clip(v + Δv, 0, v_max) − v: at full speed "+0.1" and "0" do the
+    # same, and a planner returns either, which the student cannot tell apart. False in runs written
+    # before the option existed (see from_dict): their data keeps the planner's own Δv.
+    effective_labels: bool = True
     oracle: OracleConfig = OracleConfig(horizon=60, n_noisy=24, clearance=0.3)
 
     def validate(self) -> DistillConfig:
@@ -70,6 +75,7 @@ class DistillConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DistillConfig:
         d = dict(data)
+        d.setdefault("effective_labels", False)  # runs written before the option
         if "oracle" in d:
             o = dict(d["oracle"])
             if "noise" in o:
@@ -175,6 +181,9 @@ class Distiller:
         while not done_all:
             live = env.live.copy()
             teacher = self.labeler.act(live)  # (E, 2) env units, float64
+            if self.cfg.effective_labels:
+                v = env.world.usv_v
+                teacher[:, 0] = np.clip(v + teacher[:, 0], 0.0, self.env_cfg.world.max_steer_speed) - v
             u_teacher = np.clip((2.0 * (teacher - self.low) / (self.high - self.low) - 1.0), -1.0, 1.0)
             feat, state = bb.step(obs_to_tensor(obs), starts, state)
             mean, _ = pol.heads(feat)

@@ -115,6 +115,7 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     assert main(["distill", "--resume", str(out), "--seed", "1", "--num-envs", "2"]) == 2
     assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-sense-radius", "0"]) == 2
     assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-smoothness", "-1"]) == 2
+    assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-static-sonar-memory", "-1"]) == 2
     assert main(["distill", "--resume", str(out), "--oracle-predict", "constant_velocity"]) == 2
     # the planner's options reach the run's config
     cli_run = tmp_path / "cli"

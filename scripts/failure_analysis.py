@@ -27,6 +27,10 @@
    of a fresh search (no memory of its past plans, other random draws) and how far
    two fresh searches are apart: the part of each label that the present state
    does not determine, which no student can learn.
+6. *Hand-over*: ``models/mf-dagger`` drives, and the sensor-only planner of section 4
+   takes the helm at the steps where an obstacle is near (a tracked obstacle or a
+   sonar return within a distance, read from the observation): how much of the
+   student's shortfall lies close to obstacles, and how much in how it got there.
 
 ``--sections oracle`` (etc.) reruns only those sections and keeps the others.
 """
@@ -47,8 +51,10 @@ from marineformer.config import EnvConfig, env_config_for
 from marineformer.evaluation import run_episodes, summarise
 from marineformer.oracle import OracleConfig, OracleLabeler, OraclePlanner
 from marineformer.policies import BatchPolicy, make_policy
-from marineformer.scenes import fixed_scene
-from marineformer.world import RUNNING, World
+from marineformer.policy import load_batch_policy
+from marineformer.scenes import Scene, fixed_scene
+from marineformer.vector_env import MarineNavVectorEnv
+from marineformer.world import HIT_NAMES, OUTCOME_NAMES, RUNNING, World
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -239,12 +245,105 @@ def labels(episodes: int) -> dict[str, dict]:
     return out
 
 
+def _handover_run(test_set: str, episodes: int, oc: OracleConfig, r_ao: float, r_so: float) -> dict:
+    """``models/mf-dagger`` drives; the planner ``oc`` takes over at the steps where an obstacle is near.
+
+    Near, from the observation alone: a tracked obstacle's surface within ``r_ao`` m of the USV's, or a
+    sonar return within ``r_so`` m. (The planner is asked only at those steps, so ``oc`` must not need
+    the sonar's past: its ``static_sonar_memory`` is 0 or None.)
+    """
+    cfg = env_config_for(test_set)
+    n_env = min(64, episodes)
+    queue = iter(range(episodes))
+    assigned: list[int | None] = [None] * n_env
+
+    def source(i: int) -> Scene | None:
+        k = next(queue, None)
+        assigned[i] = k
+        return None if k is None else fixed_scene(test_set, k, cfg)
+
+    env = MarineNavVectorEnv(cfg, num_envs=n_env, scene_source=source)
+    obs, _ = env.reset()
+    student = load_batch_policy(ROOT / "models" / "mf-dagger", num_envs=n_env, env_cfg=cfg)
+    student.reset(np.ones(n_env, np.bool_))
+    planner = OracleLabeler(env.world, oc)
+    for i, k in enumerate(assigned):
+        if k is not None:
+            planner.start(i, seed=k)
+    usv_r = cfg.world.usv_radius
+    episodes_out: list[dict] = []
+    steps = handed = 0
+    while env.live.any():
+        live = env.live.copy()
+        act = student.act(obs).astype(np.float64)
+        ao, tracked, so = obs["ao"], obs["ao_mask"] > 0.5, obs["so"]
+        d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - usv_r, np.inf).min(1)
+        d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(1)
+        near = live & ((d_ao < r_ao) | (d_so < r_so))
+        if near.any():
+            act[near] = planner.act(near)[near]
+        planner.applied(act, live)
+        steps += int(live.sum())
+        handed += int(near.sum())
+        running = list(assigned)
+        obs, _, term, trunc, info = env.step(act.astype(np.float32))
+        done = (term | trunc) & live
+        for i in np.flatnonzero(done):
+            n_steps = int(info["episode_length"][i])
+            rec = {
+                "index": running[i],
+                "outcome": OUTCOME_NAMES[int(info["outcome"][i])],
+                "path_length": float(info["path_length"][i]),
+                "steps": n_steps,
+                "time": n_steps * cfg.world.dt,
+            }
+            hit = HIT_NAMES[int(info["hit"][i])]
+            if hit is not None:
+                rec["hit"] = hit
+            episodes_out.append(rec)
+            if env.live[i]:
+                planner.start(int(i), seed=assigned[i])
+        student.reset(done)
+    s = summarise(episodes_out)
+    return {k: s[k] for k in ("episodes", "success_rate", "collision_static_rate", "collision_dynamic_rate",
+                              "timeout_rate")} | {"planner_share_of_steps": handed / max(1, steps)}  # fmt: skip
+
+
+def handover(episodes: int) -> dict[str, dict]:
+    """Where the shipped student loses: the sensor-only planner takes the helm near obstacles only."""
+    oc = OracleConfig(
+        horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0, predict="constant_velocity",
+        static_sense_radius=5.0, smoothness=1.0, warm_start=False, flow_radius=2.5, static_sonar_memory=0,
+    )  # fmt: skip
+    rows = {"never": (0.0, 0.0), "within 1 m": (1.0, 1.0), "within 2 m / 1.5 m": (2.0, 1.5)}
+    rows |= {"within 3 m / 2.5 m": (3.0, 2.5), "whenever anything is sensed (5 m)": (5.0, 5.0)}
+    print(
+        "6. models/mf-dagger drives; the section-4 sensor-only planner takes over while an obstacle is near"
+    )
+    print(f"(a tracked obstacle's surface / a sonar return within the distances; episodes 0..{episodes - 1})")
+    print("| planner takes over | set | success | collision: static | collision: dynamic | timeout | steps |")
+    print("|---|---|---|---|---|---|---|")
+    out: dict[str, dict] = {"planner": dataclasses.asdict(oc)}
+    for name, (r_ao, r_so) in rows.items():
+        out[name] = {"tracked_m": r_ao, "sonar_m": r_so}
+        for ts in ("test-1", "test-2"):
+            r = _handover_run(ts, episodes, oc, r_ao, r_so)
+            out[name][ts] = r
+            print(
+                f"| {name} | {ts} | {r['success_rate'] * 100:.1f} % | {r['collision_static_rate'] * 100:.1f} % | "
+                f"{r['collision_dynamic_rate'] * 100:.1f} % | {r['timeout_rate'] * 100:.1f} % | "
+                f"{r['planner_share_of_steps'] * 100:.1f} % |"
+            )
+    return out
+
+
 SECTIONS = {
     "exposure": exposure,
     "flow": flow,
     "oracle": oracle,
     "information": information,
     "labels": labels,
+    "handover": handover,
 }
 
 

@@ -52,9 +52,9 @@ from marineformer.evaluation import run_episodes, summarise
 from marineformer.oracle import OracleConfig, OracleLabeler, OraclePlanner
 from marineformer.policies import BatchPolicy, make_policy
 from marineformer.policy import load_batch_policy
-from marineformer.scenes import Scene, fixed_scene
+from marineformer.scenes import fixed_scene
 from marineformer.vector_env import MarineNavVectorEnv
-from marineformer.world import HIT_NAMES, OUTCOME_NAMES, RUNNING, World
+from marineformer.world import RUNNING, World
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -245,68 +245,54 @@ def labels(episodes: int) -> dict[str, dict]:
     return out
 
 
-def _handover_run(test_set: str, episodes: int, oc: OracleConfig, r_ao: float, r_so: float) -> dict:
+class HandOver:
     """``models/mf-dagger`` drives; the planner ``oc`` takes over at the steps where an obstacle is near.
 
     Near, from the observation alone: a tracked obstacle's surface within ``r_ao`` m of the USV's, or a
     sonar return within ``r_so`` m. (The planner is asked only at those steps, so ``oc`` must not need
-    the sonar's past: its ``static_sonar_memory`` is 0 or None.)
+    the sonar's past: its ``static_sonar_memory`` is 0 or None.) Pass :meth:`on_start` to
+    :func:`run_episodes`: the planner reads the simulator.
     """
+
+    def __init__(self, cfg: EnvConfig, num_envs: int, oc: OracleConfig, r_ao: float, r_so: float) -> None:
+        self.student = load_batch_policy(ROOT / "models" / "mf-dagger", num_envs=num_envs, env_cfg=cfg)
+        self.oc, self.r_ao, self.r_so, self.usv_r = oc, r_ao, r_so, cfg.world.usv_radius
+        self.env: MarineNavVectorEnv | None = None
+        self.planner: OracleLabeler | None = None
+        self.steps = self.handed = 0
+
+    def on_start(self, env: MarineNavVectorEnv, slot: int, index: int) -> None:
+        if self.planner is None:
+            self.env, self.planner = env, OracleLabeler(env.world, self.oc)
+        self.planner.start(slot, seed=index)
+
+    def reset(self, env_mask: np.ndarray) -> None:
+        self.student.reset(env_mask)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        assert self.env is not None and self.planner is not None, "pass on_start to run_episodes"
+        live = self.env.live.copy()
+        act = self.student.act(obs).astype(np.float64)
+        ao, tracked, so = obs["ao"], obs["ao_mask"] > 0.5, obs["so"]
+        d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - self.usv_r, np.inf).min(1)
+        d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(1)
+        near = live & ((d_ao < self.r_ao) | (d_so < self.r_so))
+        if near.any():
+            act[near] = self.planner.act(near)[near]
+        self.planner.applied(act, live)
+        self.steps += int(live.sum())
+        self.handed += int(near.sum())
+        return act.astype(np.float32)
+
+
+def _handover_run(test_set: str, episodes: int, oc: OracleConfig, r_ao: float, r_so: float) -> dict:
     cfg = env_config_for(test_set)
     n_env = min(64, episodes)
-    queue = iter(range(episodes))
-    assigned: list[int | None] = [None] * n_env
-
-    def source(i: int) -> Scene | None:
-        k = next(queue, None)
-        assigned[i] = k
-        return None if k is None else fixed_scene(test_set, k, cfg)
-
-    env = MarineNavVectorEnv(cfg, num_envs=n_env, scene_source=source)
-    obs, _ = env.reset()
-    student = load_batch_policy(ROOT / "models" / "mf-dagger", num_envs=n_env, env_cfg=cfg)
-    student.reset(np.ones(n_env, np.bool_))
-    planner = OracleLabeler(env.world, oc)
-    for i, k in enumerate(assigned):
-        if k is not None:
-            planner.start(i, seed=k)
-    usv_r = cfg.world.usv_radius
-    episodes_out: list[dict] = []
-    steps = handed = 0
-    while env.live.any():
-        live = env.live.copy()
-        act = student.act(obs).astype(np.float64)
-        ao, tracked, so = obs["ao"], obs["ao_mask"] > 0.5, obs["so"]
-        d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - usv_r, np.inf).min(1)
-        d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(1)
-        near = live & ((d_ao < r_ao) | (d_so < r_so))
-        if near.any():
-            act[near] = planner.act(near)[near]
-        planner.applied(act, live)
-        steps += int(live.sum())
-        handed += int(near.sum())
-        running = list(assigned)
-        obs, _, term, trunc, info = env.step(act.astype(np.float32))
-        done = (term | trunc) & live
-        for i in np.flatnonzero(done):
-            n_steps = int(info["episode_length"][i])
-            rec = {
-                "index": running[i],
-                "outcome": OUTCOME_NAMES[int(info["outcome"][i])],
-                "path_length": float(info["path_length"][i]),
-                "steps": n_steps,
-                "time": n_steps * cfg.world.dt,
-            }
-            hit = HIT_NAMES[int(info["hit"][i])]
-            if hit is not None:
-                rec["hit"] = hit
-            episodes_out.append(rec)
-            if env.live[i]:
-                planner.start(int(i), seed=assigned[i])
-        student.reset(done)
-    s = summarise(episodes_out)
+    pol = HandOver(cfg, n_env, oc, r_ao, r_so)
+    scenes = [fixed_scene(test_set, k, cfg) for k in range(episodes)]
+    s = summarise(run_episodes(pol, cfg, scenes, num_envs=n_env, on_start=pol.on_start))
     return {k: s[k] for k in ("episodes", "success_rate", "collision_static_rate", "collision_dynamic_rate",
-                              "timeout_rate")} | {"planner_share_of_steps": handed / max(1, steps)}  # fmt: skip
+                              "timeout_rate")} | {"planner_share_of_steps": pol.handed / max(1, pol.steps)}  # fmt: skip
 
 
 def handover(episodes: int) -> dict[str, dict]:

@@ -391,11 +391,7 @@ def _run(args: argparse.Namespace) -> int:
             if not (v > 0 if positive else v >= 0):
                 raise ConfigError(f"{flag} {v}: give a value {'> 0' if positive else '>= 0'}")
             oracle[key] = float(v)
-        if args.oracle_static_sonar_memory is not None:
-            if args.oracle_static_sonar_memory < 0:
-                raise ConfigError(
-                    f"--oracle-static-sonar-memory {args.oracle_static_sonar_memory}: give steps >= 0"
-                )
+        if args.oracle_static_sonar_memory is not None:  # OracleConfig checks it
             oracle["static_sonar_memory"] = int(args.oracle_static_sonar_memory)
         if args.oracle_no_warm_start:
             oracle["warm_start"] = False

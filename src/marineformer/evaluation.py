@@ -18,6 +18,7 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -50,8 +51,13 @@ def run_episodes(
     scenes: list[Scene],
     num_envs: int = 64,
     indices: list[int] | None = None,
+    on_start: Callable[[MarineNavVectorEnv, int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every scene to its end with ``policy``; one result dict per scene, in order."""
+    """Run every scene to its end with ``policy``; one result dict per scene, in order.
+
+    ``on_start(env, slot, index)``, if given, is called whenever a slot has loaded a scene, before
+    the policy acts on it (for policies that also read the simulator, such as a privileged planner).
+    """
     indices = list(range(len(scenes))) if indices is None else indices
     n_slots = max(1, min(num_envs, len(scenes)))
     queue = iter(range(len(scenes)))
@@ -65,6 +71,10 @@ def run_episodes(
     env = MarineNavVectorEnv(cfg, num_envs=n_slots, scene_source=source)
     obs, _ = env.reset()
     policy.reset(np.ones(n_slots, np.bool_))
+    if on_start is not None:
+        for slot, first in enumerate(assigned):
+            if first is not None:
+                on_start(env, slot, indices[first])
     results: list[dict[str, Any] | None] = [None] * len(scenes)
     dt = cfg.world.dt
     while env.live.any():
@@ -88,6 +98,10 @@ def run_episodes(
             hit = HIT_NAMES[int(info["hit"][i])]
             if hit is not None:
                 results[k]["hit"] = hit  # type: ignore[index]
+            if on_start is not None and env.live[i]:
+                nxt = assigned[i]
+                assert nxt is not None
+                on_start(env, int(i), indices[nxt])
         policy.reset(done)
     return [r for r in results if r is not None]
 

@@ -67,6 +67,7 @@ _COLLIDE = 1.0e6
 _TIMEOUT = 1.0e5
 PREDICTIONS = ("exact", "constant_velocity")
 
+_NEVER = np.iinfo(np.int64).min // 2  # "no sonar return yet": earlier than any step minus any memory
 _INTRUDE = 2.0  # cost (in steps) of a step at contact distance when a clearance is kept
 
 
@@ -357,7 +358,7 @@ class OracleLabeler:
         self._traj: list[np.ndarray | None] = [None] * E
         self._n_ao = np.zeros(E, np.int64)
         # the step at which the sonar last returned from each static obstacle (static_sonar_memory)
-        self._sonar_seen = np.full((E, world.so_r.shape[1]), np.iinfo(np.int64).min // 2, np.int64)
+        self._sonar_seen = np.full((E, world.so_r.shape[1]), _NEVER, np.int64)
         self._beams = np.empty(self.cfg.sensors.n_beams, np.int64)
         self.cost = np.zeros(E)  # cost of the plan chosen at the last act()
 
@@ -370,7 +371,7 @@ class OracleLabeler:
         self._traj[i] = np.empty((0, 0, 2)) if cv else obstacle_trajectories(self.cfg, scene)
         self._n_ao[i] = scene.n_dynamic
         self._plans[i] = 0.0
-        self._sonar_seen[i] = np.iinfo(np.int64).min // 2
+        self._sonar_seen[i] = _NEVER
         self.reseed(seed)
 
     def reseed(self, seed: int) -> None:

@@ -21,6 +21,7 @@ VARIANTS = {
     "no_flow": NetworkConfig(no_flow=True),
     "no_align": NetworkConfig(no_align=True),
     "2-layer-2-head": NetworkConfig(n_layers=2, n_heads=2, tau=4),
+    "deep-nodes": NetworkConfig(node_heads=4, node_layers=2, head_hidden=32),
 }
 
 
@@ -81,7 +82,7 @@ def test_variants_build_and_shapes(name: str) -> None:
     assert ac.num_parameters() > 0
 
 
-@pytest.mark.parametrize("name", ["marineformer", "gru", "mlp", "no_align", "no_flow"])
+@pytest.mark.parametrize("name", ["marineformer", "gru", "mlp", "no_align", "no_flow", "deep-nodes"])
 def test_padded_ao_slots_do_not_change_output(name: str) -> None:
     ac = net(name)
     obs = random_obs((8,), seed=1)
@@ -92,7 +93,7 @@ def test_padded_ao_slots_do_not_change_output(name: str) -> None:
     torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ["marineformer", "gru", "no_flow"])
+@pytest.mark.parametrize("name", ["marineformer", "gru", "no_flow", "deep-nodes"])
 def test_invariant_to_permuting_ao_slots(name: str) -> None:
     ac = net(name)
     obs = random_obs((6,), seed=2, max_valid=12)
@@ -123,7 +124,24 @@ def test_kv_attention_equals_explicit_attention() -> None:
     torch.testing.assert_close(att(q, phi, mask), explicit, rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ["marineformer", "gru", "2-layer-2-head"])
+def test_multi_head_kv_attention_equals_per_head_attention() -> None:
+    torch.manual_seed(1)
+    att = KVAttention(6, 8, heads=4)
+    q, phi = torch.randn(3, 8), torch.randn(3, 5, 6)
+    mask = torch.tensor([[1, 1, 0, 1, 0], [0, 0, 0, 0, 0], [1, 1, 1, 1, 1]], dtype=torch.bool)
+    k, v = att.key(phi), att.value(phi)
+    heads = [
+        masked_attention(q[:, j : j + 2], k[..., j : j + 2], v[..., j : j + 2], mask) for j in range(0, 8, 2)
+    ]
+    torch.testing.assert_close(att(q, phi, mask), torch.cat(heads, -1), rtol=1e-5, atol=1e-6)
+    assert torch.equal(att(q, phi, mask)[1], torch.zeros(8))  # no valid key: exactly zero
+    one = KVAttention(6, 8, heads=4)
+    one.load_state_dict(att.state_dict())
+    one.heads, one.scale = 1, 1 / 8**0.5  # the same weights with one head: a different pooling
+    assert not torch.allclose(one(q, phi, mask), att(q, phi, mask))
+
+
+@pytest.mark.parametrize("name", ["marineformer", "gru", "2-layer-2-head", "deep-nodes"])
 def test_causality(name: str) -> None:
     ac = net(name)
     t_len, e = 10, 2
@@ -222,6 +240,19 @@ def test_config_round_trip_and_validation() -> None:
         NetworkConfig(arch="lstm").validate()
     with pytest.raises(ConfigError, match="unknown"):
         NetworkConfig.from_dict({"widht": 3})
+    with pytest.raises(ConfigError, match="node_heads=3 .*divide d_model=64"):
+        NetworkConfig(node_heads=3).validate()
+    with pytest.raises(ConfigError, match="node_layers"):
+        NetworkConfig(node_layers=0).validate()
+    with pytest.raises(ConfigError, match="head_hidden"):
+        NetworkConfig(head_hidden=-1).validate()
+    # configs written before the node options load as the one-head network
+    old = {
+        k: v
+        for k, v in NetworkConfig().to_dict().items()
+        if k not in ("node_heads", "node_layers", "head_hidden")
+    }
+    assert NetworkConfig.from_dict(old) == NetworkConfig()
 
 
 def test_running_norm_matches_numpy() -> None:

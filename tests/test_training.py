@@ -209,3 +209,6 @@ def test_cli_ppo_options_are_checked(trained_run: Path, tmp_path: Path, capsys) 
     assert main(["train", "--out", str(tmp_path / "r"), "--steps", "10", "--gamma", "1.5"]) == 2
     assert "ppo.gamma=1.5 is out of range" in capsys.readouterr().err
     assert not (tmp_path / "r" / "checkpoints").exists()
+    assert main(["train", "--out", str(tmp_path / "r"), "--steps", "10", "--node-heads", "3"]) == 2
+    assert "node_heads=3 is invalid" in capsys.readouterr().err
+    assert not (tmp_path / "r" / "checkpoints").exists()

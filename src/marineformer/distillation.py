@@ -224,6 +224,19 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     dc = DistillConfig()
     # new-run settings (a resumed run keeps its checkpoint's)
     p.add_argument("--arch", choices=sorted(_METHOD_OF_ARCH), default=None, help="default marineformer")
+    nc = NetworkConfig()
+    p.add_argument(
+        "--node-heads", type=int, default=None, help=f"node attention heads (default {nc.node_heads})"
+    )
+    p.add_argument(
+        "--node-layers", type=int, default=None, help=f"per-node encoder layers (default {nc.node_layers})"
+    )
+    p.add_argument(
+        "--head-hidden",
+        type=int,
+        default=None,
+        help=f"actor head hidden width, 0: linear (default {nc.head_hidden})",
+    )
     p.add_argument("--test-set", default=None, help="scene distribution (training seeds), default test-2")
     p.add_argument("--seed", type=int, default=None, help="default 0")
     p.add_argument(
@@ -339,6 +352,9 @@ def _run(args: argparse.Namespace) -> int:
             name
             for name, v in (
                 ("--arch", args.arch),
+                ("--node-heads", args.node_heads),
+                ("--node-layers", args.node_layers),
+                ("--head-hidden", args.head_hidden),
                 ("--test-set", args.test_set),
                 ("--seed", args.seed),
                 ("--first-labels", args.first_labels),
@@ -399,12 +415,22 @@ def _run(args: argparse.Namespace) -> int:
             oracle["predict"] = args.oracle_predict
         if oracle:
             cfg = dataclasses.replace(cfg, oracle=dataclasses.replace(cfg.oracle, **oracle))
+        net_opts = {
+            k: v
+            for k, v in (
+                ("node_heads", args.node_heads),
+                ("node_layers", args.node_layers),
+                ("head_hidden", args.head_hidden),
+            )
+            if v is not None
+        }
         d = distill(
             args.out,
             arch=args.arch or "marineformer",
             test_set=args.test_set or "test-2",
             seed=args.seed or 0,
             cfg=cfg,
+            net_cfg=NetworkConfig(arch=args.arch or "marineformer", **net_opts),
         )
         out = args.out
     print(json.dumps({"out": str(out), "rounds": d.round, "labels": d.data.size, "env_steps": d.env_steps}))

@@ -314,6 +314,16 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-every", type=int, default=100_000, help="env steps between checkpoints")
     p.add_argument("--rollout-steps", type=int, default=PPOConfig.n_steps, help="steps per env per update")
     p.add_argument("--tau", type=int, default=NetworkConfig.tau, help="temporal window (marineformer)")
+    p.add_argument("--node-heads", type=int, default=NetworkConfig.node_heads, help="node attention heads")
+    p.add_argument(
+        "--node-layers", type=int, default=NetworkConfig.node_layers, help="per-node encoder layers"
+    )
+    p.add_argument(
+        "--head-hidden",
+        type=int,
+        default=NetworkConfig.head_hidden,
+        help="actor head hidden width (0: linear)",
+    )
     # PPO hyperparameters of a new run (a resumed run keeps its checkpoint's)
     p.add_argument(
         "--lr", type=float, default=None, help=f"learning rate (default {PPOConfig.learning_rate})"
@@ -368,7 +378,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.init_log_std is not None and args.init is None:
         raise ConfigError("--init-log-std needs --init")
     ppo_cfg = PPOConfig(n_steps=args.rollout_steps, **overrides)
-    net_cfg = NetworkConfig(arch=args.arch or "marineformer", tau=args.tau)
+    net_cfg = NetworkConfig(
+        arch=args.arch or "marineformer",
+        tau=args.tau,
+        node_heads=args.node_heads,
+        node_layers=args.node_layers,
+        head_hidden=args.head_hidden,
+    )
     ppo = train(
         out,
         arch=args.arch,

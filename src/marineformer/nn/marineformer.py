@@ -83,6 +83,11 @@ class NetworkConfig:
     flow CNN. Parameter counts (actor-critic, default obs layout): marineformer
     76,540; gru 67,892; mlp 99,461; no_flow 70,012; no_align 75,565. The authors'
     code uses 256–512, about 16x the FLOPs per step.
+
+    ``node_heads`` / ``node_layers`` / ``head_hidden`` (defaults 1 / 1 / 0: the network above)
+    give the node attention several heads (each attends with its slice of Q, K and V, so one
+    pooled message can carry several beams or obstacles), the sonar and obstacle nodes deeper
+    per-node encoders, and the actor an MLP head. 4 / 2 / 128: 87,100 parameters.
     """
 
     arch: str = "marineformer"  # "marineformer" | "gru" | "mlp"
@@ -98,6 +103,9 @@ class NetworkConfig:
     mlp_hidden: tuple[int, ...] = (128, 128)  # hidden widths of the "mlp" arch
     norm_obs: bool = True  # running mean/std of the ego features (or the Box vector)
     log_std_init: float = -0.5  # initial log std of the pre-scaling Gaussian (std 0.61 of the limit)
+    node_heads: int = 1  # heads of the cf / so / ao node attention (each d_model / node_heads wide)
+    node_layers: int = 1  # hidden layers of the per-beam (so) and per-obstacle (ao) encoders
+    head_hidden: int = 0  # width of a hidden layer in the actor head (0: a linear head)
 
     def validate(self) -> NetworkConfig:
         if self.arch not in ARCHS:
@@ -113,6 +121,16 @@ class NetworkConfig:
         if self.n_heads < 1 or self.d_model % self.n_heads:
             raise ConfigError(
                 f"network.n_heads={self.n_heads} is invalid: must be >= 1 and divide d_model={self.d_model}"
+            )
+        if self.node_heads < 1 or self.d_model % self.node_heads:
+            raise ConfigError(
+                f"network.node_heads={self.node_heads} is invalid: must be >= 1 and divide d_model={self.d_model}"
+            )
+        if not 1 <= self.node_layers <= 4:
+            raise ConfigError(f"network.node_layers={self.node_layers} is invalid: allowed 1..4")
+        if not 0 <= self.head_hidden <= 1024:
+            raise ConfigError(
+                f"network.head_hidden={self.head_hidden} is invalid: allowed 0..1024 (0: linear)"
             )
         if len(self.cnn_channels) != 2 or min(self.cnn_channels) < 1:
             raise ConfigError(f"network.cnn_channels={self.cnn_channels} is invalid: two positive ints")
@@ -193,14 +211,17 @@ class KVAttention(nn.Module):
     flow cells per step then cost little more than their first layer.
     """
 
-    def __init__(self, hidden: int, d: int) -> None:
+    def __init__(self, hidden: int, d: int, heads: int = 1) -> None:
         super().__init__()
         self.key = nn.Linear(hidden, d)
         self.value = nn.Linear(hidden, d)
-        self.scale = 1.0 / math.sqrt(d)
+        self.heads = heads
+        self.scale = 1.0 / math.sqrt(d // heads)
 
     def forward(self, q: Tensor, phi: Tensor, mask: Tensor | None = None) -> Tensor:
         """q (B, d), φ (B, N, h), mask (B, N) bool -> (B, d); a row with no valid key gives 0."""
+        if self.heads > 1:
+            return self._multi_head(q, phi, mask)
         # bmm rather than einsum (which picks a slower path for these shapes on CPU)
         scores = torch.bmm(phi, (q @ self.key.weight)[:, :, None]).squeeze(-1) * self.scale
         if mask is None:
@@ -209,6 +230,18 @@ class KVAttention(nn.Module):
         w = torch.softmax(scores.masked_fill(~mask, _NEG), -1) * mask
         z = torch.bmm(w[:, None, :], phi).squeeze(1)
         return z @ self.value.weight.T + w.sum(-1, keepdim=True) * self.value.bias
+
+    def _multi_head(self, q: Tensor, phi: Tensor, mask: Tensor | None) -> Tensor:
+        """The same with ``heads`` heads: head j attends with its slice of q, K and V."""
+        bsz, n, _ = phi.shape
+        k = self.key(phi).view(bsz, n, self.heads, -1)
+        v = self.value(phi).view(bsz, n, self.heads, -1)
+        scores = (k * q.view(bsz, 1, self.heads, -1)).sum(-1) * self.scale  # (B, N, heads)
+        if mask is None:
+            w = torch.softmax(scores, 1)
+        else:
+            w = torch.softmax(scores.masked_fill(~mask[..., None], _NEG), 1) * mask[..., None]
+        return (w[..., None] * v).sum(1).reshape(bsz, -1)
 
 
 class RunningNorm(nn.Module):
@@ -353,7 +386,7 @@ class MarineEncoder(nn.Module):
             # learned position embedding (what CoordConv's coordinate channels amount to)
             self.cell_embed = nn.Parameter(torch.zeros(self.n_cells, c1))
             self.cnn_out = nn.Sequential(nn.ReLU(), nn.Linear(c1, c2), nn.ReLU())
-            self.cf_attn = KVAttention(c2, d)  # K_cf, V_cf: 1x1-conv heads on C_t
+            self.cf_attn = KVAttention(c2, d, cfg.node_heads)  # K_cf, V_cf: 1x1-conv heads on C_t
             self.cf_norm = nn.LayerNorm(d)
         # so: per beam [range, hit, cos a, sin a, range*cos a, range*sin a] -> K_so, V_so
         # (the beam direction a is part of the node: attention alone is order-blind)
@@ -362,8 +395,8 @@ class MarineEncoder(nn.Module):
         self.register_buffer("beam_dir", torch.stack([ang.cos(), ang.sin()], -1), persistent=False)
         # K and V: separate linear heads on one shared hidden layer (cheaper than two MLPs)
         hn = cfg.node_hidden
-        self.so_hidden = _mlp([6, hn], last_act=True)
-        self.so_attn = KVAttention(hn, d)
+        self.so_hidden = _mlp([6] + [hn] * cfg.node_layers, last_act=True)
+        self.so_attn = KVAttention(hn, d, cfg.node_heads)
         self.so_q = nn.Linear(d, d)  # Q_so = Φ_Q^so(ε_cf)
         self.so_norm = nn.LayerNorm(d)
         # ao: [scaled O_j, sorted row j of A] -> hidden -> K_ao, V_ao
@@ -374,7 +407,9 @@ class MarineEncoder(nn.Module):
         # the first layer's weights on the alignment row, kept apart so that only the
         # columns of the slots actually in use are multiplied (see forward)
         self.ao_in_align = nn.Linear(s.max_tracked, hn, bias=False) if self.use_align else None
-        self.ao_attn = KVAttention(hn, d)
+        # further per-obstacle layers (node_layers > 1) after the first
+        self.ao_deep = _mlp([hn] * cfg.node_layers, last_act=True) if cfg.node_layers > 1 else None
+        self.ao_attn = KVAttention(hn, d, cfg.node_heads)
         self.ao_q = nn.Linear(d, d)  # Q_ao = Φ_Q^ao(ε_cf)
         self.ao_norm = nn.LayerNorm(d)
         self.out_dim = 3 * d
@@ -439,7 +474,10 @@ class MarineEncoder(nn.Module):
             if self.ao_in_align is not None:
                 # the sorted rows are zero beyond m_eff, so only m_eff weight columns matter
                 h = h + self.alignment(o, m) @ self.ao_in_align.weight[:, :m_eff].T
-            attn_ao = self.ao_attn(q_ao, torch.relu(h), m)
+            h = torch.relu(h)
+            if self.ao_deep is not None:
+                h = self.ao_deep(h)
+            attn_ao = self.ao_attn(q_ao, h, m)
         eps_ao = self.ao_norm(q_ao + attn_ao)
         return torch.cat([eps_cf, eps_ao, eps_so], -1)  # h0 = [ε_cf, ε_ao, ε_so]
 
@@ -764,12 +802,15 @@ class ActorCritic(nn.Module):
         self.cfg = cfg
         self.backbone = Backbone(cfg, obs_space, env_cfg)
         f = self.backbone.out_dim
-        self.actor_mean = nn.Linear(f, action_dim)
+        out = nn.Linear(cfg.head_hidden or f, action_dim)
+        self.actor_mean: nn.Module = (
+            nn.Sequential(nn.Linear(f, cfg.head_hidden), nn.ReLU(), out) if cfg.head_hidden else out
+        )
         self.log_std = nn.Parameter(torch.full((action_dim,), float(cfg.log_std_init)))
         self.critic = nn.Linear(f, 1)
         # PPO-style orthogonal init of the heads (cleanrl / SB3): small actor outputs
-        nn.init.orthogonal_(self.actor_mean.weight, 0.01)
-        nn.init.zeros_(self.actor_mean.bias)
+        nn.init.orthogonal_(out.weight, 0.01)
+        nn.init.zeros_(out.bias)
         nn.init.orthogonal_(self.critic.weight, 1.0)
         nn.init.zeros_(self.critic.bias)
 

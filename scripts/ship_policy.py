@@ -10,7 +10,8 @@ TensorBoard logs, and writes ``models/<name>/report.json`` with the training bud
 env steps, wall-clock hours (the summed active spans of the TensorBoard log, so
 resumed runs add up), and the machine. A run started with ``marineformer train
 --init`` from a ``marineformer distill`` student adds the distillation's env steps
-and wall-clock to the budget and lists both stages.
+and wall-clock to the budget and lists both stages; so does a ``marineformer distill
+--first-driver`` run for the policy that drove its round 0.
 """
 
 from __future__ import annotations
@@ -164,7 +165,7 @@ def main() -> None:
         stages.insert(
             0,
             {
-                "stage": f"{init['algo']} (initial weights)",
+                "stage": f"{init['algo']} ({init.get('role', 'initial weights')})",
                 "env_steps": int(init["env_steps"]),
                 "wall_clock_hours": float(init["wall_clock_s"] or 0.0) / 3600.0,
             },

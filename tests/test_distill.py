@@ -175,3 +175,45 @@ def test_ppo_fine_tune_starts_from_the_student(cfg, tmp_path):
     assert ck["init"]["algo"] == "distill" and ck["init"]["env_steps"] > 0
     with pytest.raises(ConfigError, match="only one of them"):
         train(tmp_path / "ft2", init=out, resume=tmp_path / "ft", progress=False, tensorboard=False)
+
+
+def _heading_steps_match_labels(npz) -> float:
+    """Share of steps after which the heading turned by exactly the step's label (the labeler drove)."""
+    z = np.load(npz)
+    ego, lab, st = z["obs.ego"], z["labels"], z["starts"]
+    th = np.arctan2(ego[:, 8], ego[:, 7])
+    turned = np.angle(np.exp(1j * (th[1:] - th[:-1]))) / 0.1  # Δθ in units of its 0.1 rad limit
+    same_ep = ~st[1:]
+    return float(np.mean(np.abs(turned[same_ep] - lab[:-1, 1][same_ep]) < 1e-4))
+
+
+def test_a_first_driver_drives_round_0_and_counts_in_the_budget(cfg, tmp_path):
+    one = TINY.__class__(**{**TINY.__dict__, "rounds": 1})
+    planner_run = tmp_path / "planner"
+    distill(planner_run, cfg=one, seed=5, progress=False)
+    assert _heading_steps_match_labels(planner_run / "data" / "round-0000.npz") > 0.99  # the planner drove
+    driven = tmp_path / "driven"
+    first = TINY.__class__(**{**one.__dict__, "first_driver": str(planner_run)})
+    d = distill(driven, cfg=first, seed=5, progress=False)
+    assert d.data.size >= one.first_round_labels
+    # the student of planner_run drove: the heading followed its actions, not the planner's labels
+    assert _heading_steps_match_labels(driven / "data" / "round-0000.npz") < 0.5
+    conf = json.loads((driven / "checkpoints" / "round-0000" / "config.json").read_text())
+    assert conf["distill"]["first_driver"] == str(planner_run)
+    src = json.loads((planner_run / "checkpoints" / "round-0000" / "config.json").read_text())
+    assert conf["init"]["role"] == "round-0 driver"
+    assert (conf["init"]["env_steps"], conf["init"]["wall_clock_s"]) == (
+        src["env_steps"],
+        src["wall_clock_s"],
+    )
+    # resumed, the run keeps its driver record; a wrong driver path is refused before any labelling
+    d2 = distill(driven, resume=True, overrides={"rounds": 2}, progress=False)
+    assert d2.round == 2
+    assert (
+        json.loads((driven / "checkpoints" / "round-0001" / "config.json").read_text())["init"]
+        == conf["init"]
+    )
+    from marineformer.cli import main
+
+    assert main(["distill", "--out", str(tmp_path / "bad"), "--first-driver", str(tmp_path / "nothing")]) == 2
+    assert not (tmp_path / "bad" / "data").exists()

@@ -197,6 +197,18 @@ def distill(
         for group in d.optimizer.param_groups:  # the rounds to come use this run's (maybe new) rate
             group["lr"] = cfg.learning_rate
     meta: dict[str, Any] = {"test_set": test_set, "seed": seed, "num_envs": cfg.num_envs}
+    if prior is not None and "init" in prior:
+        meta["init"] = prior["init"]
+    elif cfg.first_driver is not None:
+        # the driver's own training is part of this student's budget (ship_policy lists it as a stage)
+        c = read_checkpoint(resolve_checkpoint(cfg.first_driver)).config
+        meta["init"] = {
+            "checkpoint": str(cfg.first_driver),
+            "algo": c.get("algo"),
+            "env_steps": int(c.get("env_steps", c.get("num_timesteps", 0))),
+            "wall_clock_s": c.get("wall_clock_s"),
+            "role": "round-0 driver",
+        }
     t0 = time.perf_counter()
     while d.round < cfg.rounds:
         before = d.data.size
@@ -246,6 +258,12 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         help=f"steps of round 0, the oracle drives (default {dc.first_round_labels})",
     )
     p.add_argument("--num-envs", type=int, default=None, help=f"parallel envs (default {dc.num_envs})")
+    p.add_argument(
+        "--first-driver",
+        default=None,
+        metavar="CHECKPOINT",
+        help="a policy checkpoint (directory) that drives round 0 instead of the planner (default: the planner)",
+    )
     p.add_argument(
         "--oracle-sense-radius",
         type=float,
@@ -360,6 +378,7 @@ def _run(args: argparse.Namespace) -> int:
                 ("--first-labels", args.first_labels),
                 ("--num-envs", args.num_envs),
                 ("--student-noise", args.student_noise),
+                ("--first-driver", args.first_driver),
                 ("--oracle-sense-radius", args.oracle_sense_radius),
                 ("--oracle-predict", args.oracle_predict),
                 ("--oracle-static-sense-radius", args.oracle_static_sense_radius),
@@ -389,6 +408,7 @@ def _run(args: argparse.Namespace) -> int:
                     ("first_round_labels", args.first_labels),
                     ("num_envs", args.num_envs),
                     ("student_noise", args.student_noise),
+                    ("first_driver", args.first_driver),
                 )
                 if v is not None
             },

@@ -2,7 +2,9 @@
 
 The oracle knows the obstacles' future, the whole current and every static
 obstacle; the student (MarineFormer, GRU or MLP) sees only the observation.
-Round 0 lets the oracle drive (behaviour cloning data); later rounds let the
+Round 0 lets the oracle drive (behaviour cloning data), or an existing policy
+(``DistillConfig.first_driver``: the run then starts from the states that policy
+reaches, as when DAgger is warm-started from an earlier student); later rounds let the
 student drive and the oracle label the states the student reaches (Ross et al.,
 2011), so the student learns to recover from its own mistakes. Every round
 retrains on all data gathered so far.
@@ -58,6 +60,8 @@ class DistillConfig:
     # before the option existed (see from_dict): their data keeps the planner's own Δv.
     effective_labels: bool = True
     oracle: OracleConfig = OracleConfig(horizon=60, n_noisy=24, clearance=0.3)
+    # a checkpoint (directory) whose policy drives round 0 instead of the oracle; None: the oracle
+    first_driver: str | None = None
 
     def validate(self) -> DistillConfig:
         for name in ("num_envs", "first_round_labels", "round_labels", "rounds", "batch", "window"):
@@ -162,9 +166,19 @@ class Distiller:
         self.labeler.start(i, seed=self.seed * 7_919 + self._episodes_started)
         self._episodes_started += 1
 
+    def first_driver(self) -> Any:
+        """The policy of ``cfg.first_driver`` for this env's batch (refused if its observations differ)."""
+        from marineformer.policy import load_batch_policy
+
+        assert self.cfg.first_driver is not None
+        return load_batch_policy(self.cfg.first_driver, num_envs=self.env.num_envs, env_cfg=self.env_cfg)
+
     @torch.inference_mode()
-    def collect(self, labels: int, oracle_drives: bool) -> dict[str, float]:
-        """Run episodes until ``labels`` steps are labelled; complete episodes only (the last may be cut)."""
+    def collect(self, labels: int, oracle_drives: bool, driver: Any = None) -> dict[str, float]:
+        """Run episodes until ``labels`` steps are labelled; complete episodes only (the last may be cut).
+
+        ``driver``: a :class:`marineformer.policies.BatchPolicy` that drives instead of the student.
+        """
         env, E = self.env, self.env.num_envs
         bb, pol = self.policy.backbone, self.policy
         pol.eval()
@@ -189,7 +203,12 @@ class Distiller:
             mean, _ = pol.heads(feat)
             if self.cfg.student_noise > 0:
                 mean = mean + self.cfg.student_noise * torch.randn(mean.shape, generator=self.generator)
-            act = teacher.astype(np.float32) if oracle_drives else scale_action(mean, self.low, self.high)
+            if oracle_drives:
+                act = teacher.astype(np.float32)
+            elif driver is not None:
+                act = np.asarray(driver.act(obs), np.float32)
+            else:
+                act = scale_action(mean, self.low, self.high)
             self.labeler.applied(act, live)
             for i in np.flatnonzero(live):
                 ep_obs[i].append({k: v[i] for k, v in obs.items()})
@@ -199,6 +218,8 @@ class Distiller:
             self.env_steps += int(live.sum())
             done = (term | trunc) & live
             starts = torch.as_tensor(done)
+            if driver is not None:
+                driver.reset(done)
             for i in np.flatnonzero(done):
                 self._flush(ep_obs, ep_lab, int(i))
                 o = int(info["outcome"][i])
@@ -269,7 +290,10 @@ class Distiller:
         t0 = time.perf_counter()
         first = self.round == 0
         n = self.cfg.first_round_labels if first else self.cfg.round_labels
-        col = self.collect(n, oracle_drives=first)
+        if first and self.cfg.first_driver is not None:
+            col = self.collect(n, oracle_drives=False, driver=self.first_driver())
+        else:
+            col = self.collect(n, oracle_drives=first)
         t1 = time.perf_counter()
         fit = self.fit(self.cfg.grad_steps)
         t2 = time.perf_counter()

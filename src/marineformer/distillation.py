@@ -39,7 +39,7 @@ from safetensors.torch import load_file, save_file
 from marineformer.algos.distill import DistillConfig, Distiller
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError
-from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
+from marineformer.nn.marineformer import NetworkConfig, add_node_options, build_actor_critic, node_options
 from marineformer.oracle import PREDICTIONS
 from marineformer.policy import CHECKPOINT_FORMAT, build_from_checkpoint, read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
@@ -236,19 +236,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     dc = DistillConfig()
     # new-run settings (a resumed run keeps its checkpoint's)
     p.add_argument("--arch", choices=sorted(_METHOD_OF_ARCH), default=None, help="default marineformer")
-    nc = NetworkConfig()
-    p.add_argument(
-        "--node-heads", type=int, default=None, help=f"node attention heads (default {nc.node_heads})"
-    )
-    p.add_argument(
-        "--node-layers", type=int, default=None, help=f"per-node encoder layers (default {nc.node_layers})"
-    )
-    p.add_argument(
-        "--head-hidden",
-        type=int,
-        default=None,
-        help=f"actor head hidden width, 0: linear (default {nc.head_hidden})",
-    )
+    add_node_options(p)
     p.add_argument("--test-set", default=None, help="scene distribution (training seeds), default test-2")
     p.add_argument("--seed", type=int, default=None, help="default 0")
     p.add_argument(
@@ -435,22 +423,13 @@ def _run(args: argparse.Namespace) -> int:
             oracle["predict"] = args.oracle_predict
         if oracle:
             cfg = dataclasses.replace(cfg, oracle=dataclasses.replace(cfg.oracle, **oracle))
-        net_opts = {
-            k: v
-            for k, v in (
-                ("node_heads", args.node_heads),
-                ("node_layers", args.node_layers),
-                ("head_hidden", args.head_hidden),
-            )
-            if v is not None
-        }
         d = distill(
             args.out,
             arch=args.arch or "marineformer",
             test_set=args.test_set or "test-2",
             seed=args.seed or 0,
             cfg=cfg,
-            net_cfg=NetworkConfig(arch=args.arch or "marineformer", **net_opts),
+            net_cfg=NetworkConfig(arch=args.arch or "marineformer", **node_options(args)),
         )
         out = args.out
     print(json.dumps({"out": str(out), "rounds": d.round, "labels": d.data.size, "env_steps": d.env_steps}))

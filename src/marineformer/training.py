@@ -41,7 +41,7 @@ from safetensors.torch import load_file, save_file
 from marineformer.algos.ppo import PPO, PPOConfig, RolloutStats
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError
-from marineformer.nn.marineformer import NetworkConfig, RunningNorm
+from marineformer.nn.marineformer import NetworkConfig, RunningNorm, add_node_options, node_options
 from marineformer.policy import CHECKPOINT_FORMAT, read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
 
@@ -314,16 +314,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-every", type=int, default=100_000, help="env steps between checkpoints")
     p.add_argument("--rollout-steps", type=int, default=PPOConfig.n_steps, help="steps per env per update")
     p.add_argument("--tau", type=int, default=NetworkConfig.tau, help="temporal window (marineformer)")
-    p.add_argument("--node-heads", type=int, default=NetworkConfig.node_heads, help="node attention heads")
-    p.add_argument(
-        "--node-layers", type=int, default=NetworkConfig.node_layers, help="per-node encoder layers"
-    )
-    p.add_argument(
-        "--head-hidden",
-        type=int,
-        default=NetworkConfig.head_hidden,
-        help="actor head hidden width (0: linear)",
-    )
+    add_node_options(p)
     # PPO hyperparameters of a new run (a resumed run keeps its checkpoint's)
     p.add_argument(
         "--lr", type=float, default=None, help=f"learning rate (default {PPOConfig.learning_rate})"
@@ -381,9 +372,7 @@ def _run(args: argparse.Namespace) -> int:
     net_cfg = NetworkConfig(
         arch=args.arch or "marineformer",
         tau=args.tau,
-        node_heads=args.node_heads,
-        node_layers=args.node_layers,
-        head_hidden=args.head_hidden,
+        **node_options(args),
     )
     ppo = train(
         out,

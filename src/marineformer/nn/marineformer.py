@@ -156,6 +156,26 @@ class NetworkConfig:
         return cls(**values).validate()
 
 
+NODE_OPTIONS = ("node_heads", "node_layers", "head_hidden")
+
+
+def add_node_options(parser: Any) -> None:
+    """``--node-heads / --node-layers / --head-hidden`` for a CLI that builds a new network."""
+    nc = NetworkConfig()
+    for name, what in zip(
+        NODE_OPTIONS,
+        ("node attention heads", "per-node encoder layers", "actor head hidden width, 0: linear"),
+        strict=True,
+    ):
+        flag = "--" + name.replace("_", "-")
+        parser.add_argument(flag, type=int, default=None, help=f"{what} (default {getattr(nc, name)})")
+
+
+def node_options(args: Any) -> dict[str, Any]:
+    """The node options given on the command line (for ``NetworkConfig(**...)``)."""
+    return {k: getattr(args, k) for k in NODE_OPTIONS if getattr(args, k) is not None}
+
+
 class MemoryState(NamedTuple):
     """Streaming memory of a batch of E envs (fields unused by a core are empty).
 

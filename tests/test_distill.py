@@ -217,3 +217,50 @@ def test_a_first_driver_drives_round_0_and_counts_in_the_budget(cfg, tmp_path):
 
     assert main(["distill", "--out", str(tmp_path / "bad"), "--first-driver", str(tmp_path / "nothing")]) == 2
     assert not (tmp_path / "bad" / "data").exists()
+
+
+def test_rounds_of_a_first_driver_then_one_cosine_fit_from_the_cli(cfg, tmp_path, monkeypatch):
+    one = TINY.__class__(**{**TINY.__dict__, "rounds": 1})
+    planner_run = tmp_path / "planner"
+    distill(planner_run, cfg=one, seed=5, progress=False)
+    drivers = []
+    collect = Distiller.collect
+
+    def recording(self, labels, oracle_drives, driver=None):
+        drivers.append("planner" if oracle_drives else "driver" if driver is not None else "student")
+        return collect(self, labels, oracle_drives, driver)
+
+    monkeypatch.setattr(Distiller, "collect", recording)
+    lrs = []
+    step = torch.optim.Adam.step
+
+    def recording_step(self, *a, **k):
+        lrs.append(self.param_groups[0]["lr"])
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", recording_step)
+    from marineformer.cli import main
+
+    run = tmp_path / "run"
+    args = ["distill", "--out", str(run), "--first-driver", str(planner_run), "--first-driver-rounds", "2"]
+    args += ["--first-labels", "80", "--round-labels", "40", "--num-envs", "2", "--rounds", "3"]
+    args += ["--round-grad-steps", "0,0,4", "--grad-steps", "2", "--lr-schedule", "cosine", "--lr", "1e-3"]
+    args += ["--label-threads", "2"]
+    assert main(args) == 0
+    assert drivers == ["driver", "driver", "student"]
+    conf = json.loads((run / "checkpoints" / "round-0002" / "config.json").read_text())
+    assert [h["grad_steps"] for h in conf["history"]] == [0, 0, 4]
+    assert conf["distill"]["round_grad_steps"] == [0, 0, 4] and conf["distill"]["label_threads"] == 2
+    assert conf["distill"]["oracle"]["per_step_seeds"] is True  # labels that do not depend on threads
+    # one fit of 4 steps, cosine from 1e-3 down towards 1e-5
+    assert lrs[0] == pytest.approx(1e-3) and lrs == sorted(lrs, reverse=True) and lrs[-1] < 0.2e-3
+    # resumed, the rounds to come take grad_steps after the list's end, at a constant rate
+    lrs.clear()
+    assert main(["distill", "--resume", str(run), "--rounds", "4", "--lr-schedule", "constant"]) == 0
+    assert drivers[-1] == "student" and lrs == [pytest.approx(1e-3)] * 2
+    with pytest.raises(SystemExit):  # argparse says what is wrong with the list
+        main(["distill", "--resume", str(run), "--round-grad-steps", "1,x"])
+    with pytest.raises(ConfigError, match="per_step_seeds"):
+        DistillConfig(label_threads=2).validate()  # one random stream for all envs: one thread only
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        DistillConfig(lr_schedule="linear").validate()

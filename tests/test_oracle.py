@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from marineformer.config import env_config_for
+from marineformer.errors import ConfigError
 from marineformer.oracle import OracleConfig, OracleLabeler, OraclePlanner, obstacle_trajectories
 from marineformer.scenes import fixed_scene
 from marineformer.world import RUNNING, SUCCESS, World
@@ -264,3 +265,37 @@ def test_static_sonar_memory_plans_around_what_the_sonar_returned_from(cfg):
     oc = OracleConfig(horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0, static_sonar_memory=0)
     results = [OraclePlanner(cfg, oc).run(fixed_scene("test-2", k, cfg), k) for k in range(12)]
     assert sum(r["outcome"] == "success" for r in results) >= 10
+
+
+def test_per_step_seeds_give_the_same_labels_in_any_env_order_and_thread_count(cfg):
+    """Each plan's draws come from (episode seed, step): two threads, or the envs in reverse, label alike."""
+    scenes = [fixed_scene("test-2", k, cfg) for k in range(6)]
+    oc = OracleConfig(horizon=40, n_noisy=8, predict="constant_velocity", warm_start=False, per_step_seeds=True)
+
+    def labels(order, threads, oc=oc):
+        w = World(cfg, len(order))
+        for slot, k in enumerate(order):
+            w.load(slot, scenes[k])
+        lab = OracleLabeler(w, oc, threads=threads)
+        for slot, k in enumerate(order):
+            lab.start(slot, seed=100 + k)  # the seed belongs to the episode, not to the slot
+        live = np.ones(len(order), np.bool_)
+        out = []
+        rng = np.random.default_rng(0)
+        for _ in range(12):
+            a = lab.act(live)
+            out.append(a.copy())
+            u = rng.uniform(-0.05, 0.05, (len(scenes), 2))[order]  # a driver other than the planner
+            lab.applied(u, live)
+            w.step(u, live)
+            live &= w.outcome == RUNNING
+        return np.stack(out)
+
+    one = labels(list(range(6)), 1)
+    np.testing.assert_array_equal(labels(list(range(6)), 2), one)
+    np.testing.assert_array_equal(labels(list(range(5, -1, -1)), 2)[:, ::-1], one)
+    # the draws matter: one stream for all envs (the default) gives other labels
+    shared = labels(list(range(6)), 1, OracleConfig(**{**oc.__dict__, "per_step_seeds": False}))
+    assert not np.array_equal(shared, one)
+    with pytest.raises(ConfigError, match="per_step_seeds"):
+        OracleLabeler(World(cfg, 1), OracleConfig(), threads=2)

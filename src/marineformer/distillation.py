@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from marineformer.algos.distill import DistillConfig, Distiller
+from marineformer.algos.distill import LR_SCHEDULES, DistillConfig, Distiller
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.nn.marineformer import NetworkConfig, add_node_options, build_actor_critic, node_options
@@ -182,7 +182,7 @@ def distill(
         env_cfg = EnvConfig.from_dict(prior["env"])
         test_set, seed = prior["test_set"], int(prior["seed"])
     cfg = cfg or DistillConfig()
-    if overrides:  # rounds / round_labels / grad_steps / learning_rate of the rounds still to do
+    if overrides:  # rounds / labels / steps / learning rates / threads of the rounds still to do
         cfg = dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]
     cfg = cfg.validate()
     net_cfg = (net_cfg or NetworkConfig(arch=arch)).validate()
@@ -334,8 +334,49 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--lr", type=float, default=None, help=f"Adam learning rate of the fits (default {dc.learning_rate})"
     )
+    p.add_argument(
+        "--lr-schedule",
+        choices=LR_SCHEDULES,
+        default=None,
+        help=f"learning rate within each round's fit (default {dc.lr_schedule}; cosine: from --lr down to "
+        "--min-lr over the round's steps)",
+    )
+    p.add_argument(
+        "--min-lr",
+        type=float,
+        default=None,
+        help=f"end of the cosine schedule (default {dc.min_learning_rate})",
+    )
+    p.add_argument(
+        "--first-driver-rounds",
+        type=int,
+        default=None,
+        help=f"rounds the --first-driver drives, from round 0 (default {dc.first_driver_rounds})",
+    )
+    p.add_argument(
+        "--round-grad-steps",
+        type=_int_list,
+        default=None,
+        metavar="N,N,...",
+        help="gradient steps of rounds 0, 1, ... (then --grad-steps): 0,0,0,16000 gathers four rounds and "
+        "fits once on all of them",
+    )
+    p.add_argument(
+        "--label-threads",
+        type=int,
+        default=None,
+        help="threads that run the planner (default 1). A new run given this flag seeds each plan from its "
+        "episode and step, so its labels are the same for any thread count",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.set_defaults(func=_run)
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: give whole numbers separated by commas") from exc
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -348,6 +389,11 @@ def _run(args: argparse.Namespace) -> int:
             ("round_labels", args.round_labels),
             ("grad_steps", args.grad_steps),
             ("learning_rate", args.lr),
+            ("lr_schedule", args.lr_schedule),
+            ("min_learning_rate", args.min_lr),
+            ("first_driver_rounds", args.first_driver_rounds),
+            ("round_grad_steps", args.round_grad_steps),
+            ("label_threads", args.label_threads),
         )
         if v is not None
     }
@@ -421,6 +467,8 @@ def _run(args: argparse.Namespace) -> int:
             oracle["warm_start"] = False
         if args.oracle_predict is not None:
             oracle["predict"] = args.oracle_predict
+        if args.label_threads is not None:
+            oracle["per_step_seeds"] = True
         if oracle:
             cfg = dataclasses.replace(cfg, oracle=dataclasses.replace(cfg.oracle, **oracle))
         d = distill(

@@ -39,6 +39,7 @@ Options that bring its labels closer to what a sensor-only student can explain
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,6 +102,10 @@ class OracleConfig:
     # (each step, extrapolate their current velocity over the horizon, as the tracker's predictions do)
     predict: str = "exact"
     seed: int = 0
+    # seed each plan's random draws from (episode seed, step) instead of drawing every plan of all
+    # envs from one stream seeded per episode: the labels then do not depend on the order in which
+    # the envs are planned, so several threads can plan them (``OracleLabeler(threads=...)``)
+    per_step_seeds: bool = False
 
     def __post_init__(self) -> None:
         if self.predict not in PREDICTIONS:
@@ -240,7 +245,7 @@ def _rollout(
     return H + math.hypot(x - goal[0], y - goal[1]) / (wp.v_max * wp.dt) + pen
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _plan(
     wp: WorldParams,
     x: float,
@@ -330,6 +335,14 @@ def _seed(s: int) -> None:
     np.random.seed(s)  # noqa: NPY002 (seeds the RNG numba kernels draw from)
 
 
+def _run_plan(job: tuple[int, int | None, tuple[Any, ...]]) -> float:
+    """One slot's plan; seeded first in the thread that plans it (numba's generator is per thread)."""
+    _, seed, args = job
+    if seed is not None:
+        _seed(seed)
+    return float(_plan(*args))
+
+
 def _within(pos: np.ndarray, radius: np.ndarray, at: np.ndarray, reach: float | None) -> np.ndarray | slice:
     """Index of the discs (``pos``, ``radius``) whose surface is within ``reach`` of ``at``.
 
@@ -348,10 +361,21 @@ class OracleLabeler:
     The USV may be driven by anything in between (DAgger labels a student's states).
     """
 
-    def __init__(self, world: World, ocfg: OracleConfig | None = None) -> None:
+    def __init__(self, world: World, ocfg: OracleConfig | None = None, threads: int = 1) -> None:
         self.world = world
         self.cfg = world.cfg
         self.ocfg = ocfg or OracleConfig()
+        if threads < 1:
+            raise ConfigError(f"OracleLabeler threads={threads}: give 1 or more")
+        if threads > 1 and not self.ocfg.per_step_seeds:
+            raise ConfigError(
+                f"OracleLabeler threads={threads} needs OracleConfig.per_step_seeds=True: with one random "
+                "stream for all envs the labels would depend on which thread plans first"
+            )
+        self.threads = threads
+        # the planner (numba, nogil) runs in these threads; numba's generator is per thread
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="oracle") if threads > 1 else None
+        self._ep_seed = np.zeros(world.num_envs, np.int64)
         self._noise = np.asarray(self.ocfg.noise, np.float64)
         E = world.num_envs
         self._plans = np.zeros((E, self.ocfg.horizon, 2))
@@ -372,7 +396,14 @@ class OracleLabeler:
         self._n_ao[i] = scene.n_dynamic
         self._plans[i] = 0.0
         self._sonar_seen[i] = _NEVER
-        self.reseed(seed)
+        self._ep_seed[i] = seed
+        if not self.ocfg.per_step_seeds:
+            self.reseed(seed)
+
+    def _step_seed(self, i: int, t: int) -> int:
+        """The seed of slot ``i``'s plan at step ``t`` (``per_step_seeds``): a function of both only."""
+        mixed = (int(self.ocfg.seed) * 1_000_003 + int(self._ep_seed[i])) * 1_000_033 + int(t)
+        return mixed % (2**32)
 
     def reseed(self, seed: int) -> None:
         """Seed the random draws of the next plans (numba's generator, shared by all labelers)."""
@@ -430,6 +461,7 @@ class OracleLabeler:
         """Actions (E, 2) float64 for the envs where ``mask`` (zero elsewhere)."""
         w, oc = self.world, self.ocfg
         out = np.zeros((w.num_envs, 2))
+        jobs: list[tuple[int, int | None, tuple[Any, ...]]] = []
         for i in np.flatnonzero(mask):
             traj = self._traj[i]
             if traj is None:
@@ -457,34 +489,20 @@ class OracleLabeler:
             plan = self._plans[i]
             if not oc.warm_start:
                 self.forget(int(i))  # the smoothness cost still starts from the action last taken
-            self.cost[i] = _plan(
-                w.wp,
-                w.usv_pos[i, 0],
-                w.usv_pos[i, 1],
-                w.usv_theta[i],
-                w.usv_v[i],
-                t0,
-                plan,
-                w.goal[i],
-                w.flow_u[i],
-                w.vort_pos[i],
-                w.vort_str[i],
-                w.src_pos[i],
-                w.src_str[i],
-                -1.0 if oc.flow_radius is None else float(oc.flow_radius),
-                so_pos,
-                so_r,
-                S,
-                traj,
-                ao_r,
-                n_ao,
-                float(oc.clearance),
-                float(oc.smoothness),
-                int(oc.n_noisy),
-                self._noise,
-                plan,
-            )
-            out[i] = plan[0]
+            seed = self._step_seed(int(i), t0) if oc.per_step_seeds else None
+            jobs.append((int(i), seed, (
+                w.wp, w.usv_pos[i, 0], w.usv_pos[i, 1], w.usv_theta[i], w.usv_v[i], t0, plan, w.goal[i],
+                w.flow_u[i], w.vort_pos[i], w.vort_str[i], w.src_pos[i], w.src_str[i],
+                -1.0 if oc.flow_radius is None else float(oc.flow_radius), so_pos, so_r, S, traj, ao_r,
+                n_ao, float(oc.clearance), float(oc.smoothness), int(oc.n_noisy), self._noise, plan,
+            )))  # fmt: skip
+        if self._pool is None:
+            costs = [_run_plan(job) for job in jobs]
+        else:
+            costs = list(self._pool.map(_run_plan, jobs))
+        for (slot, _, _), cost in zip(jobs, costs, strict=True):
+            self.cost[slot] = cost
+            out[slot] = self._plans[slot, 0]
         return out
 
 

@@ -40,7 +40,9 @@ from marineformer.nn.marineformer import ActorCritic
 from marineformer.oracle import OracleConfig, OracleLabeler
 from marineformer.spaces import obs_shapes
 
-__all__ = ["DistillConfig", "Dataset", "Distiller"]
+__all__ = ["LR_SCHEDULES", "DistillConfig", "Dataset", "Distiller"]
+
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,18 @@ class DistillConfig:
     oracle: OracleConfig = OracleConfig(horizon=60, n_noisy=24, clearance=0.3)
     # a checkpoint (directory) whose policy drives round 0 instead of the oracle; None: the oracle
     first_driver: str | None = None
+    # rounds the first driver drives (0 .. first_driver_rounds-1): several rounds of its states,
+    # each checkpointed, so that a killed run gathering many labels loses one round's worth
+    first_driver_rounds: int = 1
+    # gradient steps of round r: round_grad_steps[r], and grad_steps after its end (() : always
+    # grad_steps). (0, 0, 0, 16000) gathers four rounds and fits once, on all of them
+    round_grad_steps: tuple[int, ...] = ()
+    # learning rate within each round's fit: "constant", or "cosine" from learning_rate down to
+    # min_learning_rate over the round's steps (each round's fit restarts at learning_rate)
+    lr_schedule: str = "constant"
+    min_learning_rate: float = 1e-5
+    # threads that run the planner (labels are the same for any count: needs oracle.per_step_seeds)
+    label_threads: int = 1
 
     def validate(self) -> DistillConfig:
         for name in ("num_envs", "first_round_labels", "round_labels", "rounds", "batch", "window"):
@@ -69,6 +83,28 @@ class DistillConfig:
                 raise ConfigError(f"distill.{name}={getattr(self, name)} is invalid: allowed >= 1")
         if not self.student_noise >= 0:
             raise ConfigError(f"distill.student_noise={self.student_noise} is invalid: allowed >= 0")
+        if self.first_driver_rounds < 1:
+            raise ConfigError(
+                f"distill.first_driver_rounds={self.first_driver_rounds} is invalid: allowed >= 1"
+            )
+        if any(n < 0 for n in self.round_grad_steps):
+            raise ConfigError(f"distill.round_grad_steps={list(self.round_grad_steps)}: each must be >= 0")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(
+                f"distill.lr_schedule={self.lr_schedule!r} is invalid: allowed {', '.join(LR_SCHEDULES)}"
+            )
+        if not 0 < self.min_learning_rate <= self.learning_rate:
+            raise ConfigError(
+                f"distill.min_learning_rate={self.min_learning_rate}: give 0 < min_learning_rate <= "
+                f"learning_rate ({self.learning_rate})"
+            )
+        if self.label_threads < 1:
+            raise ConfigError(f"distill.label_threads={self.label_threads} is invalid: allowed >= 1")
+        if self.label_threads > 1 and not self.oracle.per_step_seeds:
+            raise ConfigError(
+                f"distill.label_threads={self.label_threads} needs oracle.per_step_seeds (a run started "
+                "without it draws all its labels from one random stream): use one thread for this run"
+            )
         if self.grad_steps < 0 or not self.learning_rate > 0 or not self.max_grad_norm > 0:
             raise ConfigError("distill.grad_steps >= 0, learning_rate > 0 and max_grad_norm > 0 are required")
         return self
@@ -80,6 +116,8 @@ class DistillConfig:
     def from_dict(cls, data: dict[str, Any]) -> DistillConfig:
         d = dict(data)
         d.setdefault("effective_labels", False)  # runs written before the option
+        if "round_grad_steps" in d:
+            d["round_grad_steps"] = tuple(int(n) for n in d["round_grad_steps"])
         if "oracle" in d:
             o = dict(d["oracle"])
             if "noise" in o:
@@ -154,7 +192,8 @@ class Distiller:
         space = env.single_action_space
         self.low = space.low.astype(np.float32)
         self.high = space.high.astype(np.float32)
-        self.labeler = OracleLabeler(env.world, self.cfg.oracle)
+        self.labeler = OracleLabeler(env.world, self.cfg.oracle, threads=self.cfg.label_threads)
+        self._driver: Any = None
         self.env_steps = 0
         self.normalised = 0  # labelled steps already folded into the input normaliser
         self.round = 0
@@ -171,7 +210,11 @@ class Distiller:
         from marineformer.policy import load_batch_policy
 
         assert self.cfg.first_driver is not None
-        return load_batch_policy(self.cfg.first_driver, num_envs=self.env.num_envs, env_cfg=self.env_cfg)
+        if self._driver is None:
+            self._driver = load_batch_policy(
+                self.cfg.first_driver, num_envs=self.env.num_envs, env_cfg=self.env_cfg
+            )
+        return self._driver
 
     @torch.inference_mode()
     def collect(self, labels: int, oracle_drives: bool, driver: Any = None) -> dict[str, float]:
@@ -187,6 +230,8 @@ class Distiller:
             self._start(slot)
         state = bb.initial_state(E)
         starts = torch.ones(E, dtype=torch.bool)
+        if driver is not None:
+            driver.reset(np.ones(E, np.bool_))  # every env starts a new episode (the driver may be reused)
         ep_obs: list[list[dict[str, np.ndarray]]] = [[] for _ in range(E)]
         ep_lab: list[list[np.ndarray]] = [[] for _ in range(E)]
         got = 0
@@ -199,15 +244,18 @@ class Distiller:
                 v = env.world.usv_v
                 teacher[:, 0] = np.clip(v + teacher[:, 0], 0.0, self.env_cfg.world.max_steer_speed) - v
             u_teacher = np.clip((2.0 * (teacher - self.low) / (self.high - self.low) - 1.0), -1.0, 1.0)
-            feat, state = bb.step(obs_to_tensor(obs), starts, state)
-            mean, _ = pol.heads(feat)
-            if self.cfg.student_noise > 0:
-                mean = mean + self.cfg.student_noise * torch.randn(mean.shape, generator=self.generator)
-            if oracle_drives:
-                act = teacher.astype(np.float32)
-            elif driver is not None:
-                act = np.asarray(driver.act(obs), np.float32)
+            if oracle_drives or driver is not None:
+                if self.cfg.student_noise > 0:  # the same draws as when the student drives
+                    torch.randn((E, 2), generator=self.generator)
+                if oracle_drives:
+                    act = teacher.astype(np.float32)
+                else:
+                    act = np.asarray(driver.act(obs), np.float32)
             else:
+                feat, state = bb.step(obs_to_tensor(obs), starts, state)
+                mean, _ = pol.heads(feat)
+                if self.cfg.student_noise > 0:
+                    mean = mean + self.cfg.student_noise * torch.randn(mean.shape, generator=self.generator)
                 act = scale_action(mean, self.low, self.high)
             self.labeler.applied(act, live)
             for i in np.flatnonzero(live):
@@ -269,7 +317,11 @@ class Distiller:
             )
             self.normalised = n
         losses = []
-        for _ in range(grad_steps):
+        lr0, lr1 = self.cfg.learning_rate, self.cfg.min_learning_rate
+        for k in range(grad_steps):
+            if self.cfg.lr_schedule == "cosine":
+                for group in self.optimizer.param_groups:
+                    group["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1.0 + math.cos(math.pi * k / grad_steps))
             obs, starts, y, mask = self._batch()
             feat = bb.sequence(obs, starts)
             mean = pol.actor_mean(feat)
@@ -285,17 +337,23 @@ class Distiller:
         pol.eval()
         return {"loss": float(np.mean(losses)) if losses else math.nan}
 
+    def grad_steps_of(self, r: int) -> int:
+        """Gradient steps after round ``r`` (``round_grad_steps``, then ``grad_steps``)."""
+        steps = self.cfg.round_grad_steps
+        return int(steps[r]) if r < len(steps) else int(self.cfg.grad_steps)
+
     def run_round(self) -> dict[str, float]:
         """One DAgger round: collect (oracle drives in round 0), then fit on everything."""
         t0 = time.perf_counter()
         first = self.round == 0
         n = self.cfg.first_round_labels if first else self.cfg.round_labels
-        if first and self.cfg.first_driver is not None:
+        if self.cfg.first_driver is not None and self.round < self.cfg.first_driver_rounds:
             col = self.collect(n, oracle_drives=False, driver=self.first_driver())
         else:
             col = self.collect(n, oracle_drives=first)
         t1 = time.perf_counter()
-        fit = self.fit(self.cfg.grad_steps)
+        steps = self.grad_steps_of(self.round)
+        fit = self.fit(steps)
         t2 = time.perf_counter()
         rec = {
             "round": float(self.round),
@@ -303,6 +361,7 @@ class Distiller:
             "labels": col["labels"],
             "data": float(self.data.size),
             "loss": fit["loss"],
+            "grad_steps": float(steps),
             "collect_s": t1 - t0,
             "fit_s": t2 - t1,
             "env_steps": float(self.env_steps),

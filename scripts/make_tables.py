@@ -32,6 +32,8 @@ ROWS = [
     ("MF-PPO", "mf-ppo", "models/mf-ppo", 91, 61.47, 87, 61.93),
     # not in the paper: MarineFormer imitating the privileged planner (DAgger, `marineformer distill`)
     ("MF-DAgger (not in the paper)", "mf-dagger", "models/mf-dagger", None, None, None, None),
+    # the same network with 4 node heads, fitted once on 2.4 M states that models/mf-dagger drove
+    ("MF-DAgger 2 (not in the paper)", "mf-dagger", "models/mf-dagger2", None, None, None, None),
 ]
 SETS = ("test-1", "test-2")
 
@@ -144,6 +146,20 @@ def bench_md() -> str:
                 f"{b['sb3']['train_e2e_sps']:,.0f} env-steps/s; ratio **{b['ratio']:.1f}×** (targets: 5,000 env-steps/s, 5×)."
             )
         out.append(line)
+    p = RESULTS / "bench-distill.json"
+    if p.exists():
+        b = json.loads(p.read_text())
+        lab, fit = b["labels_per_second"], b["fit_step"]
+        many = next(k for k in lab if k.endswith("_threads"))
+        out.append(
+            f"- **Distillation** (`python bench/distill.py --out results/bench-distill.json`): a training "
+            f"step of the 4-head student (64 windows × 39 steps, {fit['threads']} torch threads) "
+            f"**{fit['ours_ms']:.1f} ms**, with each head's keys and values formed {fit['baseline_ms']:.1f} ms; "
+            f"ratio **{fit['ratio']:.2f}×** (largest output difference {fit['max_output_difference']:.1e}); "
+            f"the planner labels **{lab[many]:,} states/s** on {many.split('_')[0]} threads, "
+            f"{lab['one_thread']:,} on one; ratio **{lab['ratio']:.2f}×** "
+            f"(identical labels: {'yes' if lab['identical_labels'] else 'no'})."
+        )
     p = RESULTS / "bench-ros.json"
     if p.exists():
         out.append(

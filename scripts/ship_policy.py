@@ -96,9 +96,14 @@ def _distill_curve(config: dict, title: str, out: Path) -> None:
         (steps, [h["driver_success_rate"] for h in hist], "success rate of the round's episodes", "o-"),
         (steps, [h["loss"] for h in hist], "imitation loss after the round's fit", "o-"),
     ]
-    _two_panels(
-        panels, title, "round 0: the oracle drives; later rounds: the student drives, the oracle labels", out
-    )
+    d = config.get("distill", {})
+    driver, k = d.get("first_driver"), min(int(d.get("first_driver_rounds", 1)), len(hist))
+    if driver is None:
+        note = "round 0: the oracle drives; later rounds: the student drives, the oracle labels"
+    else:
+        first = "round 0" if k == 1 else f"rounds 0-{k - 1}"
+        note = f"{first}: {driver} drives; later rounds: the student; the oracle labels all"
+    _two_panels(panels, title, note, out)
 
 
 def _cpu_name() -> str:

@@ -252,6 +252,7 @@ def test_rounds_of_a_first_driver_then_one_cosine_fit_from_the_cli(cfg, tmp_path
     assert [h["grad_steps"] for h in conf["history"]] == [0, 0, 4]
     assert conf["distill"]["round_grad_steps"] == [0, 0, 4] and conf["distill"]["label_threads"] == 2
     assert conf["distill"]["oracle"]["per_step_seeds"] is True  # labels that do not depend on threads
+    assert conf["init"]["role"] == "driver of rounds 0-1"
     # one fit of 4 steps, cosine from 1e-3 down towards 1e-5
     assert lrs[0] == pytest.approx(1e-3) and lrs == sorted(lrs, reverse=True) and lrs[-1] < 0.2e-3
     # resumed, the rounds to come take grad_steps after the list's end, at a constant rate

@@ -207,7 +207,9 @@ def distill(
             "algo": c.get("algo"),
             "env_steps": int(c.get("env_steps", c.get("num_timesteps", 0))),
             "wall_clock_s": c.get("wall_clock_s"),
-            "role": "round-0 driver",
+            "role": "round-0 driver"
+            if cfg.first_driver_rounds == 1
+            else f"driver of rounds 0-{cfg.first_driver_rounds - 1}",
         }
     t0 = time.perf_counter()
     while d.round < cfg.rounds:

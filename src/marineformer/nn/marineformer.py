@@ -256,7 +256,7 @@ class KVAttention(nn.Module):
 
         Also in the hidden space: head j's scores are φ·(W_k,jᵀ q_j) and its message
         W_v,j (Σ_n w_jn φ_n) + b_v,j Σ_n w_jn, so K and V (B, N, d) are never formed
-        (about 1.7x faster per training step with 4 heads than materialising them).
+        (about 2x faster per training step with 4 heads than materialising them, `bench/distill.py`).
         """
         bsz, _, hid = phi.shape
         heads = self.heads

@@ -270,7 +270,9 @@ def test_static_sonar_memory_plans_around_what_the_sonar_returned_from(cfg):
 def test_per_step_seeds_give_the_same_labels_in_any_env_order_and_thread_count(cfg):
     """Each plan's draws come from (episode seed, step): two threads, or the envs in reverse, label alike."""
     scenes = [fixed_scene("test-2", k, cfg) for k in range(6)]
-    oc = OracleConfig(horizon=40, n_noisy=8, predict="constant_velocity", warm_start=False, per_step_seeds=True)
+    oc = OracleConfig(
+        horizon=40, n_noisy=8, predict="constant_velocity", warm_start=False, per_step_seeds=True
+    )
 
     def labels(order, threads, oc=oc):
         w = World(cfg, len(order))

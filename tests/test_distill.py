@@ -265,3 +265,6 @@ def test_rounds_of_a_first_driver_then_one_cosine_fit_from_the_cli(cfg, tmp_path
         DistillConfig(label_threads=2).validate()  # one random stream for all envs: one thread only
     with pytest.raises(ConfigError, match="lr_schedule"):
         DistillConfig(lr_schedule="linear").validate()
+    with pytest.raises(ConfigError, match="min_learning_rate"):
+        DistillConfig(lr_schedule="cosine", learning_rate=1e-6).validate()
+    DistillConfig(learning_rate=1e-6).validate()  # a constant rate below the cosine's floor is fine

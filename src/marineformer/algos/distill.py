@@ -93,7 +93,7 @@ class DistillConfig:
             raise ConfigError(
                 f"distill.lr_schedule={self.lr_schedule!r} is invalid: allowed {', '.join(LR_SCHEDULES)}"
             )
-        if not 0 < self.min_learning_rate <= self.learning_rate:
+        if self.lr_schedule == "cosine" and not 0 < self.min_learning_rate <= self.learning_rate:
             raise ConfigError(
                 f"distill.min_learning_rate={self.min_learning_rate}: give 0 < min_learning_rate <= "
                 f"learning_rate ({self.learning_rate})"

@@ -9,8 +9,8 @@
   outputs of the two agree to float precision (checked here); ``ratio`` = baseline
   time / ours.
 * ``labels_per_second``: ``models/mf-dagger`` drives 16 envs and the sensor-only
-  planner of the shipped students labels every state (the settings of ``marineformer
-  distill``'s planner flags in the README), with one planner thread and with
+  planner that labelled ``models/mf-dagger2`` (read from its ``config.json``) labels every state,
+  with one planner thread and with
   ``--label-threads`` (per-step seeds: the labels are checked to be identical);
   ``ratio`` = threaded / one thread.
 
@@ -31,27 +31,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from marineformer.algos.distill import Dataset, DistillConfig, Distiller
+from marineformer.algos.distill import DistillConfig, Distiller
 from marineformer.config import env_config_for
 from marineformer.nn import marineformer as mf
-from marineformer.oracle import OracleConfig, OracleLabeler
+from marineformer.oracle import OracleLabeler
 from marineformer.policy import load_batch_policy
 from marineformer.vector_env import MarineNavVectorEnv
 
 REPO = Path(__file__).resolve().parents[1]
-PLANNER = OracleConfig(
-    horizon=60,
-    n_noisy=24,
-    clearance=0.6,
-    sense_radius=5.0,
-    static_sense_radius=5.0,
-    static_sonar_memory=0,
-    smoothness=1.0,
-    warm_start=False,
-    flow_radius=2.5,
-    predict="constant_velocity",
-    per_step_seeds=True,
-)
+# the sensor-only planner that labelled the shipped student's states (per-step seeds)
+PLANNER = DistillConfig.from_dict(
+    json.loads((REPO / "models" / "mf-dagger2" / "config.json").read_text())["distill"]
+).oracle
 
 
 def _materialised(
@@ -100,10 +91,7 @@ def bench_fit(threads: int, steps: int, seed: int) -> dict[str, float]:
     net_cfg = dataclasses.replace(mf.NetworkConfig(), node_heads=4, node_layers=2, head_hidden=128)
     net = mf.build_actor_critic(net_cfg, cfg, seed=seed)
     env = MarineNavVectorEnv(cfg, 16, test_set="test-2", seed=seed)
-    d = Distiller(
-        net, env, cfg, DistillConfig(oracle=dataclasses.replace(PLANNER, per_step_seeds=False)), seed=seed
-    )
-    d.data = Dataset(cfg, 12_000)
+    d = Distiller(net, env, cfg, DistillConfig(first_round_labels=6_000, rounds=1, oracle=PLANNER), seed=seed)
     d.collect(6_000, oracle_drives=True)
     d.fit(0)  # fold the data into the input normaliser
     torch.set_num_threads(threads)
@@ -142,6 +130,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
+    drive(16, 2, 1, args.seed)  # compile the planner (numba) outside the timings
     one, _, rate1 = drive(16, args.label_steps, 1, args.seed)
     many, _, rate_n = drive(16, args.label_steps, args.label_threads, args.seed)
     res = {

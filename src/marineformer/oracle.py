@@ -372,7 +372,6 @@ class OracleLabeler:
                 f"OracleLabeler threads={threads} needs OracleConfig.per_step_seeds=True: with one random "
                 "stream for all envs the labels would depend on which thread plans first"
             )
-        self.threads = threads
         # the planner (numba, nogil) runs in these threads; numba's generator is per thread
         self._pool = ThreadPoolExecutor(threads, thread_name_prefix="oracle") if threads > 1 else None
         self._ep_seed = np.zeros(world.num_envs, np.int64)

@@ -154,6 +154,14 @@ def main() -> None:
             config, f"{args.name}: {config['network']['arch']} DAgger student", dest / "training_curve.png"
         )
         stages: list[dict[str, Any]] = [{"stage": "distill", "env_steps": steps, "wall_clock_hours": hours}]
+        reused = config.get("data_from")  # `distill --data-from`: another run collected the first rounds
+        if reused:
+            n = int(reused["rounds"])
+            secs = sum(float(h["collect_s"]) for h in config["history"][:n])
+            args.note.append(
+                f"Rounds 0-{n - 1} reuse the labelled steps that {reused['run']} collected (its driver and "
+                f"planner); their collection time, {secs / 3600:.2f} h, is part of this stage's wall clock."
+            )
     else:
         scalars = _scalars(args.run)
         steps = int(config["num_timesteps"])

@@ -259,6 +259,7 @@ def test_rounds_of_a_first_driver_then_one_cosine_fit_from_the_cli(cfg, tmp_path
     lrs.clear()
     assert main(["distill", "--resume", str(run), "--rounds", "4", "--lr-schedule", "constant"]) == 0
     assert drivers[-1] == "student" and lrs == [pytest.approx(1e-3)] * 2
+    assert main(["distill", "--resume", str(run), "--fit-checkpoint-steps", "-1"]) == 2
     with pytest.raises(SystemExit):  # argparse says what is wrong with the list
         main(["distill", "--resume", str(run), "--round-grad-steps", "1,x"])
     with pytest.raises(ConfigError, match="per_step_seeds"):
@@ -268,3 +269,184 @@ def test_rounds_of_a_first_driver_then_one_cosine_fit_from_the_cli(cfg, tmp_path
     with pytest.raises(ConfigError, match="min_learning_rate"):
         DistillConfig(lr_schedule="cosine", learning_rate=1e-6).validate()
     DistillConfig(learning_rate=1e-6).validate()  # a constant rate below the cosine's floor is fine
+
+
+def test_a_run_killed_inside_a_fit_resumes_there_and_ends_as_if_never_stopped(
+    cfg, tmp_path, monkeypatch, capsys
+):
+    import marineformer.distillation as distillation
+
+    run_cfg = TINY.__class__(**{**TINY.__dict__, "grad_steps": 7, "fit_checkpoint_steps": 3})
+    whole = distill(tmp_path / "whole", cfg=run_cfg, seed=2)
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    # progress lines inside each fit (steps 3 and 6 of 7), then the round's record
+    assert [(x.get("fit_step"), x["round"]) for x in lines] == [
+        (3, 0),
+        (6, 0),
+        (None, 0),
+        (3, 1),
+        (6, 1),
+        (None, 1),
+    ]
+    assert sorted(p.name for p in (tmp_path / "whole" / "checkpoints").iterdir()) == [
+        "round-0000",
+        "round-0001",
+    ]
+
+    save = distillation.save_inside_fit
+    saved = []
+
+    def killed_after_second(run_dir, d, meta):
+        path = save(run_dir, d, meta)
+        saved.append(path.name)
+        if d.round == 1 and d.fit_progress["step"] == 6:
+            raise KeyboardInterrupt  # as if killed right after this checkpoint
+        return path
+
+    monkeypatch.setattr(distillation, "save_inside_fit", killed_after_second)
+    run = tmp_path / "killed"
+    with pytest.raises(KeyboardInterrupt):
+        distill(run, cfg=run_cfg, seed=2, progress=False)
+    assert saved[-1] == "round-0001-step-0000006"
+    assert (
+        json.loads((run / "latest.json").read_text())["checkpoint"] == "checkpoints/round-0001-step-0000006"
+    )
+    # the round's data is on disk with the checkpoint; older checkpoints inside fits are gone
+    assert (run / "data" / "round-0001.npz").is_file()
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [
+        "round-0000",
+        "round-0001-step-0000006",
+    ]
+    conf = json.loads((run / "checkpoints" / "round-0001-step-0000006" / "config.json").read_text())
+    assert (
+        conf["round"] == 1 and conf["fit_progress"]["step"] == 6 and conf["fit_progress"]["loss_steps"] == 6
+    )
+    assert load_policy(run).config.arch == "marineformer"  # loads like any checkpoint
+
+    monkeypatch.setattr(distillation, "save_inside_fit", save)
+    collects = []
+    collect = Distiller.collect
+
+    def recording(self, labels, oracle_drives, driver=None):
+        collects.append(self.round)
+        return collect(self, labels, oracle_drives, driver)
+
+    monkeypatch.setattr(Distiller, "collect", recording)
+    resumed = distill(run, resume=True, progress=False)
+    assert collects == []  # round 1's labels were kept: only its last step was left to fit
+    assert resumed.round == 2 and len(resumed.history) == 2
+    for key in ("labels", "data", "grad_steps", "env_steps", "driver_success_rate", "loss"):
+        assert [h[key] for h in resumed.history] == pytest.approx([h[key] for h in whole.history]), key
+    a, b = whole.policy.state_dict(), resumed.policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # the same weights, bit for bit
+    np.testing.assert_array_equal(
+        resumed.data.labels[: resumed.data.size], whole.data.labels[: whole.data.size]
+    )
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["round-0000", "round-0001"]
+    with pytest.raises(ConfigError, match="fit_checkpoint_steps"):
+        DistillConfig(fit_checkpoint_steps=-1).validate()
+
+
+def test_binned_action_head_decodes_the_mode_and_fits_two_hot_targets():
+    from marineformer.nn.marineformer import BinnedActionHead
+
+    head = BinnedActionHead(torch.nn.Identity(), action_dim=2, bins=21)
+    assert head.centres[[0, 5, 10, 15, 20]].tolist() == [
+        -1.0,
+        -0.5,
+        0.0,
+        0.5,
+        1.0,
+    ]  # the planner's manoeuvres
+    # two modes, hard left (0.55) and hard right (0.45): the mode, where a mean would be a slight turn
+    p = torch.full((2, 21), 1e-6)
+    p[:, 0], p[:, 20] = 0.55, 0.45
+    assert head(p.log().reshape(1, 42))[0].tolist() == pytest.approx([-1.0, -1.0], abs=1e-4)
+    # a value between two centres: two-hot targets, and the decoded action is that value again
+    y = torch.tensor([[0.33, -0.87], [1.0, -1.0], [0.0, 0.5]])
+    x = (y + 1) * 10
+    lo = x.floor().clamp(max=19)
+    two_hot = torch.zeros(3, 2, 21)
+    two_hot.scatter_(-1, lo.long()[..., None], (1 - (x - lo))[..., None])
+    two_hot.scatter_add_(-1, lo.long()[..., None] + 1, (x - lo)[..., None])
+    logits = (two_hot + 1e-9).log().reshape(3, 42)
+    assert torch.allclose(head(logits), y, atol=1e-5)
+    # the cross-entropy is lowest at the two-hot target itself
+    at_target = head.loss(logits, y)
+    assert torch.all(head.loss(logits, (y + 0.2).clamp(-1, 1)) > at_target + 0.1)
+    assert torch.all(at_target < head.loss(torch.zeros(3, 42), y))
+
+
+def test_a_student_with_action_bins_distils_loads_and_refuses_ppo(cfg, tmp_path):
+    from marineformer.algos.ppo import PPO
+    from marineformer.cli import main
+
+    run = tmp_path / "bins"
+    args = ["distill", "--out", str(run), "--first-labels", "200", "--rounds", "1", "--grad-steps", "40"]
+    args += ["--num-envs", "4", "--action-bins", "21", "--lr", "3e-3"]
+    assert main(args) == 0
+    conf = json.loads((run / "checkpoints" / "round-0000" / "config.json").read_text())
+    assert conf["network"]["action_bins"] == 21
+    pol = load_policy(run)
+    env = MarineNavVectorEnv(cfg, 1, seed=1)
+    obs, _ = env.reset()
+    pol.reset()
+    a = pol.act({k: v[0] for k, v in obs.items()})
+    assert a.shape == (2,) and np.all(np.abs(a) <= 0.1 + 1e-6)
+    net = build_actor_critic(NetworkConfig(action_bins=21), cfg, seed=0)
+    d = Distiller(net, MarineNavVectorEnv(cfg, 4, seed=5), cfg, TINY, seed=0)
+    d.collect(240, oracle_drives=True)
+    first = d.fit(1)["loss"]
+    d.optimizer.param_groups[0]["lr"] = 3e-3
+    d.fit(60)
+    assert d.fit(5)["loss"] < 0.7 * first  # cross-entropy over the bins goes down
+    assert main(["distill", "--resume", str(run), "--action-bins", "11"]) == 2  # fixed for a run
+    with pytest.raises(ConfigError, match="action_bins"):
+        NetworkConfig(action_bins=2).validate()
+    with pytest.raises(ConfigError, match="Gaussian"):
+        PPO(MarineNavVectorEnv(cfg, 2, seed=0), policy=net)
+
+
+def test_a_run_reusing_driven_rounds_equals_one_that_collected_them(cfg, tmp_path):
+    from marineformer.cli import main
+
+    driver = tmp_path / "driver"
+    distill(driver, cfg=TINY.__class__(**{**TINY.__dict__, "rounds": 1}), seed=5, progress=False)
+    collect_cfg = TINY.__class__(
+        **{**TINY.__dict__, "rounds": 3, "first_driver": str(driver), "first_driver_rounds": 2}
+    )
+    collect_cfg = collect_cfg.__class__(**{**collect_cfg.__dict__, "round_grad_steps": (0, 0, 4)})
+    collect_cfg = collect_cfg.__class__(**{**collect_cfg.__dict__, "fit_checkpoint_steps": 2})
+    source = tmp_path / "source"
+    distill(source, cfg=collect_cfg, seed=4, progress=False)
+    # the same collection with another student (binned head), collected afresh and reused
+    bins = NetworkConfig(action_bins=21)
+    afresh = distill(tmp_path / "afresh", cfg=collect_cfg, seed=4, net_cfg=bins, progress=False)
+    fit_cfg = DistillConfig(rounds=3, round_grad_steps=(0, 0, 4), grad_steps=3, batch=8, window=8)
+    fit_cfg = fit_cfg.__class__(**{**fit_cfg.__dict__, "fit_checkpoint_steps": 2})
+    reused = distill(
+        tmp_path / "reused", cfg=fit_cfg, net_cfg=bins, data_from=source, data_rounds=2, progress=False
+    )
+    n = reused.data.size
+    assert n == afresh.data.size
+    np.testing.assert_array_equal(reused.data.labels[:n], afresh.data.labels[:n])
+    np.testing.assert_array_equal(reused.data.obs["ao"][:n], afresh.data.obs["ao"][:n])
+    a, b = afresh.policy.state_dict(), reused.policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # same labels, same fit: the same student
+    src_conf = json.loads((source / "checkpoints" / "round-0002" / "config.json").read_text())
+    conf = json.loads((tmp_path / "reused" / "checkpoints" / "round-0002" / "config.json").read_text())
+    assert conf["init"] == src_conf["init"] and conf["data_from"]["rounds"] == 2
+    assert conf["distill"]["first_driver"] == str(driver) and conf["seed"] == 4
+    # the source's collection time is in the budget
+    assert [h["collect_s"] for h in conf["history"][:2]] == [h["collect_s"] for h in src_conf["history"][:2]]
+    assert conf["wall_clock_s"] >= sum(h["collect_s"] for h in src_conf["history"][:2])
+    assert conf["env_steps"] == src_conf["env_steps"]
+    link = tmp_path / "reused" / "data" / "round-0001.npz"
+    assert link.stat().st_ino == (source / "data" / "round-0001.npz").stat().st_ino  # linked, not copied
+    # only rounds the driver drove can be reused; the run's own collection settings are refused
+    with pytest.raises(ConfigError, match="data-rounds 3"):
+        distill(tmp_path / "bad", cfg=fit_cfg, data_from=source, data_rounds=3, progress=False)
+    bad = ["distill", "--out", str(tmp_path / "bad2"), "--data-from", str(source), "--data-rounds", "2"]
+    assert main([*bad, "--oracle-clearance", "0.5"]) == 2
+    assert main([*bad, "--seed", "1"]) == 2
+    assert main(["distill", "--out", str(tmp_path / "bad3"), "--data-from", str(source)]) == 2

@@ -14,7 +14,10 @@ Run directory layout::
 A checkpoint is written after every round (collect + fit) into a temporary
 directory renamed into place, then ``latest.json`` is replaced: a killed run
 loses at most the round in progress, and ``--resume DIR`` reloads the weights,
-the optimizer, and the data of the finished rounds. The student checkpoint
+the optimizer, and the data of the finished rounds. With ``--fit-checkpoint-steps N``
+a checkpoint ``checkpoints/round-0004-step-0002000`` (and a progress line) is also
+written every N gradient steps inside a fit, with the round's data: a killed run
+then resumes inside the fit and ends as if it had not been stopped. The student checkpoint
 loads like any trained policy (``marineformer eval --method mf-dagger --checkpoint
 DIR``) and ``marineformer train --init DIR`` fine-tunes it with PPO. See
 :mod:`marineformer.algos.distill` for the method and :mod:`marineformer.oracle`
@@ -26,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import shutil
 import time
@@ -73,14 +77,16 @@ def _load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor]
     opt.load_state_dict({"state": state, "param_groups": groups})
 
 
-def save_round(run_dir: Path, d: Distiller, meta: dict[str, Any], data_from: int) -> Path:
-    """Write the round's data slice and a checkpoint of the student atomically; return its directory."""
+def _save_data(run_dir: Path, d: Distiller, r: int, data_from: int) -> None:
     data_dir = run_dir / "data"
     data_dir.mkdir(parents=True, exist_ok=True)
-    name = f"round-{d.round - 1:04d}"
+    name = f"round-{r:04d}"
     tmp_npz = data_dir / f".{name}.tmp-{os.getpid()}.npz"
     np.savez(tmp_npz, **d.data.block(data_from, d.data.size))  # type: ignore[arg-type]
     os.replace(tmp_npz, data_dir / f"{name}.npz")
+
+
+def _write_checkpoint(run_dir: Path, d: Distiller, meta: dict[str, Any], name: str) -> Path:
     root = run_dir / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
     final, tmp = root / name, root / f".tmp-{name}-{os.getpid()}"
@@ -107,6 +113,8 @@ def save_round(run_dir: Path, d: Distiller, meta: dict[str, Any], data_from: int
         "optimizer_param_groups": groups,
         **meta,
     }
+    if d.fit_progress is not None:
+        config["fit_progress"] = d.fit_progress
     (tmp / "config.json").write_text(json.dumps(config, indent=2))
     save_file(
         {k: v.detach().contiguous() for k, v in d.policy.state_dict().items()}, str(tmp / "model.safetensors")
@@ -116,9 +124,32 @@ def save_round(run_dir: Path, d: Distiller, meta: dict[str, Any], data_from: int
         shutil.rmtree(final)
     os.replace(tmp, final)
     _atomic_json(run_dir / "latest.json", {"checkpoint": f"checkpoints/{name}"})
-    for p in sorted(q for q in root.iterdir() if q.name.startswith("round-") and q != final)[:-1]:
-        shutil.rmtree(p, ignore_errors=True)
+    # keep the new checkpoint and the last finished round before it; drop older ones and any
+    # checkpoint from inside a fit that this one supersedes
+    others = sorted(q for q in root.iterdir() if q.name.startswith("round-") and q != final)
+    finished = [q for q in others if "-step-" not in q.name]
+    for q in [q for q in others if "-step-" in q.name] + finished[:-1]:
+        shutil.rmtree(q, ignore_errors=True)
     return final
+
+
+def save_round(
+    run_dir: Path, d: Distiller, meta: dict[str, Any], data_from: int, data_saved: bool = False
+) -> Path:
+    """Write the round's data slice (unless ``data_saved``) and a checkpoint of the student atomically."""
+    if not data_saved:
+        _save_data(run_dir, d, d.round - 1, data_from)
+    return _write_checkpoint(run_dir, d, meta, f"round-{d.round - 1:04d}")
+
+
+def save_inside_fit(run_dir: Path, d: Distiller, meta: dict[str, Any]) -> Path:
+    """Checkpoint of the round in progress, inside its fit (its data is written with the first one)."""
+    part = d.fit_progress
+    assert part is not None
+    if not part.get("data_saved"):
+        _save_data(run_dir, d, int(part["round"]), int(part["data_from"]))
+        part["data_saved"] = True
+    return _write_checkpoint(run_dir, d, meta, f"round-{int(part['round']):04d}-step-{int(part['step']):07d}")
 
 
 def _restore(d: Distiller, run_dir: Path) -> dict[str, Any]:
@@ -141,7 +172,8 @@ def _restore(d: Distiller, run_dir: Path) -> dict[str, Any]:
     d.env_steps = int(cfg["env_steps"])
     d._episodes_started = int(cfg["episodes_started"])
     d.history = list(cfg["history"])
-    for r in range(d.round):
+    part = cfg.get("fit_progress")
+    for r in range(d.round + (part is not None)):  # a checkpoint inside a fit has that round's data too
         f = run_dir / "data" / f"round-{r:04d}.npz"
         if not f.is_file():
             raise CheckpointError(f"{f} is missing: the run's data of round {r} is needed to resume it")
@@ -155,6 +187,7 @@ def _restore(d: Distiller, run_dir: Path) -> dict[str, Any]:
     # runs written before this was recorded had folded all their data into the normaliser
     d.normalised = int(cfg.get("normalised", d.data.size))
     d.rng = np.random.default_rng([d.seed, d.round])
+    d.fit_progress = part
     return cfg
 
 
@@ -169,12 +202,32 @@ def distill(
     env_cfg: EnvConfig | None = None,
     net_cfg: NetworkConfig | None = None,
     progress: bool = True,
+    data_from: Path | str | None = None,
+    data_rounds: int = 0,
 ) -> Distiller:
+    """Run (or ``resume``) a distillation in ``out``; see the module docstring.
+
+    ``data_from`` / ``data_rounds`` (a new run): rounds 0..data_rounds-1 take the labelled steps of
+    that run's rounds instead of collecting them. Only rounds that the planner or a fixed driver
+    drove qualify (their states do not depend on the student), and the new run takes over that
+    run's collection settings (planner, driver, envs, seed, scenes), its driver's budget and the
+    rounds' recorded collection time: it is the run that would have collected the same labels.
+    """
     from marineformer.vector_env import MarineNavVectorEnv
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     prior: dict[str, Any] | None = None
+    source: dict[str, Any] | None = None
+    if data_from is not None:
+        if resume:
+            raise ConfigError("data_from starts a new run; a resumed run keeps the data it has")
+        data_from = Path(data_from)
+        source = _reusable_source(data_from, data_rounds)
+        src = DistillConfig.from_dict(source["distill"])
+        cfg = dataclasses.replace(cfg or DistillConfig(), **{k: getattr(src, k) for k in _COLLECTION_FIELDS})
+        env_cfg = EnvConfig.from_dict(source["env"])
+        test_set, seed = source["test_set"], int(source["seed"])
     if resume:
         prior = read_checkpoint(resolve_checkpoint(out)).config
         cfg = DistillConfig.from_dict(prior["distill"])
@@ -197,8 +250,14 @@ def distill(
         for group in d.optimizer.param_groups:  # the rounds to come use this run's (maybe new) rate
             group["lr"] = cfg.learning_rate
     meta: dict[str, Any] = {"test_set": test_set, "seed": seed, "num_envs": cfg.num_envs}
+    if prior is not None and "data_from" in prior:
+        meta["data_from"] = prior["data_from"]
+    elif source is not None:
+        meta["data_from"] = {"run": str(data_from), "rounds": data_rounds}
     if prior is not None and "init" in prior:
         meta["init"] = prior["init"]
+    elif source is not None and "init" in source:
+        meta["init"] = source["init"]
     elif cfg.first_driver is not None:
         # the driver's own training is part of this student's budget (ship_policy lists it as a stage)
         c = read_checkpoint(resolve_checkpoint(cfg.first_driver)).config
@@ -212,11 +271,44 @@ def distill(
             else f"driver of rounds 0-{cfg.first_driver_rounds - 1}",
         }
     t0 = time.perf_counter()
-    while d.round < cfg.rounds:
-        before = d.data.size
-        rec = d.run_round()
+    last = [t0, 0]  # time and fit step of the last checkpoint inside a fit (for its progress line)
+    data_saved = [-1]  # the round whose data a checkpoint inside its fit has written
+
+    def inside_fit(dd: Distiller) -> None:
+        assert dd.fit_progress is not None
+        part = dd.fit_progress
         meta["wall_clock_s"] = wall + time.perf_counter() - t0
-        save_round(out, d, meta, before)
+        save_inside_fit(out, dd, meta)
+        data_saved[0] = dd.round
+        if progress:
+            now, k = time.perf_counter(), int(part["step"])
+            rate = (k - last[1]) / (now - last[0]) if k > last[1] else math.nan
+            line = {"round": dd.round, "fit_step": k, "of": dd.grad_steps_of(dd.round)}
+            line |= {"loss": round(part["loss_sum"] / max(1, part["loss_steps"]), 4)}
+            print(
+                json.dumps(
+                    line | {"steps_per_s": round(rate, 2), "wall_clock_s": round(meta["wall_clock_s"], 1)}
+                ),
+                flush=True,
+            )
+            last[:] = [now, k]
+
+    while d.round < cfg.rounds:
+        part = d.fit_progress
+        before = d.data.size if part is None else int(part["data_from"])
+        last[:] = [time.perf_counter(), 0 if part is None else int(part["step"])]
+        reuse = None
+        if source is not None and d.round < data_rounds and part is None:
+            reuse = _reused_round(Path(data_from or ""), source, d.round, out)
+            wall += reuse[3]["collect_s"]  # the labels took that run this long to collect
+            data_saved[0] = d.round
+            if "episodes_started" not in reuse[3]:
+                # a run that did not record its episode count per round: later rounds take new episodes
+                d._episodes_started = max(d._episodes_started, int(source["episodes_started"]))
+        rec = d.run_round(on_fit_checkpoint=inside_fit, reuse=reuse)
+        meta["wall_clock_s"] = wall + time.perf_counter() - t0
+        saved = data_saved[0] == d.round - 1 or (part is not None and bool(part.get("data_saved")))
+        save_round(out, d, meta, before, data_saved=saved)
         if progress:
             print(
                 json.dumps(
@@ -226,6 +318,77 @@ def distill(
                 flush=True,
             )
     return d
+
+
+# what decides the states and labels of a round (a run that reuses another's labels takes these)
+_COLLECTION_FIELDS = (
+    "num_envs",
+    "first_round_labels",
+    "round_labels",
+    "student_noise",
+    "effective_labels",
+    "oracle",
+    "first_driver",
+    "first_driver_rounds",
+    "label_threads",
+)
+
+
+# the CLI's options (argparse names) that decide how a run collects, refused with --data-from
+_RUN_COLLECTION_FLAGS = (
+    "test_set",
+    "seed",
+    "first_labels",
+    "num_envs",
+    "student_noise",
+    "first_driver",
+    "round_labels",
+    "first_driver_rounds",
+    "label_threads",
+)
+
+
+def _reusable_source(run: Path, rounds: int) -> dict[str, Any]:
+    """The latest checkpoint config of ``run``, if its rounds 0..rounds-1 can be reused."""
+    cfg = read_checkpoint(resolve_checkpoint(run)).config
+    if cfg.get("algo") != "distill":
+        raise ConfigError(f"--data-from {run}: not a `marineformer distill` run")
+    src = DistillConfig.from_dict(cfg["distill"])
+    driven = src.first_driver_rounds if src.first_driver is not None else 1
+    have = int(cfg["round"])
+    if not 1 <= rounds <= min(have, driven):
+        raise ConfigError(
+            f"--data-rounds {rounds}: {run} has {have} finished rounds, of which rounds 0-{driven - 1} were "
+            f"driven by {'its --first-driver' if src.first_driver else 'the planner'} (the student drove the "
+            f"rest, so their states depend on that student): give 1..{min(have, driven)}"
+        )
+    return cfg
+
+
+def _reused_round(
+    run: Path, source: dict[str, Any], r: int, out: Path
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, dict[str, float]]:
+    """Round r's labelled steps of ``run`` (linked into ``out``'s data) and its record."""
+    f = run / "data" / f"round-{r:04d}.npz"
+    if not f.is_file():
+        raise CheckpointError(f"{f} is missing: --data-from needs the data of each reused round")
+    dest = out / "data" / f.name
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    if dest.exists():
+        dest.unlink()
+    try:
+        os.link(f, dest)  # a hard link: the same file, no copy
+    except OSError:
+        shutil.copyfile(f, dest)
+    with np.load(f, allow_pickle=False) as z:
+        obs = {k[4:]: z[k] for k in z.files if k.startswith("obs.")}
+        starts, labels = z["starts"], z["labels"]
+    rec = source["history"][r]
+    if int(rec["labels"]) != int(labels.shape[0]):
+        raise CheckpointError(
+            f"{f} holds {labels.shape[0]} steps, its run's record says {int(rec['labels'])}"
+        )
+    return obs, starts, labels, rec
 
 
 def register_cli(subparsers: argparse._SubParsersAction) -> None:
@@ -239,6 +402,15 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     # new-run settings (a resumed run keeps its checkpoint's)
     p.add_argument("--arch", choices=sorted(_METHOD_OF_ARCH), default=None, help="default marineformer")
     add_node_options(p)
+    p.add_argument(
+        "--action-bins",
+        type=int,
+        default=None,
+        metavar="K",
+        help="the student's actor head: K bins per action dimension, trained by cross-entropy and "
+        "decoded at the most likely bin (21 puts every planner manoeuvre on a bin; default 0: a "
+        "regression head)",
+    )
     p.add_argument("--test-set", default=None, help="scene distribution (training seeds), default test-2")
     p.add_argument("--seed", type=int, default=None, help="default 0")
     p.add_argument(
@@ -315,6 +487,18 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         help="std of the noise added to the student's actions while it drives, in units of the action "
         f"limit (default {dc.student_noise}): it visits, and is labelled in, states off its own path",
     )
+    p.add_argument(
+        "--data-from",
+        type=Path,
+        default=None,
+        metavar="RUN",
+        help="a new run whose first --data-rounds rounds take RUN's labelled steps instead of collecting "
+        "them (rounds the planner or a --first-driver drove); it keeps RUN's planner, driver, envs, seed "
+        "and scenes, and counts RUN's collection time and driver in its budget",
+    )
+    p.add_argument(
+        "--data-rounds", type=int, default=None, metavar="N", help="with --data-from: how many rounds"
+    )
     p.add_argument("--out", type=Path, help="run directory")
     p.add_argument("--resume", type=Path, help="continue the run in this directory")
     # these also apply to the rounds a resumed run has still to do
@@ -370,6 +554,14 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         help="threads that run the planner (default 1). A new run given this flag seeds each plan from its "
         "episode and step, so its labels are the same for any thread count",
     )
+    p.add_argument(
+        "--fit-checkpoint-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also write a checkpoint (and a progress line) every N gradient steps inside a fit, so that "
+        "a killed run resumes there (default 0: after each round only)",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.set_defaults(func=_run)
 
@@ -396,6 +588,7 @@ def _run(args: argparse.Namespace) -> int:
             ("first_driver_rounds", args.first_driver_rounds),
             ("round_grad_steps", args.round_grad_steps),
             ("label_threads", args.label_threads),
+            ("fit_checkpoint_steps", args.fit_checkpoint_steps),
         )
         if v is not None
     }
@@ -409,6 +602,7 @@ def _run(args: argparse.Namespace) -> int:
                 ("--node-heads", args.node_heads),
                 ("--node-layers", args.node_layers),
                 ("--head-hidden", args.head_hidden),
+                ("--action-bins", args.action_bins),
                 ("--test-set", args.test_set),
                 ("--seed", args.seed),
                 ("--first-labels", args.first_labels),
@@ -423,6 +617,8 @@ def _run(args: argparse.Namespace) -> int:
                 ("--oracle-no-warm-start", args.oracle_no_warm_start),
                 ("--oracle-flow-radius", args.oracle_flow_radius),
                 ("--oracle-clearance", args.oracle_clearance),
+                ("--data-from", args.data_from),
+                ("--data-rounds", args.data_rounds),
             )
             if v is not None
         ]
@@ -435,6 +631,20 @@ def _run(args: argparse.Namespace) -> int:
     else:
         if args.out is None:
             raise ConfigError("give --out DIR (or --resume DIR)")
+        if (args.data_from is None) != (args.data_rounds is None):
+            raise ConfigError("--data-from RUN and --data-rounds N go together: give both or neither")
+        if args.data_from is not None:
+            taken = [
+                f
+                for f, v in vars(args).items()
+                if v is not None and (f in _RUN_COLLECTION_FLAGS or f.startswith("oracle_"))
+            ]
+            if taken:
+                names = ", ".join("--" + f.replace("_", "-") for f in sorted(taken))
+                raise ConfigError(
+                    f"{names}: with --data-from the run collects as {args.data_from} did (its planner, "
+                    "driver, envs, seed and scenes); drop them"
+                )
         cfg = dataclasses.replace(
             DistillConfig(),
             **later,
@@ -479,7 +689,13 @@ def _run(args: argparse.Namespace) -> int:
             test_set=args.test_set or "test-2",
             seed=args.seed or 0,
             cfg=cfg,
-            net_cfg=NetworkConfig(arch=args.arch or "marineformer", **node_options(args)),
+            data_from=args.data_from,
+            data_rounds=args.data_rounds or 0,
+            net_cfg=NetworkConfig(
+                arch=args.arch or "marineformer",
+                **node_options(args),
+                **({} if args.action_bins is None else {"action_bins": args.action_bins}),
+            ),
         )
         out = args.out
     print(json.dumps({"out": str(out), "rounds": d.round, "labels": d.data.size, "env_steps": d.env_steps}))

@@ -36,7 +36,7 @@ from marineformer.algos.common.buffers import obs_to_tensor
 from marineformer.algos.common.distributions import scale_action
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
-from marineformer.nn.marineformer import ActorCritic
+from marineformer.nn.marineformer import ActorCritic, BinnedActionHead
 from marineformer.oracle import OracleConfig, OracleLabeler
 from marineformer.spaces import obs_shapes
 
@@ -76,6 +76,11 @@ class DistillConfig:
     min_learning_rate: float = 1e-5
     # threads that run the planner (labels are the same for any count: needs oracle.per_step_seeds)
     label_threads: int = 1
+    # a checkpoint every this many gradient steps inside a round's fit (0: after each round only),
+    # so that a killed run resumes inside a long fit. With it, each round's draws follow from
+    # (seed, round) and each such stretch of the fit from (seed, round, stretch): a run killed and
+    # resumed then ends with the same weights as one never stopped (tested)
+    fit_checkpoint_steps: int = 0
 
     def validate(self) -> DistillConfig:
         for name in ("num_envs", "first_round_labels", "round_labels", "rounds", "batch", "window"):
@@ -100,6 +105,11 @@ class DistillConfig:
             )
         if self.label_threads < 1:
             raise ConfigError(f"distill.label_threads={self.label_threads} is invalid: allowed >= 1")
+        if self.fit_checkpoint_steps < 0:
+            raise ConfigError(
+                f"distill.fit_checkpoint_steps={self.fit_checkpoint_steps} is invalid: allowed >= 0 "
+                "(0: a checkpoint after each round only)"
+            )
         if self.label_threads > 1 and not self.oracle.per_step_seeds:
             raise ConfigError(
                 f"distill.label_threads={self.label_threads} needs oracle.per_step_seeds (a run started "
@@ -199,6 +209,9 @@ class Distiller:
         self.round = 0
         self.history: list[dict[str, float]] = []
         self._episodes_started = 0
+        # the round in progress once its labels are in: collection record, fit steps done, and so on
+        # (what a checkpoint inside the fit saves; set by a resume to continue that fit)
+        self.fit_progress: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ collection
     def _start(self, i: int) -> None:
@@ -291,12 +304,14 @@ class Distiller:
         ep_lab[i].clear()
 
     # ------------------------------------------------------------------ fitting
-    def _batch(self) -> tuple[dict[str, Tensor], Tensor, Tensor, Tensor]:
+    def _batch(
+        self, rng: np.random.Generator | None = None
+    ) -> tuple[dict[str, Tensor], Tensor, Tensor, Tensor]:
         d, cfg = self.data, self.cfg
         ctx = self.policy.backbone.context_len
         W = ctx + cfg.window
         hi = max(1, d.size - W)
-        first = self.rng.integers(0, hi, cfg.batch)
+        first = (self.rng if rng is None else rng).integers(0, hi, cfg.batch)
         idx = first[None, :] + np.arange(min(W, d.size))[:, None]  # (W, B)
         obs = {k: torch.from_numpy(v[idx]) for k, v in d.obs.items()}
         starts_np = d.starts[idx].copy()
@@ -305,7 +320,18 @@ class Distiller:
         mask = seen | (np.arange(idx.shape[0]) >= ctx)[:, None]
         return obs, torch.from_numpy(starts_np), torch.from_numpy(d.labels[idx]), torch.from_numpy(mask)
 
-    def fit(self, grad_steps: int) -> dict[str, float]:
+    def fit(
+        self,
+        grad_steps: int,
+        start: int = 0,
+        on_checkpoint: Callable[[int, float, int], None] | None = None,
+    ) -> dict[str, float]:
+        """Gradient steps ``start`` .. ``grad_steps``-1 of a fit (the cosine schedule spans all of them).
+
+        With ``cfg.fit_checkpoint_steps`` = n > 0, the batches of steps [c n, (c+1) n) are drawn from
+        (seed, round, c), and ``on_checkpoint(k, loss sum, steps)`` is called after every n-th step k
+        (but the last) with the losses since ``start``: continuing from k gives the same steps.
+        """
         pol, bb = self.policy, self.policy.backbone
         pol.train()
         # the input normaliser follows the data gathered so far (frozen during the steps): each
@@ -318,15 +344,26 @@ class Distiller:
             self.normalised = n
         losses = []
         lr0, lr1 = self.cfg.learning_rate, self.cfg.min_learning_rate
-        for k in range(grad_steps):
+        every = self.cfg.fit_checkpoint_steps
+        rng = None
+        for k in range(start, grad_steps):
+            if every > 0 and (k == start or k % every == 0):
+                rng = np.random.default_rng([self.seed, self.round, k // every])
+                for _ in range(k % every):  # resumed inside a stretch: skip its batches so far
+                    self._batch(rng)
             if self.cfg.lr_schedule == "cosine":
                 for group in self.optimizer.param_groups:
                     group["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1.0 + math.cos(math.pi * k / grad_steps))
-            obs, starts, y, mask = self._batch()
+            obs, starts, y, mask = self._batch(rng)
             feat = bb.sequence(obs, starts)
-            mean = pol.actor_mean(feat)
-            clipped = mean.clamp(-1.0, 1.0)
-            err = (clipped - y).square().sum(-1) + 0.01 * (mean.abs() - 1.0).clamp(min=0.0).square().sum(-1)
+            if isinstance(pol.actor_mean, BinnedActionHead):  # cross-entropy over the action bins
+                err = pol.actor_mean.loss(feat, y)
+            else:
+                mean = pol.actor_mean(feat)
+                clipped = mean.clamp(-1.0, 1.0)
+                err = (clipped - y).square().sum(-1) + 0.01 * (mean.abs() - 1.0).clamp(min=0.0).square().sum(
+                    -1
+                )
             m = mask.float()
             loss = (err * m).sum() / m.sum().clamp(min=1.0)
             self.optimizer.zero_grad(set_to_none=True)
@@ -334,38 +371,106 @@ class Distiller:
             torch.nn.utils.clip_grad_norm_(pol.parameters(), self.cfg.max_grad_norm)
             self.optimizer.step()
             losses.append(float(loss.detach()))
+            if on_checkpoint is not None and every > 0 and (k + 1) % every == 0 and k + 1 < grad_steps:
+                on_checkpoint(k + 1, float(np.sum(losses)), len(losses))
         pol.eval()
-        return {"loss": float(np.mean(losses)) if losses else math.nan}
+        return {
+            "loss": float(np.mean(losses)) if losses else math.nan,
+            "loss_sum": float(np.sum(losses)),
+            "steps": len(losses),
+        }
 
     def grad_steps_of(self, r: int) -> int:
         """Gradient steps after round ``r`` (``round_grad_steps``, then ``grad_steps``)."""
         steps = self.cfg.round_grad_steps
         return int(steps[r]) if r < len(steps) else int(self.cfg.grad_steps)
 
-    def run_round(self) -> dict[str, float]:
-        """One DAgger round: collect (oracle drives in round 0), then fit on everything."""
+    def run_round(
+        self,
+        on_fit_checkpoint: Callable[[Distiller], None] | None = None,
+        reuse: tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, dict[str, float]] | None = None,
+    ) -> dict[str, float]:
+        """One DAgger round: collect (oracle drives in round 0), then fit on everything.
+
+        ``on_fit_checkpoint(self)`` is called inside the fit every ``cfg.fit_checkpoint_steps``
+        steps, with :attr:`fit_progress` up to date (what a checkpoint there must keep). A round
+        whose ``fit_progress`` a resume restored skips its collection and continues the fit.
+        ``reuse`` = (obs, starts, labels, that round's record): labels another run collected with
+        the same driver and planner take the place of the collection (its time is in the record).
+        """
         t0 = time.perf_counter()
-        first = self.round == 0
-        n = self.cfg.first_round_labels if first else self.cfg.round_labels
-        if self.cfg.first_driver is not None and self.round < self.cfg.first_driver_rounds:
-            col = self.collect(n, oracle_drives=False, driver=self.first_driver())
-        else:
-            col = self.collect(n, oracle_drives=first)
+        part = self.fit_progress
+        if reuse is not None:
+            obs, starts, labels, done_rec = reuse
+            data_from = self.data.size
+            self.data.add_block(obs, starts, labels)
+            self.env_steps += int(labels.shape[0])
+            # the labeler seeds episodes by their count: go on as that run did (if it recorded it)
+            self._episodes_started = int(done_rec.get("episodes_started", self._episodes_started))
+            part = {
+                "round": self.round,
+                "data_from": data_from,
+                "collect": {
+                    "labels": float(labels.shape[0]),
+                    "success_rate": float(done_rec["driver_success_rate"]),
+                },
+                "collect_s": float(done_rec["collect_s"]),
+                "data_saved": True,
+                "step": 0,
+                "fit_s": 0.0,
+                "loss_sum": 0.0,
+                "loss_steps": 0,
+            }
+        elif part is None or int(part["round"]) != self.round:
+            first = self.round == 0
+            n = self.cfg.first_round_labels if first else self.cfg.round_labels
+            data_from = self.data.size
+            if self.cfg.fit_checkpoint_steps > 0:  # as a resume reseeds them
+                self.rng = np.random.default_rng([self.seed, self.round])
+                self.generator.manual_seed(int(self.rng.integers(2**62)))
+            if self.cfg.first_driver is not None and self.round < self.cfg.first_driver_rounds:
+                col = self.collect(n, oracle_drives=False, driver=self.first_driver())
+            else:
+                col = self.collect(n, oracle_drives=first)
+            part = {
+                "round": self.round,
+                "data_from": data_from,
+                "collect": col,
+                "collect_s": time.perf_counter() - t0,
+                "step": 0,
+                "fit_s": 0.0,
+                "loss_sum": 0.0,
+                "loss_steps": 0,
+            }
+        self.fit_progress = part
+        done, fit_s0 = int(part["step"]), float(part["fit_s"])
+        loss0, n0 = float(part["loss_sum"]), int(part["loss_steps"])
         t1 = time.perf_counter()
+
+        def checkpoint(k: int, loss_sum: float, n: int) -> None:
+            part.update(
+                step=k, fit_s=fit_s0 + time.perf_counter() - t1, loss_sum=loss0 + loss_sum, loss_steps=n0 + n
+            )
+            if on_fit_checkpoint is not None:
+                on_fit_checkpoint(self)
+
         steps = self.grad_steps_of(self.round)
-        fit = self.fit(steps)
-        t2 = time.perf_counter()
+        fit = self.fit(steps, start=done, on_checkpoint=checkpoint)
+        n_loss = n0 + int(fit["steps"])
+        col = part["collect"]
         rec = {
             "round": float(self.round),
             "driver_success_rate": col["success_rate"],
             "labels": col["labels"],
             "data": float(self.data.size),
-            "loss": fit["loss"],
+            "loss": (loss0 + fit["loss_sum"]) / n_loss if n_loss else math.nan,
             "grad_steps": float(steps),
-            "collect_s": t1 - t0,
-            "fit_s": t2 - t1,
+            "collect_s": float(part["collect_s"]),
+            "fit_s": fit_s0 + time.perf_counter() - t1,
             "env_steps": float(self.env_steps),
+            "episodes_started": float(self._episodes_started),
         }
+        self.fit_progress = None
         self.history.append(rec)
         self.round += 1
         return rec

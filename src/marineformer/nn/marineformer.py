@@ -61,6 +61,7 @@ __all__ = [
     "Obs",
     "Backbone",
     "ActorCritic",
+    "BinnedActionHead",
     "RunningNorm",
     "build_actor_critic",
     "masked_attention",
@@ -106,6 +107,10 @@ class NetworkConfig:
     node_heads: int = 1  # heads of the cf / so / ao node attention (each d_model / node_heads wide)
     node_layers: int = 1  # hidden layers of the per-beam (so) and per-obstacle (ao) encoders
     head_hidden: int = 0  # width of a hidden layer in the actor head (0: a linear head)
+    # actor head over this many bins per action dimension (centres -1 .. 1), trained by
+    # cross-entropy and decoded at the most likely bin (see BinnedActionHead); 0: the Gaussian
+    # mean head. For distilled students only (PPO needs the Gaussian)
+    action_bins: int = 0
 
     def validate(self) -> NetworkConfig:
         if self.arch not in ARCHS:
@@ -131,6 +136,10 @@ class NetworkConfig:
         if not 0 <= self.head_hidden <= 1024:
             raise ConfigError(
                 f"network.head_hidden={self.head_hidden} is invalid: allowed 0..1024 (0: linear)"
+            )
+        if self.action_bins != 0 and not 3 <= self.action_bins <= 255:
+            raise ConfigError(
+                f"network.action_bins={self.action_bins} is invalid: allowed 0 (Gaussian head) or 3..255"
             )
         if len(self.cnn_channels) != 2 or min(self.cnn_channels) < 1:
             raise ConfigError(f"network.cnn_channels={self.cnn_channels} is invalid: two positive ints")
@@ -816,6 +825,49 @@ class Backbone(nn.Module):
         return self.sequence(seq_obs, starts)[-1]
 
 
+class BinnedActionHead(nn.Module):
+    """Actor head over K bins per action dimension, centres ``linspace(-1, 1, K)`` (pre-scaling).
+
+    Trained by cross-entropy against two-hot targets (a label between two centres splits its
+    weight between them, so any value in [-1, 1] is representable); ``forward`` decodes the
+    probability-weighted centre of the most likely bin and its two neighbours. That is a mode,
+    not the mean: where the teacher switches between manoeuvres (turn hard, or hold the
+    heading), a regression head learns their average, a half turn that neither plan takes.
+    With 21 bins every manoeuvre of the planner (0, ±0.5, ±1 of the limit) is a centre.
+    """
+
+    centres: Tensor
+
+    def __init__(self, net: nn.Module, action_dim: int, bins: int) -> None:
+        super().__init__()
+        self.net = net  # features -> action_dim * bins logits
+        self.action_dim, self.bins = action_dim, bins
+        k = torch.arange(bins, dtype=torch.float64)  # (2k - (K-1)) / (K-1): 0 and ±0.5 exactly
+        self.register_buffer("centres", ((2 * k - (bins - 1)) / (bins - 1)).float(), persistent=False)
+
+    def logits(self, feat: Tensor) -> Tensor:
+        """(..., f) -> (..., action_dim, bins)."""
+        return self.net(feat).unflatten(-1, (self.action_dim, self.bins))
+
+    def forward(self, feat: Tensor) -> Tensor:
+        p = torch.softmax(self.logits(feat), -1)
+        near = p.argmax(-1, keepdim=True) + torch.arange(-1, 2, device=p.device)  # (..., A, 3)
+        inside = (near >= 0) & (near < self.bins)
+        near = near.clamp(0, self.bins - 1)
+        w = p.gather(-1, near) * inside
+        return (w * self.centres[near]).sum(-1) / w.sum(-1)
+
+    def loss(self, feat: Tensor, target: Tensor) -> Tensor:
+        """Cross-entropy of the bins against two-hot ``target`` (..., action_dim) in [-1, 1], summed over dims."""
+        x = (target.clamp(-1.0, 1.0) + 1.0) * (0.5 * (self.bins - 1))
+        lo = x.floor().clamp(max=self.bins - 2)
+        frac = (x - lo)[..., None]
+        lo_i = lo.long()[..., None]
+        logp = torch.log_softmax(self.logits(feat), -1)
+        nll = -((1.0 - frac) * logp.gather(-1, lo_i) + frac * logp.gather(-1, lo_i + 1))
+        return nll.squeeze(-1).sum(-1)
+
+
 class ActorCritic(nn.Module):
     """Shared backbone, a Gaussian actor head (state-independent log-std) and a critic head.
 
@@ -830,9 +882,13 @@ class ActorCritic(nn.Module):
         self.cfg = cfg
         self.backbone = Backbone(cfg, obs_space, env_cfg)
         f = self.backbone.out_dim
-        out = nn.Linear(cfg.head_hidden or f, action_dim)
-        self.actor_mean: nn.Module = (
+        out = nn.Linear(cfg.head_hidden or f, action_dim * (cfg.action_bins or 1))
+        head: nn.Module = (
             nn.Sequential(nn.Linear(f, cfg.head_hidden), nn.ReLU(), out) if cfg.head_hidden else out
+        )
+        # actor_mean(feat) is the deterministic action either way (the binned head decodes its mode)
+        self.actor_mean: nn.Module = (
+            BinnedActionHead(head, action_dim, cfg.action_bins) if cfg.action_bins else head
         )
         self.log_std = nn.Parameter(torch.full((action_dim,), float(cfg.log_std_init)))
         self.critic = nn.Linear(f, 1)

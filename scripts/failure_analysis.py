@@ -32,6 +32,11 @@
    sonar return within a distance, read from the observation): how much of the
    student's shortfall lies close to obstacles, and how much in how it got there.
 
+7. *Imitation*: ``models/mf-dagger2`` drives and its own teacher labels every state it
+   visits: how far the student's action is from the label (beside section 5's spread of
+   two fresh searches, which no student can learn), near obstacles and where the teacher
+   turns hard, and how many labels are one of the planner's manoeuvres (0, ±0.5, ±1).
+
 ``--sections oracle`` (etc.) reruns only those sections and keeps the others.
 """
 
@@ -323,6 +328,91 @@ def handover(episodes: int) -> dict[str, dict]:
     return out
 
 
+class Shadow:
+    """``student`` drives; the planner ``oc`` labels every live state (pass :meth:`on_start` to run_episodes).
+
+    Actions are compared in units of their limits, Δv as the change it makes (clip(v + Δv, 0, v_max) − v,
+    as ``marineformer distill`` labels it).
+    """
+
+    def __init__(self, cfg: EnvConfig, num_envs: int, student: Path, oc: OracleConfig) -> None:
+        self.student = load_batch_policy(student, num_envs=num_envs, env_cfg=cfg)
+        self.cfg, self.oc = cfg, oc
+        self.lim = np.array([cfg.world.max_delta_v, cfg.world.max_delta_theta])
+        self.env: MarineNavVectorEnv | None = None
+        self.planner: OracleLabeler | None = None
+        self.rows: list[np.ndarray] = []  # per state: label (2), student (2), nearest obstacle (m)
+
+    def on_start(self, env: MarineNavVectorEnv, slot: int, index: int) -> None:
+        if self.planner is None:
+            self.env, self.planner = env, OracleLabeler(env.world, self.oc)
+        self.planner.start(slot, seed=index)
+
+    def reset(self, env_mask: np.ndarray) -> None:
+        self.student.reset(env_mask)
+
+    def _scaled(self, a: np.ndarray, v: np.ndarray) -> np.ndarray:
+        a = a.astype(np.float64).copy()
+        a[:, 0] = np.clip(v + a[:, 0], 0.0, self.cfg.world.max_steer_speed) - v
+        return np.clip(a / self.lim, -1.0, 1.0)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        assert self.env is not None and self.planner is not None, "pass on_start to run_episodes"
+        live = self.env.live.copy()
+        act = self.student.act(obs)
+        label = self.planner.act(live)
+        self.planner.applied(act.astype(np.float64), live)
+        v = self.env.world.usv_v
+        ao, tracked, so = obs["ao"], obs["ao_mask"] > 0.5, obs["so"]
+        r = self.cfg.world.usv_radius
+        d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - r, np.inf).min(1)
+        d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(1)
+        rows = np.concatenate(
+            [self._scaled(label, v), self._scaled(act, v), np.minimum(d_ao, d_so)[:, None]], 1
+        )
+        self.rows.append(rows[live])
+        return act
+
+
+def imitation(episodes: int) -> dict[str, dict]:
+    """How far the shipped student's actions are from its teacher's labels, on the student's own states."""
+    n = min(episodes, 100)
+    name = "models/mf-dagger2"
+    conf = json.loads((ROOT / "models" / "mf-dagger2" / "config.json").read_text())
+    oc = DistillConfig.from_dict(conf["distill"]).oracle
+    print(f"7. {name} drives, its teacher labels every state (test-2 episodes 0..{n - 1})")
+    print("(actions in units of their limits; squared differences summed over Δv and Δθ; section 5's")
+    print("two fresh searches of this teacher differ by its 'fresh vs fresh')")
+    print("| states | share | student vs label | where the teacher turns hard: the student under half |")
+    print("|---|---|---|---|")
+    cfg = env_config_for("test-2")
+    n_env = min(64, n)
+    pol = Shadow(cfg, n_env, ROOT / "models" / "mf-dagger2", oc)
+    run_episodes(
+        pol, cfg, [fixed_scene("test-2", k, cfg) for k in range(n)], num_envs=n_env, on_start=pol.on_start
+    )
+    rows = np.concatenate(pol.rows)
+    label, student, near = rows[:, :2], rows[:, 2:4], rows[:, 4]
+    msd = np.square(student - label).sum(1)
+    hard = np.abs(label[:, 1]) > 0.75
+    groups = {
+        "all": np.ones(len(rows), bool),
+        "an obstacle within 1.5 m": near < 1.5,
+        "the teacher turns hard (|Δθ| > 0.75 of the limit)": hard,
+        "neither": ~hard & (near >= 1.5),
+    }
+    out: dict[str, dict] = {"student": name, "teacher": dataclasses.asdict(oc), "states": int(len(rows))}
+    for g, sel in groups.items():
+        under = float((np.abs(student[sel & hard, 1]) < 0.5).mean()) if (sel & hard).any() else math.nan
+        out[g] = {"share": float(sel.mean()), "msd": float(msd[sel].mean()), "hard_turns_under_half": under}
+        shown = "–" if math.isnan(under) else f"{under * 100:.1f} %"
+        print(f"| {g} | {sel.mean() * 100:.1f} % | {msd[sel].mean():.3f} | {shown} |")
+    at = np.isclose(label[:, 1:2], np.array([[-1.0, -0.5, 0.0, 0.5, 1.0]]), atol=1e-6).any(1)
+    out["labels_at_a_manoeuvre"] = float(at.mean())
+    print(f"Δθ labels at one of 0, ±0.5, ±1 of the limit: {at.mean() * 100:.1f} % of {len(rows)} states")
+    return out
+
+
 SECTIONS = {
     "exposure": exposure,
     "flow": flow,
@@ -330,6 +420,7 @@ SECTIONS = {
     "information": information,
     "labels": labels,
     "handover": handover,
+    "imitation": imitation,
 }
 
 

@@ -123,9 +123,11 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     args += ["--num-envs", "2", "--oracle-predict", "constant_velocity", "--oracle-smoothness", "0.5"]
     args += ["--oracle-sense-radius", "5", "--oracle-static-sense-radius", "4", "--oracle-clearance", "0.6"]
     args += ["--oracle-no-warm-start", "--oracle-flow-radius", "2.5", "--oracle-static-sonar-memory", "3"]
-    args += ["--node-heads", "4", "--node-layers", "2", "--head-hidden", "16"]
+    args += ["--node-heads", "4", "--node-layers", "2", "--head-hidden", "16", "--d-model", "48"]
+    args += ["--node-hidden", "24"]
     assert main(args) == 0
     conf = json.loads((cli_run / "checkpoints" / "round-0000" / "config.json").read_text())
+    assert (conf["network"]["d_model"], conf["network"]["node_hidden"]) == (48, 24)
     assert (
         conf["network"]["node_heads"],
         conf["network"]["node_layers"],
@@ -133,6 +135,7 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     ) == (4, 2, 16)
     assert load_policy(cli_run).config.node_heads == 4  # the student loads with its options
     assert main(["distill", "--resume", str(cli_run), "--node-heads", "2"]) == 2
+    assert main(["distill", "--resume", str(cli_run), "--d-model", "32"]) == 2
     assert main(["distill", "--out", str(tmp_path / "bad"), "--node-heads", "3"]) == 2  # 3 does not divide 64
     oc = conf["distill"]["oracle"]
     assert (oc["predict"], oc["smoothness"], oc["sense_radius"]) == ("constant_velocity", 0.5, 5.0)

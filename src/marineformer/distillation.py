@@ -602,6 +602,8 @@ def _run(args: argparse.Namespace) -> int:
                 ("--node-heads", args.node_heads),
                 ("--node-layers", args.node_layers),
                 ("--head-hidden", args.head_hidden),
+                ("--d-model", args.d_model),
+                ("--node-hidden", args.node_hidden),
                 ("--action-bins", args.action_bins),
                 ("--test-set", args.test_set),
                 ("--seed", args.seed),

@@ -165,15 +165,21 @@ class NetworkConfig:
         return cls(**values).validate()
 
 
-NODE_OPTIONS = ("node_heads", "node_layers", "head_hidden")
+NODE_OPTIONS = ("node_heads", "node_layers", "head_hidden", "d_model", "node_hidden")
 
 
 def add_node_options(parser: Any) -> None:
-    """``--node-heads / --node-layers / --head-hidden`` for a CLI that builds a new network."""
+    """``--node-heads / --node-layers / --head-hidden / --d-model / --node-hidden`` for a CLI that builds a new network."""
     nc = NetworkConfig()
     for name, what in zip(
         NODE_OPTIONS,
-        ("node attention heads", "per-node encoder layers", "actor head hidden width, 0: linear"),
+        (
+            "node attention heads",
+            "per-node encoder layers",
+            "actor head hidden width, 0: linear",
+            "width of the queries, node messages and the transformer",
+            "width of the per-beam and per-obstacle hidden layers",
+        ),
         strict=True,
     ):
         flag = "--" + name.replace("_", "-")

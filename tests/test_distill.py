@@ -291,6 +291,8 @@ def test_a_run_killed_inside_a_fit_resumes_there_and_ends_as_if_never_stopped(
         (6, 1),
         (None, 1),
     ]
+    # the rate counts fit time only (not the round's collection before it)
+    assert lines[3]["steps_per_s"] >= 3 / whole.history[1]["fit_s"]
     assert sorted(p.name for p in (tmp_path / "whole" / "checkpoints").iterdir()) == [
         "round-0000",
         "round-0001",

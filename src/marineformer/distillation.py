@@ -271,7 +271,7 @@ def distill(
             else f"driver of rounds 0-{cfg.first_driver_rounds - 1}",
         }
     t0 = time.perf_counter()
-    last = [t0, 0]  # time and fit step of the last checkpoint inside a fit (for its progress line)
+    last = [0.0, 0]  # fit time and step of the last checkpoint inside a fit (for its progress line)
     data_saved = [-1]  # the round whose data a checkpoint inside its fit has written
 
     def inside_fit(dd: Distiller) -> None:
@@ -281,8 +281,8 @@ def distill(
         save_inside_fit(out, dd, meta)
         data_saved[0] = dd.round
         if progress:
-            now, k = time.perf_counter(), int(part["step"])
-            rate = (k - last[1]) / (now - last[0]) if k > last[1] else math.nan
+            fit_s, k = float(part["fit_s"]), int(part["step"])
+            rate = (k - last[1]) / (fit_s - last[0]) if fit_s > last[0] else math.nan
             line = {"round": dd.round, "fit_step": k, "of": dd.grad_steps_of(dd.round)}
             line |= {"loss": round(part["loss_sum"] / max(1, part["loss_steps"]), 4)}
             print(
@@ -291,12 +291,12 @@ def distill(
                 ),
                 flush=True,
             )
-            last[:] = [now, k]
+            last[:] = [fit_s, k]
 
     while d.round < cfg.rounds:
         part = d.fit_progress
         before = d.data.size if part is None else int(part["data_from"])
-        last[:] = [time.perf_counter(), 0 if part is None else int(part["step"])]
+        last[:] = [0.0, 0] if part is None else [float(part["fit_s"]), int(part["step"])]
         reuse = None
         if source is not None and d.round < data_rounds and part is None:
             reuse = _reused_round(Path(data_from or ""), source, d.round, out)

@@ -250,21 +250,23 @@ def labels(episodes: int) -> dict[str, dict]:
     return out
 
 
-class HandOver:
-    """``models/mf-dagger`` drives; the planner ``oc`` takes over at the steps where an obstacle is near.
+def _nearest(obs: dict[str, np.ndarray], usv_r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per env, from the observation alone: the nearest tracked obstacle's surface and sonar return (m)."""
+    ao, tracked, so = obs["ao"], obs["ao_mask"] > 0.5, obs["so"]
+    d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - usv_r, np.inf).min(1)
+    d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(1)
+    return d_ao, d_so
 
-    Near, from the observation alone: a tracked obstacle's surface within ``r_ao`` m of the USV's, or a
-    sonar return within ``r_so`` m. (The planner is asked only at those steps, so ``oc`` must not need
-    the sonar's past: its ``static_sonar_memory`` is 0 or None.) Pass :meth:`on_start` to
-    :func:`run_episodes`: the planner reads the simulator.
-    """
 
-    def __init__(self, cfg: EnvConfig, num_envs: int, oc: OracleConfig, r_ao: float, r_so: float) -> None:
-        self.student = load_batch_policy(ROOT / "models" / "mf-dagger", num_envs=num_envs, env_cfg=cfg)
-        self.oc, self.r_ao, self.r_so, self.usv_r = oc, r_ao, r_so, cfg.world.usv_radius
+class _StudentAndPlanner:
+    """A student checkpoint that drives, and the planner ``oc`` beside it (pass :meth:`on_start` to
+    :func:`run_episodes`: the planner reads the simulator)."""
+
+    def __init__(self, cfg: EnvConfig, num_envs: int, student: Path, oc: OracleConfig) -> None:
+        self.student = load_batch_policy(student, num_envs=num_envs, env_cfg=cfg)
+        self.cfg, self.oc, self.usv_r = cfg, oc, cfg.world.usv_radius
         self.env: MarineNavVectorEnv | None = None
         self.planner: OracleLabeler | None = None
-        self.steps = self.handed = 0
 
     def on_start(self, env: MarineNavVectorEnv, slot: int, index: int) -> None:
         if self.planner is None:
@@ -274,13 +276,25 @@ class HandOver:
     def reset(self, env_mask: np.ndarray) -> None:
         self.student.reset(env_mask)
 
+
+class HandOver(_StudentAndPlanner):
+    """``models/mf-dagger`` drives; the planner ``oc`` takes over at the steps where an obstacle is near.
+
+    Near, from the observation alone: a tracked obstacle's surface within ``r_ao`` m of the USV's, or a
+    sonar return within ``r_so`` m. (The planner is asked only at those steps, so ``oc`` must not need
+    the sonar's past: its ``static_sonar_memory`` is 0 or None.)
+    """
+
+    def __init__(self, cfg: EnvConfig, num_envs: int, oc: OracleConfig, r_ao: float, r_so: float) -> None:
+        super().__init__(cfg, num_envs, ROOT / "models" / "mf-dagger", oc)
+        self.r_ao, self.r_so = r_ao, r_so
+        self.steps = self.handed = 0
+
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         assert self.env is not None and self.planner is not None, "pass on_start to run_episodes"
         live = self.env.live.copy()
         act = self.student.act(obs).astype(np.float64)
-        ao, tracked, so = obs["ao"], obs["ao_mask"] > 0.5, obs["so"]
-        d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - self.usv_r, np.inf).min(1)
-        d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(1)
+        d_ao, d_so = _nearest(obs, self.usv_r)
         near = live & ((d_ao < self.r_ao) | (d_so < self.r_so))
         if near.any():
             act[near] = self.planner.act(near)[near]
@@ -328,28 +342,17 @@ def handover(episodes: int) -> dict[str, dict]:
     return out
 
 
-class Shadow:
-    """``student`` drives; the planner ``oc`` labels every live state (pass :meth:`on_start` to run_episodes).
+class Shadow(_StudentAndPlanner):
+    """``student`` drives; the planner ``oc`` labels every live state.
 
     Actions are compared in units of their limits, Δv as the change it makes (clip(v + Δv, 0, v_max) − v,
     as ``marineformer distill`` labels it).
     """
 
     def __init__(self, cfg: EnvConfig, num_envs: int, student: Path, oc: OracleConfig) -> None:
-        self.student = load_batch_policy(student, num_envs=num_envs, env_cfg=cfg)
-        self.cfg, self.oc = cfg, oc
+        super().__init__(cfg, num_envs, student, oc)
         self.lim = np.array([cfg.world.max_delta_v, cfg.world.max_delta_theta])
-        self.env: MarineNavVectorEnv | None = None
-        self.planner: OracleLabeler | None = None
         self.rows: list[np.ndarray] = []  # per state: label (2), student (2), nearest obstacle (m)
-
-    def on_start(self, env: MarineNavVectorEnv, slot: int, index: int) -> None:
-        if self.planner is None:
-            self.env, self.planner = env, OracleLabeler(env.world, self.oc)
-        self.planner.start(slot, seed=index)
-
-    def reset(self, env_mask: np.ndarray) -> None:
-        self.student.reset(env_mask)
 
     def _scaled(self, a: np.ndarray, v: np.ndarray) -> np.ndarray:
         a = a.astype(np.float64).copy()
@@ -363,10 +366,7 @@ class Shadow:
         label = self.planner.act(live)
         self.planner.applied(act.astype(np.float64), live)
         v = self.env.world.usv_v
-        ao, tracked, so = obs["ao"], obs["ao_mask"] > 0.5, obs["so"]
-        r = self.cfg.world.usv_radius
-        d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - r, np.inf).min(1)
-        d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(1)
+        d_ao, d_so = _nearest(obs, self.usv_r)
         rows = np.concatenate(
             [self._scaled(label, v), self._scaled(act, v), np.minimum(d_ao, d_so)[:, None]], 1
         )

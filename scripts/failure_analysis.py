@@ -32,7 +32,8 @@
    sonar return within a distance, read from the observation): how much of the
    student's shortfall lies close to obstacles, and how much in how it got there.
 
-7. *Imitation*: ``models/mf-dagger2`` drives and its own teacher labels every state it
+7. *Imitation*: ``models/mf-dagger2`` (and ``models/mf-dagger3``, the same recipe with a wider
+   student) drives and its own teacher labels every state it
    visits: how far the student's action is from the label (beside section 5's spread of
    two fresh searches, which no student can learn), near obstacles and where the teacher
    turns hard, and how many labels are one of the planner's manoeuvres (0, ±0.5, ±1).
@@ -374,42 +375,57 @@ class Shadow(_StudentAndPlanner):
         return act
 
 
+IMITATION_STUDENTS = ("models/mf-dagger2", "models/mf-dagger3")
+
+
 def imitation(episodes: int) -> dict[str, dict]:
-    """How far the shipped student's actions are from its teacher's labels, on the student's own states."""
+    """How far the shipped students' actions are from their teacher's labels, on each student's own states."""
     n = min(episodes, 100)
-    name = "models/mf-dagger2"
-    conf = json.loads((ROOT / "models" / "mf-dagger2" / "config.json").read_text())
-    oc = DistillConfig.from_dict(conf["distill"]).oracle
-    print(f"7. {name} drives, its teacher labels every state (test-2 episodes 0..{n - 1})")
+    confs = {name: json.loads((ROOT / name / "config.json").read_text()) for name in IMITATION_STUDENTS}
+    teachers = {name: DistillConfig.from_dict(c["distill"]).oracle for name, c in confs.items()}
+    oc = teachers[IMITATION_STUDENTS[0]]
+    assert all(t == oc for t in teachers.values()), "section 7's students must share one teacher"
+    print(f"7. each student drives, its teacher labels every state (test-2 episodes 0..{n - 1})")
     print("(actions in units of their limits; squared differences summed over Δv and Δθ; section 5's")
     print("two fresh searches of this teacher differ by its 'fresh vs fresh')")
-    print("| states | share | student vs label | where the teacher turns hard: the student under half |")
-    print("|---|---|---|---|")
+    print(
+        "| student | states | share | student vs label | where the teacher turns hard: the student under half |"
+    )
+    print("|---|---|---|---|---|")
     cfg = env_config_for("test-2")
     n_env = min(64, n)
-    pol = Shadow(cfg, n_env, ROOT / "models" / "mf-dagger2", oc)
-    run_episodes(
-        pol, cfg, [fixed_scene("test-2", k, cfg) for k in range(n)], num_envs=n_env, on_start=pol.on_start
-    )
-    rows = np.concatenate(pol.rows)
-    label, student, near = rows[:, :2], rows[:, 2:4], rows[:, 4]
-    msd = np.square(student - label).sum(1)
-    hard = np.abs(label[:, 1]) > 0.75
-    groups = {
-        "all": np.ones(len(rows), bool),
-        "an obstacle within 1.5 m": near < 1.5,
-        "the teacher turns hard (|Δθ| > 0.75 of the limit)": hard,
-        "neither": ~hard & (near >= 1.5),
-    }
-    out: dict[str, dict] = {"student": name, "teacher": dataclasses.asdict(oc), "states": int(len(rows))}
-    for g, sel in groups.items():
-        under = float((np.abs(student[sel & hard, 1]) < 0.5).mean()) if (sel & hard).any() else math.nan
-        out[g] = {"share": float(sel.mean()), "msd": float(msd[sel].mean()), "hard_turns_under_half": under}
-        shown = "–" if math.isnan(under) else f"{under * 100:.1f} %"
-        print(f"| {g} | {sel.mean() * 100:.1f} % | {msd[sel].mean():.3f} | {shown} |")
-    at = np.isclose(label[:, 1:2], np.array([[-1.0, -0.5, 0.0, 0.5, 1.0]]), atol=1e-6).any(1)
-    out["labels_at_a_manoeuvre"] = float(at.mean())
-    print(f"Δθ labels at one of 0, ±0.5, ±1 of the limit: {at.mean() * 100:.1f} % of {len(rows)} states")
+    out: dict[str, dict] = {"teacher": dataclasses.asdict(oc)}
+    for name in IMITATION_STUDENTS:
+        pol = Shadow(cfg, n_env, ROOT / name, oc)
+        run_episodes(
+            pol, cfg, [fixed_scene("test-2", k, cfg) for k in range(n)], num_envs=n_env, on_start=pol.on_start
+        )
+        rows = np.concatenate(pol.rows)
+        label, student, near = rows[:, :2], rows[:, 2:4], rows[:, 4]
+        msd = np.square(student - label).sum(1)
+        hard = np.abs(label[:, 1]) > 0.75
+        groups = {
+            "all": np.ones(len(rows), bool),
+            "an obstacle within 1.5 m": near < 1.5,
+            "the teacher turns hard (|Δθ| > 0.75 of the limit)": hard,
+            "neither": ~hard & (near >= 1.5),
+        }
+        res: dict = {"parameters": confs[name]["num_parameters"], "states": int(len(rows))}
+        for g, sel in groups.items():
+            under = float((np.abs(student[sel & hard, 1]) < 0.5).mean()) if (sel & hard).any() else math.nan
+            res[g] = {
+                "share": float(sel.mean()),
+                "msd": float(msd[sel].mean()),
+                "hard_turns_under_half": under,
+            }
+            shown = "–" if math.isnan(under) else f"{under * 100:.1f} %"
+            print(f"| {name} | {g} | {sel.mean() * 100:.1f} % | {msd[sel].mean():.3f} | {shown} |")
+        at = np.isclose(label[:, 1:2], np.array([[-1.0, -0.5, 0.0, 0.5, 1.0]]), atol=1e-6).any(1)
+        res["labels_at_a_manoeuvre"] = float(at.mean())
+        print(
+            f"{name}: Δθ labels at one of 0, ±0.5, ±1 of the limit: {at.mean() * 100:.1f} % of {len(rows)} states"
+        )
+        out[name] = res
     return out
 
 

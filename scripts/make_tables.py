@@ -34,6 +34,8 @@ ROWS = [
     ("MF-DAgger (not in the paper)", "mf-dagger", "models/mf-dagger", None, None, None, None),
     # the same network with 4 node heads, fitted once on 2.4 M states that models/mf-dagger drove
     ("MF-DAgger 2 (not in the paper)", "mf-dagger", "models/mf-dagger2", None, None, None, None),
+    # the same recipe with a wider student (d_model 96, node hidden 48, head 256), 36,000 fit steps
+    ("MF-DAgger 3 (not in the paper)", "mf-dagger", "models/mf-dagger3", None, None, None, None),
 ]
 SETS = ("test-1", "test-2")
 

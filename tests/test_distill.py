@@ -124,10 +124,10 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     args += ["--oracle-sense-radius", "5", "--oracle-static-sense-radius", "4", "--oracle-clearance", "0.6"]
     args += ["--oracle-no-warm-start", "--oracle-flow-radius", "2.5", "--oracle-static-sonar-memory", "3"]
     args += ["--node-heads", "4", "--node-layers", "2", "--head-hidden", "16", "--d-model", "48"]
-    args += ["--node-hidden", "24"]
+    args += ["--node-hidden", "24", "--tau", "5"]
     assert main(args) == 0
     conf = json.loads((cli_run / "checkpoints" / "round-0000" / "config.json").read_text())
-    assert (conf["network"]["d_model"], conf["network"]["node_hidden"]) == (48, 24)
+    assert (conf["network"]["d_model"], conf["network"]["node_hidden"], conf["network"]["tau"]) == (48, 24, 5)
     assert (
         conf["network"]["node_heads"],
         conf["network"]["node_layers"],
@@ -136,6 +136,8 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     assert load_policy(cli_run).config.node_heads == 4  # the student loads with its options
     assert main(["distill", "--resume", str(cli_run), "--node-heads", "2"]) == 2
     assert main(["distill", "--resume", str(cli_run), "--d-model", "32"]) == 2
+    assert main(["distill", "--resume", str(cli_run), "--tau", "8"]) == 2
+    assert main(["distill", "--out", str(tmp_path / "bad"), "--tau", "0"]) == 2  # tau must be 1..512
     assert main(["distill", "--out", str(tmp_path / "bad"), "--node-heads", "3"]) == 2  # 3 does not divide 64
     oc = conf["distill"]["oracle"]
     assert (oc["predict"], oc["smoothness"], oc["sense_radius"]) == ("constant_velocity", 0.5, 5.0)

@@ -403,6 +403,13 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--arch", choices=sorted(_METHOD_OF_ARCH), default=None, help="default marineformer")
     add_node_options(p)
     p.add_argument(
+        "--tau",
+        type=int,
+        default=None,
+        help=f"the transformer's window of past steps (default {NetworkConfig.tau}; longer windows also "
+        "lengthen each fitted window's context)",
+    )
+    p.add_argument(
         "--action-bins",
         type=int,
         default=None,
@@ -604,6 +611,7 @@ def _run(args: argparse.Namespace) -> int:
                 ("--head-hidden", args.head_hidden),
                 ("--d-model", args.d_model),
                 ("--node-hidden", args.node_hidden),
+                ("--tau", args.tau),
                 ("--action-bins", args.action_bins),
                 ("--test-set", args.test_set),
                 ("--seed", args.seed),
@@ -696,6 +704,7 @@ def _run(args: argparse.Namespace) -> int:
             net_cfg=NetworkConfig(
                 arch=args.arch or "marineformer",
                 **node_options(args),
+                **({} if args.tau is None else {"tau": args.tau}),
                 **({} if args.action_bins is None else {"action_bins": args.action_bins}),
             ),
         )

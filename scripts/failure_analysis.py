@@ -394,12 +394,11 @@ def imitation(episodes: int) -> dict[str, dict]:
     print("|---|---|---|---|---|")
     cfg = env_config_for("test-2")
     n_env = min(64, n)
+    scenes = [fixed_scene("test-2", k, cfg) for k in range(n)]
     out: dict[str, dict] = {"teacher": dataclasses.asdict(oc)}
     for name in IMITATION_STUDENTS:
         pol = Shadow(cfg, n_env, ROOT / name, oc)
-        run_episodes(
-            pol, cfg, [fixed_scene("test-2", k, cfg) for k in range(n)], num_envs=n_env, on_start=pol.on_start
-        )
+        run_episodes(pol, cfg, scenes, num_envs=n_env, on_start=pol.on_start)
         rows = np.concatenate(pol.rows)
         label, student, near = rows[:, :2], rows[:, 2:4], rows[:, 4]
         msd = np.square(student - label).sum(1)

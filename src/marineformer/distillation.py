@@ -403,13 +403,6 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--arch", choices=sorted(_METHOD_OF_ARCH), default=None, help="default marineformer")
     add_node_options(p)
     p.add_argument(
-        "--tau",
-        type=int,
-        default=None,
-        help=f"the transformer's window of past steps (default {NetworkConfig.tau}; longer windows also "
-        "lengthen each fitted window's context)",
-    )
-    p.add_argument(
         "--action-bins",
         type=int,
         default=None,
@@ -704,7 +697,6 @@ def _run(args: argparse.Namespace) -> int:
             net_cfg=NetworkConfig(
                 arch=args.arch or "marineformer",
                 **node_options(args),
-                **({} if args.tau is None else {"tau": args.tau}),
                 **({} if args.action_bins is None else {"action_bins": args.action_bins}),
             ),
         )

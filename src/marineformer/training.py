@@ -313,7 +313,6 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--num-envs", type=int, default=None, help="parallel envs (default 64 or the resumed)")
     p.add_argument("--checkpoint-every", type=int, default=100_000, help="env steps between checkpoints")
     p.add_argument("--rollout-steps", type=int, default=PPOConfig.n_steps, help="steps per env per update")
-    p.add_argument("--tau", type=int, default=NetworkConfig.tau, help="temporal window (marineformer)")
     add_node_options(p)
     # PPO hyperparameters of a new run (a resumed run keeps its checkpoint's)
     p.add_argument(
@@ -371,7 +370,6 @@ def _run(args: argparse.Namespace) -> int:
     ppo_cfg = PPOConfig(n_steps=args.rollout_steps, **overrides)
     net_cfg = NetworkConfig(
         arch=args.arch or "marineformer",
-        tau=args.tau,
         **node_options(args),
     )
     ppo = train(

@@ -12,7 +12,7 @@ from marineformer.baselines import APFPolicy, ORCAPolicy
 from marineformer.cli import main
 from marineformer.config import env_config_for
 from marineformer.env import MarineNavEnv
-from marineformer.evaluation import evaluate, summarise, wilson_interval
+from marineformer.evaluation import evaluate, mcnemar_exact_p, paired_comparison, summarise, wilson_interval
 
 
 def test_wilson_interval_known_values():
@@ -84,6 +84,56 @@ def test_eval_cli_rejects_bad_input(capsys):
     assert "unknown method 'nope'" in capsys.readouterr().err
     assert main(["eval", "--method", "apf", "--test-set", "test-1", "--episodes", "2", "--start", "499"]) == 2
     assert "out of range" in capsys.readouterr().err
+
+
+def test_mcnemar_exact_p_by_hand():
+    # 1 vs 4 discordant: P(X <= 1 | Bin(5, 1/2)) = 6/32, two-sided 12/32
+    assert mcnemar_exact_p(1, 4) == pytest.approx(12 / 32)
+    assert mcnemar_exact_p(4, 1) == mcnemar_exact_p(1, 4)
+    assert mcnemar_exact_p(0, 6) == pytest.approx(2 / 64)
+    assert mcnemar_exact_p(0, 0) == 1.0 and mcnemar_exact_p(3, 3) == 1.0
+    with pytest.raises(ValueError):
+        mcnemar_exact_p(-1, 2)
+
+
+def _report(test_set, outcomes, start=0):
+    eps = [{"index": start + i, "outcome": o} for i, o in enumerate(outcomes)]
+    return {"method": "x", "test_set": test_set, "episodes": eps}
+
+
+def test_paired_comparison_counts_each_episode_once():
+    a = _report("test-1", ["success", "success", "collision", "timeout", "success"])
+    b = _report("test-1", ["success", "collision", "success", "success", "success"])
+    # episodes are matched by index, not by position in the list
+    b["episodes"].reverse()
+    c = paired_comparison(a, b)
+    assert (c["both"], c["only_a"], c["only_b"], c["neither"]) == (2, 1, 2, 0)
+    assert c["success_rate_a"] == pytest.approx(0.6) and c["success_rate_b"] == pytest.approx(0.8)
+    assert c["mcnemar_p"] == pytest.approx(mcnemar_exact_p(1, 2))
+
+
+def test_compare_cli_and_its_refusals(tmp_path, capsys):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(_report("test-2", ["success"] * 6 + ["collision"] * 4)))
+    b.write_text(json.dumps(_report("test-2", ["collision"] * 6 + ["success"] * 4)))
+    assert main(["compare", str(a), str(b), "--json"]) == 0
+    out = capsys.readouterr().out
+    assert "only A 6, only B 4" in out
+    assert json.loads(out.strip().splitlines()[-1])["mcnemar_p"] == pytest.approx(mcnemar_exact_p(6, 4))
+    other_set = tmp_path / "c.json"
+    other_set.write_text(json.dumps(_report("test-1", ["success"] * 10)))
+    assert main(["compare", str(a), str(other_set)]) == 2
+    assert "different test sets" in capsys.readouterr().err
+    shifted = tmp_path / "d.json"
+    shifted.write_text(json.dumps(_report("test-2", ["success"] * 10, start=5)))
+    assert main(["compare", str(a), str(shifted)]) == 2
+    assert "same --start and --episodes" in capsys.readouterr().err
+    bad = tmp_path / "e.json"
+    bad.write_text("{not json")
+    assert main(["compare", str(bad), str(a)]) == 2
+    assert "not a JSON eval report" in capsys.readouterr().err
+    assert main(["compare", str(tmp_path / "missing.json"), str(a)]) == 2
+    assert "no such file" in capsys.readouterr().err
 
 
 def test_plot_episode_png(tmp_path):

@@ -31,7 +31,16 @@ from marineformer.scenes import TEST_SET_SIZE, Scene, fixed_scene
 from marineformer.vector_env import MarineNavVectorEnv
 from marineformer.world import HIT_NAMES, OUTCOME_NAMES
 
-__all__ = ["evaluate", "run_episodes", "summarise", "wilson_interval", "format_table", "register_cli"]
+__all__ = [
+    "evaluate",
+    "run_episodes",
+    "summarise",
+    "wilson_interval",
+    "mcnemar_exact_p",
+    "paired_comparison",
+    "format_table",
+    "register_cli",
+]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -43,6 +52,81 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def mcnemar_exact_p(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar test: the binomial test of the discordant pairs against 1/2.
+
+    ``only_a`` episodes only A solves, ``only_b`` only B solves; the p-value of "A and B succeed
+    equally often" on these paired episodes (1.0 when no episode is discordant).
+    """
+    if only_a < 0 or only_b < 0:
+        raise ValueError("discordant counts must be >= 0")
+    n = only_a + only_b
+    k = min(only_a, only_b)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
+def _load_report(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        report = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(
+            f"{path}: no such file (give the JSON that `marineformer eval --out` wrote)"
+        ) from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(
+            f"{path}: not a JSON eval report ({exc}); rerun `marineformer eval --out`"
+        ) from None
+    if (
+        not isinstance(report, dict)
+        or not isinstance(report.get("episodes"), list)
+        or "test_set" not in report
+    ):
+        raise ConfigError(f"{path}: not an eval report (needs 'test_set' and per-episode 'episodes')")
+    for e in report["episodes"]:
+        if not isinstance(e, dict) or "index" not in e or "outcome" not in e:
+            raise ConfigError(
+                f"{path}: an episode record lacks 'index' or 'outcome'; rerun `marineformer eval --out`"
+            )
+    return report
+
+
+def paired_comparison(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """Compare two eval reports of the same episodes, episode by episode.
+
+    Both must cover the same test set and the same episode indices (a paired design: the same
+    scenes, so only the discordant episodes carry information). Returns each success rate, the
+    counts of episodes both / only A / only B / neither solve, and the exact McNemar p-value.
+    """
+    if a["test_set"] != b["test_set"]:
+        raise ConfigError(
+            f"the reports are of different test sets ({a['test_set']} and {b['test_set']}): compare the same set"
+        )
+    sa = {int(e["index"]): e["outcome"] == "success" for e in a["episodes"]}
+    sb = {int(e["index"]): e["outcome"] == "success" for e in b["episodes"]}
+    if sa.keys() != sb.keys():
+        raise ConfigError(
+            f"the reports cover different episodes ({len(sa)} and {len(sb)}, {len(sa.keys() ^ sb.keys())} "
+            "not in both): evaluate both with the same --start and --episodes"
+        )
+    both = sum(sa[k] and sb[k] for k in sa)
+    only_a = sum(sa[k] and not sb[k] for k in sa)
+    only_b = sum(sb[k] and not sa[k] for k in sa)
+    n = len(sa)
+    return {
+        "test_set": a["test_set"],
+        "episodes": n,
+        "success_rate_a": (both + only_a) / n if n else 0.0,
+        "success_rate_b": (both + only_b) / n if n else 0.0,
+        "both": both,
+        "only_a": only_a,
+        "only_b": only_b,
+        "neither": n - both - only_a - only_b,
+        "mcnemar_p": mcnemar_exact_p(only_a, only_b),
+    }
 
 
 def run_episodes(
@@ -187,7 +271,29 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    a, b = _load_report(args.a), _load_report(args.b)
+    c = paired_comparison(a, b)
+    print(
+        f"{c['test_set']}, {c['episodes']} paired episodes: A {c['success_rate_a'] * 100:.1f} %, "
+        f"B {c['success_rate_b'] * 100:.1f} %\n"
+        f"  both solve {c['both']}, only A {c['only_a']}, only B {c['only_b']}, neither {c['neither']}\n"
+        f"  exact McNemar p = {c['mcnemar_p']:.3g} (two-sided)"
+    )
+    print(f"  A: {args.a}\n  B: {args.b}")
+    if args.json:
+        print(json.dumps(c))
+    return 0
+
+
 def register_cli(sub: Any) -> None:
+    c = sub.add_parser(
+        "compare", help="paired comparison of two eval reports of the same episodes (exact McNemar test)"
+    )
+    c.add_argument("a", help="eval JSON (marineformer eval --out) of policy A")
+    c.add_argument("b", help="eval JSON of policy B, same test set and episodes")
+    c.add_argument("--json", action="store_true", help="also print the comparison as one JSON line")
+    c.set_defaults(func=_cmd_compare)
     p = sub.add_parser("eval", help="evaluate a method on a fixed test set")
     p.add_argument("--method", required=True, help=f"one of {available_methods()}")
     p.add_argument("--test-set", required=True, choices=[*TEST_SETS, *DENSITY_SWEEP])

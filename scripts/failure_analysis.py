@@ -38,6 +38,11 @@
    two fresh searches, which no student can learn), near obstacles and where the teacher
    turns hard, and how many labels are one of the planner's manoeuvres (0, ±0.5, ±1).
 
+8. *Softmin*: the sensor-only planner of section 4 acting on a softmin label
+   (``OracleConfig.temperature``: the candidates' first actions averaged with weights
+   exp(-(cost - best) / T)) instead of its best candidate's first action: what a teacher
+   whose label is a continuous function of the state still solves.
+
 ``--sections oracle`` (etc.) reruns only those sections and keeps the others.
 """
 
@@ -428,6 +433,18 @@ def imitation(episodes: int) -> dict[str, dict]:
     return out
 
 
+def softmin(episodes: int) -> dict[str, dict]:
+    """The sensor-only planner of section 4 when it labels (and acts) with a softmin over its candidates."""
+    told = dict(
+        horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0, predict="constant_velocity",
+        static_sense_radius=5.0, smoothness=1.0, warm_start=False, flow_radius=2.5, static_sonar_memory=0,
+    )  # fmt: skip
+    variants = {f"softmin, T = {t:g}": OracleConfig(**told, temperature=t) for t in (1.0, 3.0)}
+    print(f"8. The section-4 sensor-only planner acting on softmin labels, episodes 0..{episodes - 1}")
+    print("(its argmin label is section 4's last-but-one row)")
+    return _oracle_rows(variants, episodes, "label")
+
+
 SECTIONS = {
     "exposure": exposure,
     "flow": flow,
@@ -436,6 +453,7 @@ SECTIONS = {
     "labels": labels,
     "handover": handover,
     "imitation": imitation,
+    "softmin": softmin,
 }
 
 

@@ -115,6 +115,7 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     assert main(["distill", "--resume", str(out), "--seed", "1", "--num-envs", "2"]) == 2
     assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-sense-radius", "0"]) == 2
     assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-smoothness", "-1"]) == 2
+    assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-temperature", "-1"]) == 2
     assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-static-sonar-memory", "-1"]) == 2
     assert main(["distill", "--resume", str(out), "--oracle-predict", "constant_velocity"]) == 2
     # the planner's options reach the run's config
@@ -123,6 +124,7 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     args += ["--num-envs", "2", "--oracle-predict", "constant_velocity", "--oracle-smoothness", "0.5"]
     args += ["--oracle-sense-radius", "5", "--oracle-static-sense-radius", "4", "--oracle-clearance", "0.6"]
     args += ["--oracle-no-warm-start", "--oracle-flow-radius", "2.5", "--oracle-static-sonar-memory", "3"]
+    args += ["--oracle-temperature", "1.5"]
     args += ["--node-heads", "4", "--node-layers", "2", "--head-hidden", "16", "--d-model", "48"]
     args += ["--node-hidden", "24", "--tau", "5"]
     assert main(args) == 0
@@ -142,7 +144,7 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     oc = conf["distill"]["oracle"]
     assert (oc["predict"], oc["smoothness"], oc["sense_radius"]) == ("constant_velocity", 0.5, 5.0)
     assert (oc["static_sense_radius"], oc["clearance"], oc["warm_start"]) == (4.0, 0.6, False)
-    assert (oc["flow_radius"], oc["static_sonar_memory"]) == (2.5, 3)
+    assert (oc["flow_radius"], oc["static_sonar_memory"], oc["temperature"]) == (2.5, 3, 1.5)
     # a run whose data went missing says so
     (out / "data" / "round-0000.npz").unlink()
     with pytest.raises(CheckpointError, match="round-0000.npz is missing"):

@@ -163,6 +163,68 @@ def test_static_sense_radius_and_smoothness(cfg):
     assert jitter(smooth) < 0.7 * jitter(a)
 
 
+def _label_jumps(cfg, scene, ocfg, steps, nudge):  # noqa: ANN001, ANN202
+    """Per step of the labeler's drive: how far its label moves (in units of the limits) when the
+    heading is nudged by ``nudge`` rad, with the same random draws and the same last action."""
+    lim = np.array([cfg.world.max_delta_v, cfg.world.max_delta_theta])
+    w = World(cfg, 1)
+    w.load(0, scene)
+    lab = OracleLabeler(w, ocfg)
+    lab.start(0)
+    live = np.ones(1, np.bool_)
+    out = []
+    for t in range(steps):
+        last, th = lab._plans[0, :1].copy(), float(w.usv_theta[0])
+        labels = []
+        for d in (nudge, 0.0):
+            w.usv_theta[0] = th + d
+            lab.applied(last, live)
+            lab.reseed(t)
+            labels.append(lab.act(live).copy())
+        w.usv_theta[0] = th
+        out.append(float(np.abs((labels[0] - labels[1]) / lim).max()))
+        w.step(labels[1], live)
+        if w.outcome[0] != RUNNING:
+            break
+    return np.array(out)
+
+
+def test_softmin_label_averages_the_candidates_and_tends_to_the_argmin(cfg):
+    """``temperature``: a cost-weighted average of the candidates' first actions, the argmin as T -> 0."""
+    scene = fixed_scene("test-2", 4, cfg)
+    lim = np.array([cfg.world.max_delta_v, cfg.world.max_delta_theta])
+    base = dict(horizon=40, n_noisy=8, smoothness=1.0, predict="constant_velocity", warm_start=False)
+    hard = _episode_actions(cfg, scene, OracleConfig(**base), 80)
+    np.testing.assert_allclose(_episode_actions(cfg, scene, OracleConfig(**base, temperature=1e-9), 80), hard)
+    soft = _episode_actions(cfg, scene, OracleConfig(**base, temperature=1.0), 80)
+    assert np.all(np.abs(soft) <= lim + 1e-12)
+    # the argmin's turns are mostly the manoeuvres' (0, +-0.5, +-1 of the limit); the average's are not
+    grid = np.array([-1.0, -0.5, 0.0, 0.5, 1.0])
+
+    def on_grid(a):  # noqa: ANN001, ANN202
+        return float(np.mean(np.min(np.abs(a[:, 1:2] / lim[1] - grid), axis=1) < 1e-9))
+
+    assert on_grid(hard) > 0.5 and on_grid(soft) < 0.5 * on_grid(hard)
+
+    # nudging the heading by 1e-3 rad can flip the argmin to another manoeuvre; the average moves less
+    # (not nothing: the noisy candidates are drawn around the best one, and costs count whole steps)
+    jumps = {
+        t: np.concatenate(
+            [
+                _label_jumps(
+                    cfg, fixed_scene("test-2", k, cfg), OracleConfig(**base, temperature=t), 60, 1e-3
+                )
+                for k in (1, 4)
+            ]
+        )
+        for t in (0.0, 3.0)
+    }
+    hard_j, soft_j = jumps[0.0], jumps[3.0]
+    assert hard_j.max() >= 0.5 and soft_j.max() < 0.5 * hard_j.max() and soft_j.mean() < 0.7 * hard_j.mean()
+    with pytest.raises(ConfigError, match="temperature"):
+        OracleConfig(temperature=-1.0)
+
+
 def test_smoothness_starts_from_the_action_the_usv_was_given(cfg):
     """DAgger's student drives: the next label's smoothness cost refers to the action really taken."""
     lim = np.array([cfg.world.max_delta_v, cfg.world.max_delta_theta])

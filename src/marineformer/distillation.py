@@ -475,6 +475,14 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         "follows from the present state and the last action, not from the planner's own past",
     )
     p.add_argument(
+        "--oracle-temperature",
+        type=float,
+        default=None,
+        metavar="T",
+        help="label with the softmin average of the planner's candidates' first actions, weighted by "
+        "exp(-(cost - best) / T), costs in steps (default 0: the best candidate's first action)",
+    )
+    p.add_argument(
         "--oracle-clearance",
         type=float,
         default=None,
@@ -620,6 +628,7 @@ def _run(args: argparse.Namespace) -> int:
                 ("--oracle-no-warm-start", args.oracle_no_warm_start),
                 ("--oracle-flow-radius", args.oracle_flow_radius),
                 ("--oracle-clearance", args.oracle_clearance),
+                ("--oracle-temperature", args.oracle_temperature),
                 ("--data-from", args.data_from),
                 ("--data-rounds", args.data_rounds),
             )
@@ -669,6 +678,7 @@ def _run(args: argparse.Namespace) -> int:
             ("--oracle-clearance", "clearance", False),
             ("--oracle-smoothness", "smoothness", False),
             ("--oracle-flow-radius", "flow_radius", False),
+            ("--oracle-temperature", "temperature", False),
         ):
             v = getattr(args, flag[2:].replace("-", "_"))
             if v is None:

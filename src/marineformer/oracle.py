@@ -34,6 +34,10 @@ Options that bring its labels closer to what a sensor-only student can explain
 - ``smoothness``: a cost on the step-to-step change of the action, so that
   plans of equal merit do not flip from step to step (random shooting's labels
   jitter otherwise).
+- ``temperature``: label (and act) with the softmin average of all candidates'
+  first actions, weighted by exp(-(cost - best) / T), instead of the best one's:
+  where two manoeuvres score alike, the argmin jumps between them with the
+  slightest change of the state, the average does not.
 """
 
 from __future__ import annotations
@@ -106,8 +110,17 @@ class OracleConfig:
     # envs from one stream seeded per episode: the labels then do not depend on the order in which
     # the envs are planned, so several threads can plan them (``OracleLabeler(threads=...)``)
     per_step_seeds: bool = False
+    # the label (and the action the planner takes): 0 gives the best candidate's first action;
+    # T > 0 gives the softmin average of all candidates' first actions, each weighted by
+    # exp(-(cost - best cost) / T) with costs in steps, a continuous function of the state where
+    # the argmin jumps between manoeuvres. The plan kept for a warm start is still the best one.
+    temperature: float = 0.0
 
     def __post_init__(self) -> None:
+        if not self.temperature >= 0:
+            raise ConfigError(
+                f"OracleConfig.temperature={self.temperature}: give a softmin temperature >= 0 (steps of cost)"
+            )
         if self.predict not in PREDICTIONS:
             raise ConfigError(f"OracleConfig.predict={self.predict!r}: allowed {', '.join(PREDICTIONS)}")
         m = self.static_sonar_memory
@@ -272,11 +285,17 @@ def _plan(
     n_noisy: int,
     noise: np.ndarray,
     best_out: np.ndarray,
+    temp: float,
+    label_out: np.ndarray,
 ) -> float:
+    """Best plan into ``best_out``, its cost returned; the label into ``label_out`` (see ``temperature``)."""
     H = prev.shape[0]
     cand = np.empty((H, 2))
     taken = np.empty((H, 2))
     best = np.inf
+    costs = np.empty(2 + 3 * 5 * 9 + n_noisy)  # every candidate's cost and first action
+    firsts = np.empty((costs.shape[0], 2))
+    nc = 0
     pv = prev[0, 0] / wp.dv_max  # the action taken at the last step (this plan's first)
     pth = prev[0, 1] / wp.dth_max
 
@@ -292,6 +311,9 @@ def _plan(
     for k in range(H - 1):
         cand[k] = prev[k + 1]
     cost = score(H - 1)
+    costs[nc] = cost
+    firsts[nc] = taken[0]
+    nc += 1
     if cost < best:
         best = cost
         best_out[:] = taken
@@ -309,6 +331,9 @@ def _plan(
                     cand[k, 0] = dvs[a] * wp.dv_max
                     cand[k, 1] = dths[b] * wp.dth_max
                 cost = score(m)
+                costs[nc] = cost
+                firsts[nc] = taken[0]
+                nc += 1
                 if cost < best:
                     best = cost
                     best_out[:] = taken
@@ -324,9 +349,26 @@ def _plan(
             cand[k, 0] = base[k, 0] + ev
             cand[k, 1] = base[k, 1] + eth
         cost = score(H)
+        costs[nc] = cost
+        firsts[nc] = taken[0]
+        nc += 1
         if cost < best:
             best = cost
             best_out[:] = taken
+    if temp > 0.0:
+        wsum = 0.0
+        lv = 0.0
+        lth = 0.0
+        for c in range(nc):
+            wgt = math.exp(-(costs[c] - best) / temp)
+            wsum += wgt
+            lv += wgt * firsts[c, 0]
+            lth += wgt * firsts[c, 1]
+        label_out[0] = lv / wsum
+        label_out[1] = lth / wsum
+    else:
+        label_out[0] = best_out[0, 0]
+        label_out[1] = best_out[0, 1]
     return best
 
 
@@ -378,6 +420,7 @@ class OracleLabeler:
         self._noise = np.asarray(self.ocfg.noise, np.float64)
         E = world.num_envs
         self._plans = np.zeros((E, self.ocfg.horizon, 2))
+        self._labels = np.zeros((E, 2))  # each slot's label at the last act()
         self._traj: list[np.ndarray | None] = [None] * E
         self._n_ao = np.zeros(E, np.int64)
         # the step at which the sonar last returned from each static obstacle (static_sonar_memory)
@@ -494,6 +537,7 @@ class OracleLabeler:
                 w.flow_u[i], w.vort_pos[i], w.vort_str[i], w.src_pos[i], w.src_str[i],
                 -1.0 if oc.flow_radius is None else float(oc.flow_radius), so_pos, so_r, S, traj, ao_r,
                 n_ao, float(oc.clearance), float(oc.smoothness), int(oc.n_noisy), self._noise, plan,
+                float(oc.temperature), self._labels[i],
             )))  # fmt: skip
         if self._pool is None:
             costs = [_run_plan(job) for job in jobs]
@@ -501,7 +545,9 @@ class OracleLabeler:
             costs = list(self._pool.map(_run_plan, jobs))
         for (slot, _, _), cost in zip(jobs, costs, strict=True):
             self.cost[slot] = cost
-            out[slot] = self._plans[slot, 0]
+            out[slot] = self._labels[slot]
+            # the action taken (unless applied() says otherwise): the next smoothness cost starts there
+            self._plans[slot, 0] = self._labels[slot]
         return out
 
 

@@ -320,12 +320,16 @@ def _handover_run(test_set: str, episodes: int, oc: OracleConfig, r_ao: float, r
                               "timeout_rate")} | {"planner_share_of_steps": pol.handed / max(1, pol.steps)}  # fmt: skip
 
 
+# section 4's planner told what the sensors show (its last-but-one row): sections 6 and 8 use it
+_SENSOR_LEVEL: dict = dict(
+    horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0, predict="constant_velocity",
+    static_sense_radius=5.0, smoothness=1.0, warm_start=False, flow_radius=2.5, static_sonar_memory=0,
+)  # fmt: skip
+
+
 def handover(episodes: int) -> dict[str, dict]:
     """Where the shipped student loses: the sensor-only planner takes the helm near obstacles only."""
-    oc = OracleConfig(
-        horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0, predict="constant_velocity",
-        static_sense_radius=5.0, smoothness=1.0, warm_start=False, flow_radius=2.5, static_sonar_memory=0,
-    )  # fmt: skip
+    oc = OracleConfig(**_SENSOR_LEVEL)
     rows = {"never": (0.0, 0.0), "within 1 m": (1.0, 1.0), "within 2 m / 1.5 m": (2.0, 1.5)}
     rows |= {"within 3 m / 2.5 m": (3.0, 2.5), "whenever anything is sensed (5 m)": (5.0, 5.0)}
     print(
@@ -435,11 +439,7 @@ def imitation(episodes: int) -> dict[str, dict]:
 
 def softmin(episodes: int) -> dict[str, dict]:
     """The sensor-only planner of section 4 when it labels (and acts) with a softmin over its candidates."""
-    told = dict(
-        horizon=60, n_noisy=24, clearance=0.6, sense_radius=5.0, predict="constant_velocity",
-        static_sense_radius=5.0, smoothness=1.0, warm_start=False, flow_radius=2.5, static_sonar_memory=0,
-    )  # fmt: skip
-    variants = {f"softmin, T = {t:g}": OracleConfig(**told, temperature=t) for t in (1.0, 3.0)}
+    variants = {f"softmin, T = {t:g}": OracleConfig(**_SENSOR_LEVEL, temperature=t) for t in (1.0, 3.0)}
     print(f"8. The section-4 sensor-only planner acting on softmin labels, episodes 0..{episodes - 1}")
     print("(its argmin label is section 4's last-but-one row)")
     return _oracle_rows(variants, episodes, "label")

@@ -30,7 +30,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
-from marineformer.evaluation import evaluate  # noqa: E402
+from marineformer.evaluation import cpu_name, evaluate  # noqa: E402
 from marineformer.policy import resolve_checkpoint  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,16 +104,6 @@ def _distill_curve(config: dict, title: str, out: Path) -> None:
         first = "round 0" if k == 1 else f"rounds 0-{k - 1}"
         note = f"{first}: {driver} drives; later rounds: the student; the oracle labels all"
     _two_panels(panels, title, note, out)
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:
@@ -193,7 +183,7 @@ def main() -> None:
         "wall_clock_hours": sum(st["wall_clock_hours"] for st in stages),
         "stages": stages,
         "machine": {
-            "cpu": _cpu_name(),
+            "cpu": cpu_name(),
             "cores": os.cpu_count(),
             "torch": torch.__version__,
             "python": platform.python_version(),

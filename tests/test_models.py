@@ -10,7 +10,7 @@ import pytest
 
 from marineformer import load_policy
 from marineformer.env import MarineNavEnv
-from marineformer.evaluation import evaluate
+from marineformer.evaluation import cpu_name, evaluate
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 SHIPPED = sorted(p for p in MODELS.glob("*") if (p / "config.json").exists())
@@ -44,13 +44,6 @@ def test_shipped_files_and_budget(model: Path):
         assert ev["summary"] == rep["evaluation"][ts] and ev["summary"]["episodes"] == 500
 
 
-def _cpu_name() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return ""
-
-
 @pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)
 def test_shipped_evaluation_reproduces(model: Path):
     """The first 40 test-2 episodes end as the shipped report says.
@@ -66,7 +59,7 @@ def test_shipped_evaluation_reproduces(model: Path):
     rerun = evaluate(cfg["method"], "test-2", episodes=40, checkpoint=model)["episodes"]
     same = sum((a["outcome"], a["steps"]) == (b["outcome"], b["steps"]) for a, b in zip(rerun, shipped))
     made_on = json.loads((model / "report.json").read_text()).get("machine", {}).get("cpu")
-    if made_on == _cpu_name():
+    if made_on == cpu_name():
         assert same >= 38, f"{model.name}: only {same} of 40 episodes end as in eval-test-2.json"
     else:
         wins = [sum(e["outcome"] == "success" for e in eps) for eps in (rerun, shipped)]

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -32,6 +33,7 @@ from marineformer.vector_env import MarineNavVectorEnv
 from marineformer.world import HIT_NAMES, OUTCOME_NAMES
 
 __all__ = [
+    "cpu_name",
     "evaluate",
     "run_episodes",
     "summarise",
@@ -41,6 +43,17 @@ __all__ = [
     "format_table",
     "register_cli",
 ]
+
+
+def cpu_name() -> str:
+    """This machine's CPU model (``/proc/cpuinfo``), as shipped reports record it."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:

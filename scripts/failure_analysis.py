@@ -43,6 +43,11 @@
    exp(-(cost - best) / T)) instead of its best candidate's first action: what a teacher
    whose label is a continuous function of the state still solves.
 
+9. *Flow grid*: ``models/mf-dagger4`` with its flow grid as sensed, with every cell set to the
+   mean of the four centre cells (about the current where the USV is), and with the grid all
+   zero: whether the student reads the current around it or only where it is (section 4's
+   planner that knows the current only where the USV is lands where the students do).
+
 ``--sections oracle`` (etc.) reruns only those sections and keeps the others.
 """
 
@@ -50,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 from collections.abc import Callable
@@ -445,6 +451,57 @@ def softmin(episodes: int) -> dict[str, dict]:
     return _oracle_rows(variants, episodes, "label")
 
 
+class FlowGridAltered:
+    """A student checkpoint whose flow grid is replaced: ``mode`` "centre" (every cell the mean of the
+    four centre cells) or "zero"; "sensed" leaves it as it is."""
+
+    def __init__(self, student: Path, cfg: EnvConfig, num_envs: int, mode: str) -> None:
+        self.student = load_batch_policy(student, num_envs=num_envs, env_cfg=cfg)
+        self.mode = mode
+
+    def reset(self, env_mask: np.ndarray) -> None:
+        self.student.reset(env_mask)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        cf = obs["cf"].copy()  # (E, G, G, 2)
+        g = cf.shape[1] // 2
+        if self.mode == "centre":
+            cf[:] = cf[:, g - 1 : g + 1, g - 1 : g + 1].mean((1, 2), keepdims=True)
+        elif self.mode == "zero":
+            cf[:] = 0.0
+        return self.student.act({**obs, "cf": cf})
+
+
+FLOW_GRID_STUDENT = "models/mf-dagger4"
+
+
+def flow_grid(episodes: int) -> dict[str, dict]:
+    """The shipped wide student with its flow grid as sensed, flattened to the centre value, or zeroed."""
+    modes = {
+        "as sensed": "sensed",
+        "every cell = the mean of the 4 centre cells": "centre",
+        "all zero": "zero",
+    }
+    print(f"9. {FLOW_GRID_STUDENT} with its flow grid altered, episodes 0..{episodes - 1}")
+    print("| flow grid | set | success | collision: static | collision: dynamic | timeout |")
+    print("|---|---|---|---|---|---|")
+    out: dict[str, dict] = {"student": FLOW_GRID_STUDENT}
+    for name, mode in modes.items():
+        out[name] = {}
+        for ts in ("test-1", "test-2"):
+            cfg = env_config_for(ts)
+            policy_of = functools.partial(FlowGridAltered, ROOT / FLOW_GRID_STUDENT, cfg, mode=mode)
+            s = _summary(ts, cfg, episodes, lambda nb, make=policy_of: make(num_envs=nb))
+            r = {k: s[k] for k in ("episodes", "success_rate", "collision_static_rate",
+                                   "collision_dynamic_rate", "timeout_rate")}  # fmt: skip
+            out[name][ts] = r
+            print(
+                f"| {name} | {ts} | {r['success_rate'] * 100:.1f} % | {r['collision_static_rate'] * 100:.1f} % | "
+                f"{r['collision_dynamic_rate'] * 100:.1f} % | {r['timeout_rate'] * 100:.1f} % |"
+            )
+    return out
+
+
 SECTIONS = {
     "exposure": exposure,
     "flow": flow,
@@ -454,6 +511,7 @@ SECTIONS = {
     "handover": handover,
     "imitation": imitation,
     "softmin": softmin,
+    "flowgrid": flow_grid,
 }
 
 

@@ -36,6 +36,8 @@ ROWS = [
     ("MF-DAgger 2 (not in the paper)", "mf-dagger", "models/mf-dagger2", None, None, None, None),
     # the same recipe with a wider student (d_model 96, node hidden 48, head 256), 36,000 fit steps
     ("MF-DAgger 3 (not in the paper)", "mf-dagger", "models/mf-dagger3", None, None, None, None),
+    # no driver: the planner (softmin labels, T = 3) drives round 0, the wide student rounds 1-6
+    ("MF-DAgger 4 (not in the paper)", "mf-dagger", "models/mf-dagger4", None, None, None, None),
 ]
 SETS = ("test-1", "test-2")
 

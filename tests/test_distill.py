@@ -124,7 +124,7 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     args += ["--num-envs", "2", "--oracle-predict", "constant_velocity", "--oracle-smoothness", "0.5"]
     args += ["--oracle-sense-radius", "5", "--oracle-static-sense-radius", "4", "--oracle-clearance", "0.6"]
     args += ["--oracle-no-warm-start", "--oracle-flow-radius", "2.5", "--oracle-static-sonar-memory", "3"]
-    args += ["--oracle-temperature", "1.5"]
+    args += ["--oracle-temperature", "1.5", "--batch", "8", "--window", "4"]
     args += ["--node-heads", "4", "--node-layers", "2", "--head-hidden", "16", "--d-model", "48"]
     args += ["--node-hidden", "24", "--tau", "5"]
     assert main(args) == 0
@@ -145,6 +145,14 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     assert (oc["predict"], oc["smoothness"], oc["sense_radius"]) == ("constant_velocity", 0.5, 5.0)
     assert (oc["static_sense_radius"], oc["clearance"], oc["warm_start"]) == (4.0, 0.6, False)
     assert (oc["flow_radius"], oc["static_sonar_memory"], oc["temperature"]) == (2.5, 3, 1.5)
+    assert (conf["distill"]["batch"], conf["distill"]["window"]) == (8, 4)
+    # the fit's batch shape may change when a run resumes (it does not change the data)
+    resumed = ["distill", "--resume", str(cli_run), "--rounds", "2", "--round-labels", "30"]
+    resumed += ["--grad-steps", "1"]
+    assert main([*resumed, "--batch", "16", "--window", "2"]) == 0
+    conf = json.loads((cli_run / "checkpoints" / "round-0001" / "config.json").read_text())
+    assert (conf["distill"]["batch"], conf["distill"]["window"]) == (16, 2)
+    assert main(["distill", "--resume", str(cli_run), "--window", "0"]) == 2
     # a run whose data went missing says so
     (out / "data" / "round-0000.npz").unlink()
     with pytest.raises(CheckpointError, match="round-0000.npz is missing"):
@@ -459,3 +467,47 @@ def test_a_run_reusing_driven_rounds_equals_one_that_collected_them(cfg, tmp_pat
     assert main([*bad, "--oracle-clearance", "0.5"]) == 2
     assert main([*bad, "--seed", "1"]) == 2
     assert main(["distill", "--out", str(tmp_path / "bad3"), "--data-from", str(source)]) == 2
+
+
+def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstacle(cfg, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    run = tmp_path / "run"
+    distill(run, cfg=TINY, seed=2, progress=False)  # 2 rounds: the planner's, then the student's
+    script = [sys.executable, str(Path(__file__).resolve().parents[1] / "scripts" / "fit_check.py")]
+    for name, steps in (("untrained", 0), ("trained", 60)):
+        fit = [*script, "fit", "--run", str(run), "--rounds", "2", "--steps", str(steps), "--batch", "8"]
+        subprocess.run([*fit, "--window", "4", "--threads", "1", "--out", str(tmp_path / name)], check=True)
+    conf = json.loads((tmp_path / "trained" / "checkpoints" / "fit" / "config.json").read_text())
+    assert conf["fit_check"]["steps"] == 60 and conf["distill"]["window"] == 4
+    assert (
+        conf["labels"]
+        == json.loads((run / "checkpoints" / "round-0001" / "config.json").read_text())["labels"]
+    )
+    load_policy(tmp_path / "trained").reset()  # loads like any student
+    report = tmp_path / "loss.json"
+    ckpts = [str(tmp_path / "untrained"), str(tmp_path / "trained")]
+    loss = [
+        *script,
+        "loss",
+        "--run",
+        str(run),
+        "--checkpoint",
+        *ckpts,
+        "--rounds",
+        "0",
+        "1",
+        "--batches",
+        "8",
+    ]
+    subprocess.run([*loss, "--out", str(report)], check=True)
+    rounds = json.loads(report.read_text())["rounds"]
+    for r in ("0", "1"):
+        before, after = (rounds[r]["loss"][c]["all"] for c in ckpts)
+        assert np.isfinite(before) and after < before  # 60 steps of the fit lower the loss on its labels
+        assert rounds[r]["shares"]["all"] == 1.0
+    bad = subprocess.run([*script, "fit", "--run", str(run), "--rounds", "3", "--steps", "1", "--out",
+                          str(tmp_path / "x")], capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and "round-0002.npz is missing" in bad.stderr and "Traceback" not in bad.stderr

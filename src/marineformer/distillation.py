@@ -529,6 +529,21 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         "--lr", type=float, default=None, help=f"Adam learning rate of the fits (default {dc.learning_rate})"
     )
     p.add_argument(
+        "--batch",
+        type=int,
+        default=None,
+        metavar="B",
+        help=f"windows per gradient step, each from its own random place in the data (default {dc.batch})",
+    )
+    p.add_argument(
+        "--window",
+        type=int,
+        default=None,
+        metavar="W",
+        help=f"loss steps per window, after the student's context of --tau - 1 steps (default {dc.window}; "
+        "consecutive steps are 0.25 s apart, so a long window adds steps much like the ones before)",
+    )
+    p.add_argument(
         "--lr-schedule",
         choices=LR_SCHEDULES,
         default=None,
@@ -591,6 +606,8 @@ def _run(args: argparse.Namespace) -> int:
             ("round_labels", args.round_labels),
             ("grad_steps", args.grad_steps),
             ("learning_rate", args.lr),
+            ("batch", args.batch),
+            ("window", args.window),
             ("lr_schedule", args.lr_schedule),
             ("min_learning_rate", args.min_lr),
             ("first_driver_rounds", args.first_driver_rounds),

@@ -70,6 +70,7 @@ from marineformer.oracle import OracleConfig, OracleLabeler, OraclePlanner
 from marineformer.policies import BatchPolicy, make_policy
 from marineformer.policy import load_batch_policy
 from marineformer.scenes import fixed_scene
+from marineformer.sensors import nearest_obstacle_distances
 from marineformer.vector_env import MarineNavVectorEnv
 from marineformer.world import RUNNING, World
 
@@ -262,14 +263,6 @@ def labels(episodes: int) -> dict[str, dict]:
     return out
 
 
-def _nearest(obs: dict[str, np.ndarray], usv_r: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per env, from the observation alone: the nearest tracked obstacle's surface and sonar return (m)."""
-    ao, tracked, so = obs["ao"], obs["ao_mask"] > 0.5, obs["so"]
-    d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - usv_r, np.inf).min(1)
-    d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(1)
-    return d_ao, d_so
-
-
 class _StudentAndPlanner:
     """A student checkpoint that drives, and the planner ``oc`` beside it (pass :meth:`on_start` to
     :func:`run_episodes`: the planner reads the simulator)."""
@@ -306,7 +299,7 @@ class HandOver(_StudentAndPlanner):
         assert self.env is not None and self.planner is not None, "pass on_start to run_episodes"
         live = self.env.live.copy()
         act = self.student.act(obs).astype(np.float64)
-        d_ao, d_so = _nearest(obs, self.usv_r)
+        d_ao, d_so = nearest_obstacle_distances(obs, self.usv_r)
         near = live & ((d_ao < self.r_ao) | (d_so < self.r_so))
         if near.any():
             act[near] = self.planner.act(near)[near]
@@ -382,7 +375,7 @@ class Shadow(_StudentAndPlanner):
         label = self.planner.act(live)
         self.planner.applied(act.astype(np.float64), live)
         v = self.env.world.usv_v
-        d_ao, d_so = _nearest(obs, self.usv_r)
+        d_ao, d_so = nearest_obstacle_distances(obs, self.usv_r)
         rows = np.concatenate(
             [self._scaled(label, v), self._scaled(act, v), np.minimum(d_ao, d_so)[:, None]], 1
         )

@@ -34,6 +34,7 @@ from marineformer.distillation import _write_checkpoint
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
 from marineformer.policy import build_from_checkpoint, read_checkpoint, resolve_checkpoint
+from marineformer.sensors import nearest_obstacle_distances
 from marineformer.vector_env import MarineNavVectorEnv
 
 # nearest obstacle seen (m): a tracked obstacle's surface (ao) or a sonar return (so)
@@ -56,9 +57,9 @@ def _load_rounds(run: Path, rounds: list[int]) -> dict[str, np.ndarray]:
 
 
 def _groups(data: dict[str, np.ndarray], usv_r: float) -> dict[str, np.ndarray]:
-    ao, tracked, so = data["obs.ao"], data["obs.ao_mask"] > 0.5, data["obs.so"]
-    d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - usv_r, np.inf).min(1)
-    d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(1)
+    d_ao, d_so = nearest_obstacle_distances(
+        {k[4:]: v for k, v in data.items() if k.startswith("obs.")}, usv_r
+    )
     return {
         "ao < 1 m": d_ao < 1.0,
         "ao 1-3 m": (d_ao >= 1.0) & (d_ao < 3.0),

@@ -216,3 +216,14 @@ def flow_grid(
             u, v = flow_at_point(wx, wy, uniform, vort_pos, vort_str, src_pos, src_str, core_sq)
             out[i, j, 0] = c * u + s * v
             out[i, j, 1] = -s * u + c * v
+
+
+def nearest_obstacle_distances(
+    obs: dict[str, np.ndarray], usv_radius: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """From observations alone (leading axes any): the nearest tracked obstacle's surface distance to the
+    USV's and the nearest sonar return (m; inf where there is none)."""
+    ao, tracked, so = obs["ao"], obs["ao_mask"] > 0.5, obs["so"]
+    d_ao = np.where(tracked, np.hypot(ao[..., 0], ao[..., 1]) - ao[..., -1] - usv_radius, np.inf).min(-1)
+    d_so = np.where(so[..., 1] > 0.5, so[..., 0], np.inf).min(-1)
+    return d_ao, d_so

@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from marineformer.algos.distill import DistillConfig, Distiller
+from marineformer.algos.distill import DistillConfig, Distiller, sample_windows
 from marineformer.config import EnvConfig
-from marineformer.distillation import _write_checkpoint
+from marineformer.distillation import write_checkpoint
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
 from marineformer.policy import build_from_checkpoint, read_checkpoint, resolve_checkpoint
@@ -86,11 +86,7 @@ def step_losses(ckpt_path: Path, data: dict[str, np.ndarray], batches: int, seed
     total, count = np.zeros(n), np.zeros(n)
     rng = np.random.default_rng(seed)
     for _ in range(batches):
-        idx = rng.integers(0, n - W, 64)[None, :] + np.arange(W)[:, None]  # (W, B)
-        starts = data["starts"][idx].copy()
-        seen = np.cumsum(starts, 0) > 0
-        starts[0] = True
-        mask = seen | (np.arange(W) >= ctx)[:, None]
+        idx, starts, mask = sample_windows(data["starts"], ctx, window, 64, rng)
         feat = bb.sequence({k: torch.from_numpy(v[idx]) for k, v in obs_np.items()}, torch.from_numpy(starts))
         err = (pol.actor_mean(feat).clamp(-1.0, 1.0) - torch.from_numpy(data["labels"][idx])).square().sum(-1)
         np.add.at(total, idx[mask], err.numpy()[mask])
@@ -179,7 +175,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
             "threads": torch.get_num_threads(),
         },  # fmt: skip
     }
-    path = _write_checkpoint(Path(args.out), d, meta, "fit")
+    path = write_checkpoint(Path(args.out), d, meta, "fit")
     print(f"fit: {n} labels, {args.steps} steps of {args.batch} x {args.window}, mean loss {res['loss']:.4f}, "
           f"{fit_s:.0f} s ({args.steps / fit_s:.2f} steps/s) -> {path}")  # fmt: skip
     return meta["fit_check"] | {"labels": n, "mean_loss": res["loss"]}

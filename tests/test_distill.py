@@ -10,7 +10,7 @@ import torch
 from safetensors.torch import load_file
 
 from marineformer import load_policy
-from marineformer.algos.distill import Dataset, DistillConfig, Distiller
+from marineformer.algos.distill import Dataset, DistillConfig, Distiller, sample_windows
 from marineformer.config import env_config_for
 from marineformer.distillation import distill
 from marineformer.errors import CheckpointError, ConfigError
@@ -48,6 +48,23 @@ def test_dataset_keeps_episodes_contiguous(cfg):
     bad = {k: np.zeros((2, 1), np.float32) for k in shapes}
     with pytest.raises(ConfigError, match="does not match"):
         Dataset(cfg, 5).add_block(bad, np.ones(2, bool), np.zeros((2, 2), np.float32))
+
+
+def test_sample_windows_masks_steps_without_their_episode_start_or_context():
+    starts = np.zeros(40, bool)
+    starts[[0, 13, 27]] = True
+    idx, st, mask = sample_windows(starts, context_len=4, window=6, batch=50, rng=np.random.default_rng(0))
+    assert idx.shape == st.shape == mask.shape == (10, 50)
+    assert (np.diff(idx, axis=0) == 1).all() and idx.min() >= 0 and idx.max() < 40
+    assert st[0].all() and (st[1:] == starts[idx[1:]]).all()  # each window starts an episode
+    for b in range(50):
+        for t in range(10):
+            inside = starts[idx[: t + 1, b]].any()  # its episode's start lies in the window
+            assert mask[t, b] == (inside or t >= 4)
+    assert not mask.all()  # some early steps lack both
+    # fewer stored steps than a window: one window of all of them
+    idx, _, _ = sample_windows(starts[:5], context_len=4, window=6, batch=3, rng=np.random.default_rng(0))
+    assert idx.shape == (5, 3) and (idx[:, 0] == np.arange(5)).all()
 
 
 def test_oracle_driven_round_labels_its_own_actions_and_fit_lowers_the_loss(cfg):

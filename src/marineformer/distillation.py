@@ -48,7 +48,7 @@ from marineformer.oracle import PREDICTIONS
 from marineformer.policy import CHECKPOINT_FORMAT, build_from_checkpoint, read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
 
-__all__ = ["distill", "register_cli"]
+__all__ = ["distill", "register_cli", "write_checkpoint"]
 
 _METHOD_OF_ARCH = {"marineformer": "mf-dagger", "gru": "gru-dagger", "mlp": "mlp-dagger"}
 
@@ -86,7 +86,12 @@ def _save_data(run_dir: Path, d: Distiller, r: int, data_from: int) -> None:
     os.replace(tmp_npz, data_dir / f"{name}.npz")
 
 
-def _write_checkpoint(run_dir: Path, d: Distiller, meta: dict[str, Any], name: str) -> Path:
+def write_checkpoint(run_dir: Path, d: Distiller, meta: dict[str, Any], name: str) -> Path:
+    """Write ``d``'s student, optimiser and run state as ``run_dir/checkpoints/<name>`` atomically.
+
+    ``meta`` joins the config (``test_set``, ``seed``, ``num_envs`` at least: what loading needs);
+    ``run_dir/latest.json`` then points at it, and older checkpoints but the last finished round go.
+    """
     root = run_dir / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
     final, tmp = root / name, root / f".tmp-{name}-{os.getpid()}"
@@ -139,7 +144,7 @@ def save_round(
     """Write the round's data slice (unless ``data_saved``) and a checkpoint of the student atomically."""
     if not data_saved:
         _save_data(run_dir, d, d.round - 1, data_from)
-    return _write_checkpoint(run_dir, d, meta, f"round-{d.round - 1:04d}")
+    return write_checkpoint(run_dir, d, meta, f"round-{d.round - 1:04d}")
 
 
 def save_inside_fit(run_dir: Path, d: Distiller, meta: dict[str, Any]) -> Path:
@@ -149,7 +154,7 @@ def save_inside_fit(run_dir: Path, d: Distiller, meta: dict[str, Any]) -> Path:
     if not part.get("data_saved"):
         _save_data(run_dir, d, int(part["round"]), int(part["data_from"]))
         part["data_saved"] = True
-    return _write_checkpoint(run_dir, d, meta, f"round-{int(part['round']):04d}-step-{int(part['step']):07d}")
+    return write_checkpoint(run_dir, d, meta, f"round-{int(part['round']):04d}-step-{int(part['step']):07d}")
 
 
 def _restore(d: Distiller, run_dir: Path) -> dict[str, Any]:

@@ -40,7 +40,7 @@ from marineformer.nn.marineformer import ActorCritic, BinnedActionHead
 from marineformer.oracle import OracleConfig, OracleLabeler
 from marineformer.spaces import obs_shapes
 
-__all__ = ["LR_SCHEDULES", "DistillConfig", "Dataset", "Distiller"]
+__all__ = ["LR_SCHEDULES", "DistillConfig", "Dataset", "Distiller", "sample_windows"]
 
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -134,6 +134,27 @@ class DistillConfig:
                 o["noise"] = tuple(o["noise"])
             d["oracle"] = OracleConfig(**o)
         return cls(**d).validate()
+
+
+def sample_windows(
+    starts: np.ndarray, context_len: int, window: int, batch: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``batch`` random windows of ``context_len`` + ``window`` consecutive stored steps, as fits draw them.
+
+    ``starts`` marks each stored step that begins an episode. Returns the step indices (W, B), the
+    episode starts inside the windows (a window's first step always starts one) and the loss mask: a
+    step counts once the window has seen its episode start, or once ``context_len`` steps of context
+    lie before it. Draws ``rng.integers`` once.
+    """
+    n = len(starts)
+    W = context_len + window
+    first = rng.integers(0, max(1, n - W), batch)
+    idx = first[None, :] + np.arange(min(W, n))[:, None]  # (W, B)
+    starts_w = starts[idx].copy()
+    seen = np.cumsum(starts_w, 0) > 0  # an episode start at or before the step, inside the window
+    starts_w[0] = True
+    mask = seen | (np.arange(idx.shape[0]) >= context_len)[:, None]
+    return idx, starts_w, mask
 
 
 class Dataset:
@@ -308,16 +329,11 @@ class Distiller:
         self, rng: np.random.Generator | None = None
     ) -> tuple[dict[str, Tensor], Tensor, Tensor, Tensor]:
         d, cfg = self.data, self.cfg
-        ctx = self.policy.backbone.context_len
-        W = ctx + cfg.window
-        hi = max(1, d.size - W)
-        first = (self.rng if rng is None else rng).integers(0, hi, cfg.batch)
-        idx = first[None, :] + np.arange(min(W, d.size))[:, None]  # (W, B)
+        idx, starts_np, mask = sample_windows(
+            d.starts[: d.size], self.policy.backbone.context_len, cfg.window, cfg.batch,
+            self.rng if rng is None else rng,
+        )  # fmt: skip
         obs = {k: torch.from_numpy(v[idx]) for k, v in d.obs.items()}
-        starts_np = d.starts[idx].copy()
-        seen = np.cumsum(starts_np, 0) > 0  # an episode start at or before the step, inside the window
-        starts_np[0] = True
-        mask = seen | (np.arange(idx.shape[0]) >= ctx)[:, None]
         return obs, torch.from_numpy(starts_np), torch.from_numpy(d.labels[idx]), torch.from_numpy(mask)
 
     def fit(

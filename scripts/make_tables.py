@@ -38,6 +38,8 @@ ROWS = [
     ("MF-DAgger 3 (not in the paper)", "mf-dagger", "models/mf-dagger3", None, None, None, None),
     # no driver: the planner (softmin labels, T = 3) drives round 0, the wide student rounds 1-6
     ("MF-DAgger 4 (not in the paper)", "mf-dagger", "models/mf-dagger4", None, None, None, None),
+    # its round 0 reused, 4 student rounds: fewer labels (2.2 M), more fit steps (88,000)
+    ("MF-DAgger 5 (not in the paper)", "mf-dagger", "models/mf-dagger5", None, None, None, None),
 ]
 SETS = ("test-1", "test-2")
 

@@ -149,8 +149,9 @@ def main() -> None:
             n = int(reused["rounds"])
             secs = sum(float(h["collect_s"]) for h in config["history"][:n])
             args.note.append(
-                f"Rounds 0-{n - 1} reuse the labelled steps that {reused['run']} collected (its driver and "
-                f"planner); their collection time, {secs / 3600:.2f} h, is part of this stage's wall clock."
+                f"{'Round 0 reuses' if n == 1 else f'Rounds 0-{n - 1} reuse'} the labelled steps that "
+                f"{reused['run']} collected (its driver and planner); their collection time, "
+                f"{secs / 3600:.2f} h, is part of this stage's wall clock."
             )
     else:
         scalars = _scalars(args.run)

@@ -30,7 +30,7 @@ import torch
 
 from marineformer.algos.distill import DistillConfig, Distiller, sample_windows
 from marineformer.config import EnvConfig
-from marineformer.distillation import write_checkpoint
+from marineformer.distillation import round_file, write_checkpoint
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
 from marineformer.policy import build_from_checkpoint, read_checkpoint, resolve_checkpoint
@@ -42,10 +42,7 @@ GROUPS = ("ao < 1 m", "ao 1-3 m", "so < 1.5 m", "so 1.5-3 m", "nothing within 3 
 
 
 def _round_file(run: Path, r: int) -> Path:
-    f = run / "data" / f"round-{r:04d}.npz"
-    if not f.is_file():
-        raise CheckpointError(f"{f} is missing: {run} has no labels of round {r}")
-    return f
+    return round_file(run, r, f"{run} has no labels of round {r}")
 
 
 def _load_rounds(run: Path, rounds: list[int]) -> dict[str, np.ndarray]:

@@ -48,7 +48,7 @@ from marineformer.oracle import PREDICTIONS
 from marineformer.policy import CHECKPOINT_FORMAT, build_from_checkpoint, read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
 
-__all__ = ["distill", "register_cli", "write_checkpoint"]
+__all__ = ["distill", "register_cli", "round_file", "write_checkpoint"]
 
 _METHOD_OF_ARCH = {"marineformer": "mf-dagger", "gru": "gru-dagger", "mlp": "mlp-dagger"}
 
@@ -84,6 +84,17 @@ def _save_data(run_dir: Path, d: Distiller, r: int, data_from: int) -> None:
     tmp_npz = data_dir / f".{name}.tmp-{os.getpid()}.npz"
     np.savez(tmp_npz, **d.data.block(data_from, d.data.size))  # type: ignore[arg-type]
     os.replace(tmp_npz, data_dir / f"{name}.npz")
+
+
+def round_file(run_dir: Path, r: int, need: str) -> Path:
+    """``run_dir``'s stored labelled steps of round ``r``.
+
+    A missing file raises a CheckpointError that ends in ``need`` (what the file is needed for).
+    """
+    f = run_dir / "data" / f"round-{r:04d}.npz"
+    if not f.is_file():
+        raise CheckpointError(f"{f} is missing: {need}")
+    return f
 
 
 def write_checkpoint(run_dir: Path, d: Distiller, meta: dict[str, Any], name: str) -> Path:
@@ -179,9 +190,7 @@ def _restore(d: Distiller, run_dir: Path) -> dict[str, Any]:
     d.history = list(cfg["history"])
     part = cfg.get("fit_progress")
     for r in range(d.round + (part is not None)):  # a checkpoint inside a fit has that round's data too
-        f = run_dir / "data" / f"round-{r:04d}.npz"
-        if not f.is_file():
-            raise CheckpointError(f"{f} is missing: the run's data of round {r} is needed to resume it")
+        f = round_file(run_dir, r, f"the run's data of round {r} is needed to resume it")
         with np.load(f, allow_pickle=False) as z:
             obs = {k[4:]: z[k] for k in z.files if k.startswith("obs.")}
             d.data.add_block(obs, z["starts"], z["labels"])
@@ -374,9 +383,7 @@ def _reused_round(
     run: Path, source: dict[str, Any], r: int, out: Path
 ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, dict[str, float]]:
     """Round r's labelled steps of ``run`` (linked into ``out``'s data) and its record."""
-    f = run / "data" / f"round-{r:04d}.npz"
-    if not f.is_file():
-        raise CheckpointError(f"{f} is missing: --data-from needs the data of each reused round")
+    f = round_file(run, r, "--data-from needs the data of each reused round")
     dest = out / "data" / f.name
     dest.parent.mkdir(parents=True, exist_ok=True)
     if dest.exists():

@@ -30,7 +30,7 @@ import torch
 
 from marineformer.algos.distill import DistillConfig, Distiller, sample_windows
 from marineformer.config import EnvConfig
-from marineformer.distillation import round_file, write_checkpoint
+from marineformer.distillation import read_round, round_file, write_checkpoint
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
 from marineformer.policy import build_from_checkpoint, read_checkpoint, resolve_checkpoint
@@ -41,22 +41,19 @@ from marineformer.vector_env import MarineNavVectorEnv
 GROUPS = ("ao < 1 m", "ao 1-3 m", "so < 1.5 m", "so 1.5-3 m", "nothing within 3 m", "all")
 
 
-def _round_file(run: Path, r: int) -> Path:
-    return round_file(run, r, f"{run} has no labels of round {r}")
+Round = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]  # observations by key, episode starts, labels
 
 
-def _load_rounds(run: Path, rounds: list[int]) -> dict[str, np.ndarray]:
-    parts = []
-    for r in rounds:
-        with np.load(_round_file(run, r), allow_pickle=False) as z:
-            parts.append({k: z[k] for k in z.files})
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+def _need(run: Path, r: int) -> str:
+    return f"{run} has no labels of round {r}"
 
 
-def _groups(data: dict[str, np.ndarray], usv_r: float) -> dict[str, np.ndarray]:
-    d_ao, d_so = nearest_obstacle_distances(
-        {k[4:]: v for k, v in data.items() if k.startswith("obs.")}, usv_r
-    )
+def _read(run: Path, r: int) -> Round:
+    return read_round(run, r, _need(run, r))
+
+
+def _groups(obs: dict[str, np.ndarray], usv_r: float) -> dict[str, np.ndarray]:
+    d_ao, d_so = nearest_obstacle_distances(obs, usv_r)
     return {
         "ao < 1 m": d_ao < 1.0,
         "ao 1-3 m": (d_ao >= 1.0) & (d_ao < 3.0),
@@ -68,7 +65,7 @@ def _groups(data: dict[str, np.ndarray], usv_r: float) -> dict[str, np.ndarray]:
 
 
 @torch.no_grad()
-def step_losses(ckpt_path: Path, data: dict[str, np.ndarray], batches: int, seed: int) -> np.ndarray:
+def step_losses(ckpt_path: Path, data: Round, batches: int, seed: int) -> np.ndarray:
     """Per labelled step, the checkpoint's mean loss over the windows that scored it (NaN: none did)."""
     ckpt = read_checkpoint(ckpt_path)
     pol = build_from_checkpoint(ckpt)
@@ -76,16 +73,16 @@ def step_losses(ckpt_path: Path, data: dict[str, np.ndarray], batches: int, seed
     window = int(ckpt.config.get("distill", {}).get("window", DistillConfig.window))
     ctx = bb.context_len
     W = ctx + window
-    n = len(data["labels"])
+    obs_np, ep_starts, labels = data
+    n = len(labels)
     if n <= W:
         raise CheckpointError(f"{n} labelled steps are too few for windows of {W}")
-    obs_np = {k[4:]: v for k, v in data.items() if k.startswith("obs.")}
     total, count = np.zeros(n), np.zeros(n)
     rng = np.random.default_rng(seed)
     for _ in range(batches):
-        idx, starts, mask = sample_windows(data["starts"], ctx, window, 64, rng)
+        idx, starts, mask = sample_windows(ep_starts, ctx, window, 64, rng)
         feat = bb.sequence({k: torch.from_numpy(v[idx]) for k, v in obs_np.items()}, torch.from_numpy(starts))
-        err = (pol.actor_mean(feat).clamp(-1.0, 1.0) - torch.from_numpy(data["labels"][idx])).square().sum(-1)
+        err = (pol.actor_mean(feat).clamp(-1.0, 1.0) - torch.from_numpy(labels[idx])).square().sum(-1)
         np.add.at(total, idx[mask], err.numpy()[mask])
         np.add.at(count, idx[mask], 1.0)
     with np.errstate(invalid="ignore"):
@@ -99,10 +96,10 @@ def cmd_loss(args: argparse.Namespace) -> dict:
     print("| checkpoint | labels of round | " + " | ".join(GROUPS) + " |")
     print("|---|---|" + "---|" * len(GROUPS))
     for r in args.rounds:
-        data = _load_rounds(run, [r])
-        groups = _groups(data, usv_r)
+        data = _read(run, r)
+        groups = _groups(data[0], usv_r)
         shares = {g: float(s.mean()) for g, s in groups.items()}
-        out["rounds"][str(r)] = {"labels": int(len(data["labels"])), "shares": shares, "loss": {}}
+        out["rounds"][str(r)] = {"labels": int(len(data[2])), "shares": shares, "loss": {}}
         print(
             f"| (share of round {r}'s states) | {r} | "
             + " | ".join(f"{shares[g] * 100:.1f} %" for g in GROUPS)
@@ -127,8 +124,8 @@ def cmd_fit(args: argparse.Namespace) -> dict:
     run_cfg = DistillConfig.from_dict(src["distill"])
     n = 0
     for r in range(args.rounds):
-        with np.load(_round_file(run, r), allow_pickle=False) as z:
-            n += len(z["labels"])
+        with np.load(round_file(run, r, _need(run, r)), allow_pickle=False) as z:
+            n += len(z["labels"])  # the labels alone: the round's observations are read below
     cfg = dataclasses.replace(
         run_cfg,
         num_envs=1,
@@ -147,11 +144,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
     env = MarineNavVectorEnv(env_cfg, 1, test_set=src["test_set"], seed=seed)
     d = Distiller(build_actor_critic(net_cfg, env_cfg, seed=seed), env, env_cfg, cfg, seed=seed)
     for r in range(args.rounds):  # one round at a time: the data is held once
-        part = _load_rounds(run, [r])
-        d.data.add_block(
-            {k[4:]: v for k, v in part.items() if k.startswith("obs.")}, part["starts"], part["labels"]
-        )
-        del part
+        d.data.add_block(*_read(run, r))
     t0 = time.perf_counter()
     res = d.fit(args.steps)
     fit_s = time.perf_counter() - t0

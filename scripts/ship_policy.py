@@ -153,6 +153,16 @@ def main() -> None:
                 f"{reused['run']} collected (its driver and planner); their collection time, "
                 f"{secs / 3600:.2f} h, is part of this stage's wall clock."
             )
+        fork = config.get("branched_from")  # `distill --branch`: rounds 0..R are another run's
+        if fork:
+            r = int(fork["round"])
+            secs = sum(
+                float(h.get("collect_s", 0)) + float(h.get("fit_s", 0)) for h in config["history"][: r + 1]
+            )
+            args.note.append(
+                f"Rounds 0-{r} are those of {fork['run']} (a branch of that run after round {r}); their "
+                f"time, {secs / 3600:.2f} h, is part of this stage's wall clock."
+            )
     else:
         scalars = _scalars(args.run)
         steps = int(config["num_timesteps"])

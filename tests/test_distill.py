@@ -170,8 +170,12 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     conf = json.loads((cli_run / "checkpoints" / "round-0001" / "config.json").read_text())
     assert (conf["distill"]["batch"], conf["distill"]["window"]) == (16, 2)
     assert main(["distill", "--resume", str(cli_run), "--window", "0"]) == 2
-    # a run whose data went missing says so
-    (out / "data" / "round-0000.npz").unlink()
+    # a run whose data was cut short, or went missing, says so
+    data0 = out / "data" / "round-0000.npz"
+    data0.write_bytes(data0.read_bytes()[: data0.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="round-0000.npz is unreadable .*needed to resume it"):
+        distill(out, resume=True, overrides={"rounds": 3}, progress=False)
+    data0.unlink()
     with pytest.raises(CheckpointError, match="round-0000.npz is missing"):
         distill(out, resume=True, overrides={"rounds": 3}, progress=False)
 
@@ -528,3 +532,61 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     bad = subprocess.run([*script, "fit", "--run", str(run), "--rounds", "3", "--steps", "1", "--out",
                           str(tmp_path / "x")], capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and "round-0002.npz is missing" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_branch_goes_on_from_a_round_as_its_run_would_or_with_new_later_settings(cfg, tmp_path, capsys):
+    from marineformer.cli import main
+
+    source = tmp_path / "source"
+    # (a run with checkpoints inside its fits reseeds each round, so a branch can repeat it exactly)
+    run_cfg = TINY.__class__(**{**TINY.__dict__, "rounds": 3, "fit_checkpoint_steps": 2})
+    whole = distill(source, cfg=run_cfg, seed=6, progress=False)
+    # every finished round keeps its checkpoint (a few MB each), so any round can be branched from
+    assert sorted(p.name for p in (source / "checkpoints").iterdir()) == [
+        "round-0000",
+        "round-0001",
+        "round-0002",
+    ]
+    before = {str(p.relative_to(source)): p.stat().st_mtime_ns for p in source.rglob("*")}
+    same = tmp_path / "same"
+    assert main(["distill", "--branch", str(source), "--branch-round", "0", "--out", str(same)]) == 0
+    resumed = distill(same, resume=True, progress=False)  # nothing left: it already ran rounds 1-2
+    assert resumed.round == 3
+    n = whole.data.size
+    np.testing.assert_array_equal(resumed.data.labels[:n], whole.data.labels[:n])
+    a, b = whole.policy.state_dict(), resumed.policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # the same settings: the run it branched from
+    conf = json.loads((same / "checkpoints" / "round-0002" / "config.json").read_text())
+    src_conf = json.loads((source / "checkpoints" / "round-0002" / "config.json").read_text())
+    assert conf["branched_from"] == {"run": str(source), "round": 0}
+    assert conf["history"][0] == src_conf["history"][0]
+    # round 0's time is in the branch's wall clock
+    assert conf["wall_clock_s"] > src_conf["history"][0]["collect_s"] + src_conf["history"][0]["fit_s"]
+    assert (same / "data" / "round-0000.npz").stat().st_ino == (
+        source / "data" / "round-0000.npz"
+    ).stat().st_ino
+
+    longer = tmp_path / "longer"
+    args = ["distill", "--branch", str(source), "--branch-round", "1", "--out", str(longer)]
+    assert main([*args, "--round-grad-steps", "3,3,7"]) == 0
+    conf = json.loads((longer / "checkpoints" / "round-0002" / "config.json").read_text())
+    assert [h["grad_steps"] for h in conf["history"]] == [3, 3, 7]
+    assert conf["history"][:2] == src_conf["history"][:2] and conf["labels"] == src_conf["labels"]
+    assert {
+        str(p.relative_to(source)): p.stat().st_mtime_ns for p in source.rglob("*")
+    } == before  # the source is untouched
+    assert json.loads((source / "latest.json").read_text())["checkpoint"] == "checkpoints/round-0002"
+
+    capsys.readouterr()
+    assert (
+        main(["distill", "--branch", str(source), "--branch-round", "5", "--out", str(tmp_path / "b1")]) == 2
+    )
+    assert "round-0005 is missing" in capsys.readouterr().err
+    assert main([*args, "--round-grad-steps", "3"]) == 2  # into a run directory that is not empty
+    assert "is not empty" in capsys.readouterr().err
+    assert main(["distill", "--branch", str(source), "--branch-round", "1"]) == 2  # no --out
+    assert main(["distill", "--branch", str(source), "--out", str(tmp_path / "b2")]) == 2  # no round
+    b3 = ["distill", "--branch", str(source), "--branch-round", "1", "--out", str(tmp_path / "b3")]
+    assert main([*b3, "--seed", "2"]) == 2  # a branch keeps its run's seed
+    assert "a branch keeps its checkpoint's" in capsys.readouterr().err
+    assert not (tmp_path / "b3").exists()

@@ -14,7 +14,10 @@ Run directory layout::
 A checkpoint is written after every round (collect + fit) into a temporary
 directory renamed into place, then ``latest.json`` is replaced: a killed run
 loses at most the round in progress, and ``--resume DIR`` reloads the weights,
-the optimizer, and the data of the finished rounds. With ``--fit-checkpoint-steps N``
+the optimizer, and the data of the finished rounds. Every finished round keeps its
+checkpoint: ``--branch RUN --branch-round R --out NEW`` starts a run that goes on from RUN's
+student after round R (its data linked, its history and wall clock carried over) with the
+later settings given anew, e.g. a longer last fit. With ``--fit-checkpoint-steps N``
 a checkpoint ``checkpoints/round-0004-step-0002000`` (and a progress line) is also
 written every N gradient steps inside a fit, with the round's data: a killed run
 then resumes inside the fit and ends as if it had not been stopped. The student checkpoint
@@ -33,6 +36,7 @@ import math
 import os
 import shutil
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +52,7 @@ from marineformer.oracle import PREDICTIONS
 from marineformer.policy import CHECKPOINT_FORMAT, build_from_checkpoint, read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
 
-__all__ = ["distill", "register_cli", "round_file", "write_checkpoint"]
+__all__ = ["branch", "distill", "read_round", "register_cli", "round_file", "write_checkpoint"]
 
 _METHOD_OF_ARCH = {"marineformer": "mf-dagger", "gru": "gru-dagger", "mlp": "mlp-dagger"}
 
@@ -97,11 +101,25 @@ def round_file(run_dir: Path, r: int, need: str) -> Path:
     return f
 
 
+def read_round(run_dir: Path, r: int, need: str) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """``run_dir``'s labelled steps of round ``r``: (observations by key, episode starts, labels).
+
+    A missing or unreadable file raises a CheckpointError that ends in ``need``.
+    """
+    f = round_file(run_dir, r, need)
+    try:
+        with np.load(f, allow_pickle=False) as z:
+            obs = {k[4:]: z[k] for k in z.files if k.startswith("obs.")}
+            return obs, z["starts"], z["labels"]
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+        raise CheckpointError(f"{f} is unreadable ({exc}): {need}") from exc
+
+
 def write_checkpoint(run_dir: Path, d: Distiller, meta: dict[str, Any], name: str) -> Path:
     """Write ``d``'s student, optimiser and run state as ``run_dir/checkpoints/<name>`` atomically.
 
     ``meta`` joins the config (``test_set``, ``seed``, ``num_envs`` at least: what loading needs);
-    ``run_dir/latest.json`` then points at it, and older checkpoints but the last finished round go.
+    ``run_dir/latest.json`` then points at it, and the checkpoints from inside a fit before it go.
     """
     root = run_dir / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
@@ -140,12 +158,11 @@ def write_checkpoint(run_dir: Path, d: Distiller, meta: dict[str, Any], name: st
         shutil.rmtree(final)
     os.replace(tmp, final)
     _atomic_json(run_dir / "latest.json", {"checkpoint": f"checkpoints/{name}"})
-    # keep the new checkpoint and the last finished round before it; drop older ones and any
-    # checkpoint from inside a fit that this one supersedes
-    others = sorted(q for q in root.iterdir() if q.name.startswith("round-") and q != final)
-    finished = [q for q in others if "-step-" not in q.name]
-    for q in [q for q in others if "-step-" in q.name] + finished[:-1]:
-        shutil.rmtree(q, ignore_errors=True)
+    # keep every finished round (a few MB each: any round can be evaluated or branched from);
+    # drop the checkpoints from inside a fit that this one supersedes
+    for q in root.iterdir():
+        if q.name.startswith("round-") and "-step-" in q.name and q != final:
+            shutil.rmtree(q, ignore_errors=True)
     return final
 
 
@@ -190,10 +207,7 @@ def _restore(d: Distiller, run_dir: Path) -> dict[str, Any]:
     d.history = list(cfg["history"])
     part = cfg.get("fit_progress")
     for r in range(d.round + (part is not None)):  # a checkpoint inside a fit has that round's data too
-        f = round_file(run_dir, r, f"the run's data of round {r} is needed to resume it")
-        with np.load(f, allow_pickle=False) as z:
-            obs = {k[4:]: z[k] for k in z.files if k.startswith("obs.")}
-            d.data.add_block(obs, z["starts"], z["labels"])
+        d.data.add_block(*read_round(run_dir, r, f"the run's data of round {r} is needed to resume it"))
     if d.data.size != int(cfg["labels"]):
         raise CheckpointError(
             f"{run_dir}/data holds {d.data.size} labelled steps, the checkpoint expects {cfg['labels']}"
@@ -268,6 +282,8 @@ def distill(
         meta["data_from"] = prior["data_from"]
     elif source is not None:
         meta["data_from"] = {"run": str(data_from), "rounds": data_rounds}
+    if prior is not None and "branched_from" in prior:
+        meta["branched_from"] = prior["branched_from"]
     if prior is not None and "init" in prior:
         meta["init"] = prior["init"]
     elif source is not None and "init" in source:
@@ -379,22 +395,61 @@ def _reusable_source(run: Path, rounds: int) -> dict[str, Any]:
     return cfg
 
 
-def _reused_round(
-    run: Path, source: dict[str, Any], r: int, out: Path
-) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, dict[str, float]]:
-    """Round r's labelled steps of ``run`` (linked into ``out``'s data) and its record."""
-    f = round_file(run, r, "--data-from needs the data of each reused round")
-    dest = out / "data" / f.name
+def _link(f: Path, dest: Path) -> None:
+    """``dest`` as a hard link to ``f`` (the same file, no copy), or a copy where links fail."""
     dest.parent.mkdir(parents=True, exist_ok=True)
     if dest.exists():
         dest.unlink()
     try:
-        os.link(f, dest)  # a hard link: the same file, no copy
+        os.link(f, dest)
     except OSError:
         shutil.copyfile(f, dest)
-    with np.load(f, allow_pickle=False) as z:
-        obs = {k[4:]: z[k] for k in z.files if k.startswith("obs.")}
-        starts, labels = z["starts"], z["labels"]
+
+
+def branch(run: Path | str, r: int, out: Path | str) -> None:
+    """Make ``out`` a copy of ``run`` as it stood after round ``r``, ready for ``distill(out, resume=True)``.
+
+    The round's checkpoint is copied and rounds 0..r's data linked, so the branch goes on from
+    that student with the same data, optimiser state, history and wall clock, and the settings a
+    resumed run may change (rounds, labels, gradient steps, learning rates) set anew: e.g. a
+    longer last fit from a round another run went past. ``run`` is left as it is. A run with
+    checkpoints inside its fits (``fit_checkpoint_steps`` > 0) reseeds every round, so its branch
+    with unchanged settings repeats it exactly.
+    """
+    run, out = Path(run), Path(out)
+    ckpt = run / "checkpoints" / f"round-{r:04d}"
+    if not (ckpt / "config.json").is_file():
+        kept = sorted(q.name for q in (run / "checkpoints").glob("round-*") if "-step-" not in q.name)
+        raise CheckpointError(
+            f"{ckpt} is missing: branch from a round {run} has a checkpoint of: {', '.join(kept) or 'none'} "
+            "(runs written before every round was kept have only their last two)"
+        )
+    cfg = read_checkpoint(ckpt).config
+    if cfg.get("algo") != "distill":
+        raise CheckpointError(f"{ckpt} was not written by `marineformer distill`")
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(f"{out} is not empty: branch into a new directory (or --resume {out})")
+    for i in range(int(cfg["round"])):
+        _link(
+            round_file(run, i, f"the branch needs {run}'s data of rounds 0-{r}"),
+            out / "data" / f"round-{i:04d}.npz",
+        )
+    dest = out / "checkpoints" / ckpt.name
+    shutil.copytree(ckpt, dest)
+    conf = json.loads((dest / "config.json").read_text())
+    conf["branched_from"] = {"run": str(run), "round": r}
+    (dest / "config.json").write_text(json.dumps(conf, indent=2))
+    _atomic_json(out / "latest.json", {"checkpoint": f"checkpoints/{ckpt.name}"})
+
+
+def _reused_round(
+    run: Path, source: dict[str, Any], r: int, out: Path
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, dict[str, float]]:
+    """Round r's labelled steps of ``run`` (linked into ``out``'s data) and its record."""
+    need = "--data-from needs the data of each reused round"
+    f = round_file(run, r, need)
+    _link(f, out / "data" / f.name)
+    obs, starts, labels = read_round(run, r, need)
     rec = source["history"][r]
     if int(rec["labels"]) != int(labels.shape[0]):
         raise CheckpointError(
@@ -521,6 +576,15 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", type=Path, help="run directory")
     p.add_argument("--resume", type=Path, help="continue the run in this directory")
+    p.add_argument(
+        "--branch",
+        type=Path,
+        default=None,
+        metavar="RUN",
+        help="with --branch-round R and --out NEW: a new run that goes on from RUN's student after round R "
+        "(its data, optimiser, history and wall clock; RUN is left as it is), with the settings below anew",
+    )
+    p.add_argument("--branch-round", type=int, default=None, metavar="R", help="with --branch: the round")
     # these also apply to the rounds a resumed run has still to do
     p.add_argument(
         "--rounds", type=int, default=None, help=f"rounds in all, round 0 included (default {dc.rounds})"
@@ -629,8 +693,12 @@ def _run(args: argparse.Namespace) -> int:
         )
         if v is not None
     }
-    if args.resume is not None:
-        if args.out is not None and Path(args.out) != Path(args.resume):
+    if (args.branch is None) != (args.branch_round is None):
+        raise ConfigError("--branch RUN and --branch-round R go together: give both or neither")
+    if args.branch is not None and (args.resume is not None or args.out is None):
+        raise ConfigError("--branch RUN --branch-round R starts a new run: give --out NEW (and no --resume)")
+    if args.resume is not None or args.branch is not None:
+        if args.resume is not None and args.out is not None and Path(args.out) != Path(args.resume):
             raise ConfigError("--resume continues a run in place: drop --out or give the same directory")
         fixed = [
             name
@@ -664,11 +732,15 @@ def _run(args: argparse.Namespace) -> int:
             if v is not None
         ]
         if fixed:
+            what = "a resumed run" if args.branch is None else "a branch"
             raise ConfigError(
-                f"{', '.join(fixed)}: a resumed run keeps its checkpoint's; drop them (or start a new run)"
+                f"{', '.join(fixed)}: {what} keeps its checkpoint's; drop them (or start a new run)"
             )
-        d = distill(args.resume, resume=True, overrides=later)
         out = args.resume
+        if args.branch is not None:
+            out = Path(args.out)
+            branch(args.branch, args.branch_round, out)
+        d = distill(out, resume=True, overrides=later)
     else:
         if args.out is None:
             raise ConfigError("give --out DIR (or --resume DIR)")

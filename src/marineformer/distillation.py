@@ -436,9 +436,8 @@ def branch(run: Path | str, r: int, out: Path | str) -> None:
         )
     dest = out / "checkpoints" / ckpt.name
     shutil.copytree(ckpt, dest)
-    conf = json.loads((dest / "config.json").read_text())
-    conf["branched_from"] = {"run": str(run), "round": r}
-    (dest / "config.json").write_text(json.dumps(conf, indent=2))
+    branched = cfg | {"branched_from": {"run": str(run), "round": r}}
+    (dest / "config.json").write_text(json.dumps(branched, indent=2))
     _atomic_json(out / "latest.json", {"checkpoint": f"checkpoints/{ckpt.name}"})
 
 

@@ -12,7 +12,7 @@ through) says how well the fit carries over to the states that student reaches.
 ``fit``: a fresh student with RUN's network, fitted on the labels of RUN's first R rounds by
 :meth:`marineformer.algos.distill.Distiller.fit` (the same loss, input normaliser, Adam, gradient
 clipping and learning-rate schedule as ``marineformer distill``), for N gradient steps of B windows of
-W loss steps; written as ``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint
+W loss steps (the node options, e.g. ``--d-model 160``, change the fresh student's network from RUN's); written as ``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint
 DIR`` loads it). It labels nothing and drives nothing, so its time is no training budget: it compares
 fits on the same labels.
 """
@@ -32,7 +32,7 @@ from marineformer.algos.distill import DistillConfig, Distiller, sample_windows
 from marineformer.config import EnvConfig
 from marineformer.distillation import read_round, round_file, write_checkpoint
 from marineformer.errors import CheckpointError, ConfigError
-from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
+from marineformer.nn.marineformer import NetworkConfig, add_node_options, build_actor_critic, node_options
 from marineformer.policy import build_from_checkpoint, read_checkpoint, resolve_checkpoint
 from marineformer.sensors import nearest_obstacle_distances
 from marineformer.vector_env import MarineNavVectorEnv
@@ -120,7 +120,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
     if src.get("algo") != "distill":
         raise CheckpointError(f"{run} is not a `marineformer distill` run")
     env_cfg = EnvConfig.from_dict(src["env"])
-    net_cfg = NetworkConfig.from_dict(src["network"])
+    net_cfg = NetworkConfig.from_dict({**src["network"], **node_options(args)})
     run_cfg = DistillConfig.from_dict(src["distill"])
     n = 0
     for r in range(args.rounds):
@@ -163,10 +163,13 @@ def cmd_fit(args: argparse.Namespace) -> dict:
             "window": args.window,
             "fit_s": fit_s,
             "threads": torch.get_num_threads(),
+            "network": node_options(args),
+            "num_parameters": sum(p.numel() for p in d.policy.parameters()),
         },  # fmt: skip
     }
     path = write_checkpoint(Path(args.out), d, meta, "fit")
-    print(f"fit: {n} labels, {args.steps} steps of {args.batch} x {args.window}, mean loss {res['loss']:.4f}, "
+    params = meta["fit_check"]["num_parameters"]
+    print(f"fit: {params:,} parameters, {n} labels, {args.steps} steps of {args.batch} x {args.window}, mean loss {res['loss']:.4f}, "
           f"{fit_s:.0f} s ({args.steps / fit_s:.2f} steps/s) -> {path}")  # fmt: skip
     return meta["fit_check"] | {"labels": n, "mean_loss": res["loss"]}
 
@@ -189,6 +192,7 @@ def main() -> None:
     fi.add_argument("--seed", type=int, default=None, help="default: the run's")
     fi.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     fi.add_argument("--out", required=True)
+    add_node_options(fi)
     args = ap.parse_args()
     try:
         run_command(args)

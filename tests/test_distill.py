@@ -143,10 +143,11 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     args += ["--oracle-no-warm-start", "--oracle-flow-radius", "2.5", "--oracle-static-sonar-memory", "3"]
     args += ["--oracle-temperature", "1.5", "--batch", "8", "--window", "4"]
     args += ["--node-heads", "4", "--node-layers", "2", "--head-hidden", "16", "--d-model", "48"]
-    args += ["--node-hidden", "24", "--tau", "5"]
+    args += ["--node-hidden", "24", "--tau", "5", "--d-ff", "40"]
     assert main(args) == 0
     conf = json.loads((cli_run / "checkpoints" / "round-0000" / "config.json").read_text())
     assert (conf["network"]["d_model"], conf["network"]["node_hidden"], conf["network"]["tau"]) == (48, 24, 5)
+    assert conf["network"]["d_ff"] == 40
     assert (
         conf["network"]["node_heads"],
         conf["network"]["node_layers"],
@@ -156,6 +157,7 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     assert main(["distill", "--resume", str(cli_run), "--node-heads", "2"]) == 2
     assert main(["distill", "--resume", str(cli_run), "--d-model", "32"]) == 2
     assert main(["distill", "--resume", str(cli_run), "--tau", "8"]) == 2
+    assert main(["distill", "--resume", str(cli_run), "--d-ff", "64"]) == 2
     assert main(["distill", "--out", str(tmp_path / "bad"), "--tau", "0"]) == 2  # tau must be 1..512
     assert main(["distill", "--out", str(tmp_path / "bad"), "--node-heads", "3"]) == 2  # 3 does not divide 64
     oc = conf["distill"]["oracle"]

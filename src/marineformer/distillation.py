@@ -47,7 +47,13 @@ from safetensors.torch import load_file, save_file
 from marineformer.algos.distill import LR_SCHEDULES, DistillConfig, Distiller
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError
-from marineformer.nn.marineformer import NetworkConfig, add_node_options, build_actor_critic, node_options
+from marineformer.nn.marineformer import (
+    NODE_OPTIONS,
+    NetworkConfig,
+    add_node_options,
+    build_actor_critic,
+    node_options,
+)
 from marineformer.oracle import PREDICTIONS
 from marineformer.policy import CHECKPOINT_FORMAT, build_from_checkpoint, read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
@@ -703,12 +709,7 @@ def _run(args: argparse.Namespace) -> int:
             name
             for name, v in (
                 ("--arch", args.arch),
-                ("--node-heads", args.node_heads),
-                ("--node-layers", args.node_layers),
-                ("--head-hidden", args.head_hidden),
-                ("--d-model", args.d_model),
-                ("--node-hidden", args.node_hidden),
-                ("--tau", args.tau),
+                *(("--" + k.replace("_", "-"), getattr(args, k)) for k in NODE_OPTIONS),
                 ("--action-bins", args.action_bins),
                 ("--test-set", args.test_set),
                 ("--seed", args.seed),

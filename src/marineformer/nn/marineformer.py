@@ -165,11 +165,11 @@ class NetworkConfig:
         return cls(**values).validate()
 
 
-NODE_OPTIONS = ("node_heads", "node_layers", "head_hidden", "d_model", "node_hidden", "tau")
+NODE_OPTIONS = ("node_heads", "node_layers", "head_hidden", "d_model", "node_hidden", "tau", "d_ff")
 
 
 def add_node_options(parser: Any) -> None:
-    """``--node-heads / --node-layers / --head-hidden / --d-model / --node-hidden / --tau`` for a CLI that builds a new network."""
+    """``--node-heads / --node-layers / --head-hidden / --d-model / --node-hidden / --tau / --d-ff`` for a CLI that builds a new network."""
     nc = NetworkConfig()
     for name, what in zip(
         NODE_OPTIONS,
@@ -180,6 +180,7 @@ def add_node_options(parser: Any) -> None:
             "width of the queries, node messages and the transformer",
             "width of the per-beam and per-obstacle hidden layers",
             "the transformer's window of past steps",
+            "the transformer's feed-forward width",
         ),
         strict=True,
     ):

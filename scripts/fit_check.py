@@ -12,8 +12,9 @@ through) says how well the fit carries over to the states that student reaches.
 ``fit``: a fresh student with RUN's network, fitted on the labels of RUN's first R rounds by
 :meth:`marineformer.algos.distill.Distiller.fit` (the same loss, input normaliser, Adam, gradient
 clipping and learning-rate schedule as ``marineformer distill``), for N gradient steps of B windows of
-W loss steps (the node options, e.g. ``--d-model 160``, change the fresh student's network from RUN's); written as ``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint
-DIR`` loads it). It labels nothing and drives nothing, so its time is no training budget: it compares
+W loss steps (the node options, e.g. ``--d-model 160``, change the fresh student's network from
+RUN's); written as ``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint DIR``
+loads it). It labels nothing and drives nothing, so its time is no training budget: it compares
 fits on the same labels.
 """
 

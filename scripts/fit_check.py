@@ -121,7 +121,8 @@ def cmd_fit(args: argparse.Namespace) -> dict:
     if src.get("algo") != "distill":
         raise CheckpointError(f"{run} is not a `marineformer distill` run")
     env_cfg = EnvConfig.from_dict(src["env"])
-    net_cfg = NetworkConfig.from_dict({**src["network"], **node_options(args)})
+    net_opts = node_options(args)  # the fresh student's network: RUN's, with these changed
+    net_cfg = NetworkConfig.from_dict({**src["network"], **net_opts})
     run_cfg = DistillConfig.from_dict(src["distill"])
     n = 0
     for r in range(args.rounds):
@@ -164,7 +165,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
             "window": args.window,
             "fit_s": fit_s,
             "threads": torch.get_num_threads(),
-            "network": node_options(args),
+            "network": net_opts,
             "num_parameters": sum(p.numel() for p in d.policy.parameters()),
         },  # fmt: skip
     }

@@ -8,6 +8,11 @@
   and values materialised (``masked_attention`` per head, the textbook form). The
   outputs of the two agree to float precision (checked here); ``ratio`` = baseline
   time / ours.
+* ``fit_precision``: the same gradient step in float32 and in bfloat16 autocast
+  (``--fit-precision bf16``), for the shipped student's network (``models/mf-dagger5``) and a
+  2.9x larger one (d_model 160, node_hidden 96, head_hidden 512, d_ff 256), each timed in
+  alternating blocks (the median block counts); ``ratio`` = float32 time / bfloat16, and the
+  relative difference of one batch's loss at the same weights (after the timed steps).
 * ``labels_per_second``: ``models/mf-dagger`` drives 16 envs and the sensor-only
   planner that labelled ``models/mf-dagger2`` (read from its ``config.json``) labels every state,
   with one planner thread and with
@@ -120,6 +125,63 @@ def bench_fit(threads: int, steps: int, seed: int) -> dict[str, float]:
     }
 
 
+def _bf16_flags() -> list[str]:
+    """The CPU's bfloat16 instruction sets (Linux /proc/cpuinfo; [] elsewhere or without them)."""
+    try:
+        flags = next(
+            (line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags")), []
+        )
+    except OSError:
+        return []
+    return [f for f in ("avx512_bf16", "amx_bf16") if f in flags]
+
+
+def _loss(d: Distiller, batch: tuple, bf16: bool) -> float:
+    obs, starts, y, mask = batch
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        mean = d.policy.actor_mean(d.policy.backbone.sequence(obs, starts))
+    err = (mean.float().clamp(-1.0, 1.0) - y).square().sum(-1)
+    return float((err * mask).sum() / mask.sum())
+
+
+def bench_precision(threads: int, steps: int, seed: int, blocks: int = 5) -> dict[str, dict[str, float]]:
+    cfg = env_config_for("test-2")
+    shipped = json.loads((REPO / "models" / "mf-dagger5" / "config.json").read_text())["network"]
+    nets = {
+        "shipped": mf.NetworkConfig.from_dict(shipped),
+        "large": mf.NetworkConfig.from_dict({**shipped, "d_model": 160, "node_hidden": 96, "head_hidden": 512, "d_ff": 256}),
+    }  # fmt: skip
+    out = {}
+    for name, net_cfg in nets.items():
+        torch.set_num_threads(1)
+        net = mf.build_actor_critic(net_cfg, cfg, seed=seed)
+        env = MarineNavVectorEnv(cfg, 16, test_set="test-2", seed=seed)
+        dc = DistillConfig(first_round_labels=6_000, rounds=1, oracle=PLANNER)
+        d = Distiller(net, env, cfg, dc, seed=seed)
+        d.collect(6_000, oracle_drives=True)
+        d.fit(0)
+        torch.set_num_threads(threads)
+        times: dict[str, list[float]] = {"fp32": [], "bf16": []}
+        for _ in range(blocks):
+            for precision in ("fp32", "bf16"):
+                d.cfg = dataclasses.replace(dc, fit_precision=precision)
+                d.fit(3)  # warm-up
+                t0 = time.perf_counter()
+                d.fit(steps)
+                times[precision].append((time.perf_counter() - t0) / steps)
+        batch = d._batch()  # after the timed steps, so that the student's actions are no longer ~0
+        diff = abs(_loss(d, batch, True) / _loss(d, batch, False) - 1.0)
+        t32, t16 = float(np.median(times["fp32"])), float(np.median(times["bf16"]))
+        out[name] = {
+            "parameters": sum(p.numel() for p in net.parameters()),
+            "fp32_ms": round(t32 * 1e3, 1),
+            "bf16_ms": round(t16 * 1e3, 1),
+            "ratio": round(t32 / t16, 2),
+            "loss_relative_difference": float(f"{diff:.2e}"),
+        }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=2, help="torch threads of the fit step")
@@ -134,7 +196,12 @@ def main() -> None:
     one, _, rate1 = drive(16, args.label_steps, 1, args.seed)
     many, _, rate_n = drive(16, args.label_steps, args.label_threads, args.seed)
     res = {
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "torch": torch.__version__},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "bf16_units": _bf16_flags(),
+        },
         "labels_per_second": {
             "one_thread": round(rate1),
             f"{args.label_threads}_threads": round(rate_n),
@@ -142,6 +209,10 @@ def main() -> None:
             "identical_labels": bool(np.array_equal(one, many)),
         },
         "fit_step": {"threads": args.threads, **bench_fit(args.threads, args.fit_steps, args.seed)},
+        "fit_precision": {
+            "threads": args.threads,
+            **bench_precision(args.threads, args.fit_steps, args.seed),
+        },
     }
     text = json.dumps(res, indent=2)
     print(text)

@@ -13,9 +13,10 @@ through) says how well the fit carries over to the states that student reaches.
 :meth:`marineformer.algos.distill.Distiller.fit` (the same loss, input normaliser, Adam, gradient
 clipping and learning-rate schedule as ``marineformer distill``), for N gradient steps of B windows of
 W loss steps (the node options, e.g. ``--d-model 160``, change the fresh student's network from
-RUN's); written as ``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint DIR``
-loads it). It labels nothing and drives nothing, so its time is no training budget: it compares
-fits on the same labels.
+RUN's; ``--fit-precision bf16`` fits in bfloat16 autocast, as ``distill`` does with it); written as
+``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint DIR`` loads it). It
+labels nothing and drives nothing, so its time is no training budget: it compares fits on the same
+labels.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from marineformer.algos.distill import DistillConfig, Distiller, sample_windows
+from marineformer.algos.distill import FIT_PRECISIONS, DistillConfig, Distiller, sample_windows
 from marineformer.config import EnvConfig
 from marineformer.distillation import read_round, round_file, write_checkpoint
 from marineformer.errors import CheckpointError, ConfigError
@@ -137,6 +138,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
         window=args.window,
         round_grad_steps=(args.steps,),
         fit_checkpoint_steps=0,
+        fit_precision=args.fit_precision,
         label_threads=1,
         first_driver=None,
     ).validate()
@@ -163,6 +165,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
             "steps": args.steps,
             "batch": args.batch,
             "window": args.window,
+            "fit_precision": args.fit_precision,
             "fit_s": fit_s,
             "threads": torch.get_num_threads(),
             "network": net_opts,
@@ -192,6 +195,9 @@ def main() -> None:
     fi.add_argument("--batch", type=int, default=DistillConfig.batch)
     fi.add_argument("--window", type=int, default=DistillConfig.window)
     fi.add_argument("--seed", type=int, default=None, help="default: the run's")
+    fi.add_argument(
+        "--fit-precision", choices=FIT_PRECISIONS, default=DistillConfig.fit_precision, help="as for distill"
+    )
     fi.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     fi.add_argument("--out", required=True)
     add_node_options(fi)

@@ -166,6 +166,18 @@ def bench_md() -> str:
             f"{lab['one_thread']:,} on one; ratio **{lab['ratio']:.2f}×** "
             f"(identical labels: {'yes' if lab['identical_labels'] else 'no'})."
         )
+        prec = b.get("fit_precision")
+        if prec is not None:
+            units = b["machine"].get("bf16_units") or ["none"]
+            s, big = prec["shipped"], prec["large"]
+            out.append(
+                f"  The same step in bfloat16 autocast (`--fit-precision bf16`; this CPU's BF16 units: "
+                f"{', '.join(units)}): the shipped student's network ({s['parameters']:,} parameters) "
+                f"{s['fp32_ms']:.1f} ms in float32, {s['bf16_ms']:.1f} ms in bfloat16, ratio **{s['ratio']:.2f}×**; "
+                f"a {big['parameters']:,}-parameter one {big['fp32_ms']:.1f} / {big['bf16_ms']:.1f} ms, ratio "
+                f"**{big['ratio']:.2f}×** (one batch's loss at the same weights differs by "
+                f"{s['loss_relative_difference']:.1e} / {big['loss_relative_difference']:.1e} of itself)."
+            )
     p = RESULTS / "bench-ros.json"
     if p.exists():
         out.append(

@@ -592,3 +592,35 @@ def test_a_branch_goes_on_from_a_round_as_its_run_would_or_with_new_later_settin
     assert main([*b3, "--seed", "2"]) == 2  # a branch keeps its run's seed
     assert "a branch keeps its checkpoint's" in capsys.readouterr().err
     assert not (tmp_path / "b3").exists()
+
+
+def test_a_bf16_fit_follows_the_fp32_fit_and_keeps_float32_weights(cfg, tmp_path):
+    nets, fits = [], []
+    for precision in ("fp32", "bf16"):
+        net = build_actor_critic(NetworkConfig(node_heads=4, node_layers=2), cfg, seed=0)
+        env = MarineNavVectorEnv(cfg, 4, seed=5)
+        dc = DistillConfig(**{**TINY.__dict__, "fit_checkpoint_steps": 10, "fit_precision": precision})
+        d = Distiller(net, env, cfg, dc, seed=0)
+        d.collect(240, oracle_drives=True)
+        first = d.fit(1)["loss"]
+        fits.append((first, d.fit(40)["loss"]))
+        nets.append(net)
+    (first32, last32), (first16, last16) = fits
+    # the same weights and batches: the first losses agree to bfloat16's precision
+    assert first16 == pytest.approx(first32, rel=0.05)
+    assert last16 < 0.8 * first16 and last16 == pytest.approx(last32, rel=0.25)
+    assert all(p.dtype == torch.float32 for p in nets[1].parameters())
+    # the options: checked, saved with the run, and a resumed run's rounds to come may change them
+    with pytest.raises(ConfigError, match="fit_precision='fp16' is invalid: allowed fp32, bf16"):
+        DistillConfig(fit_precision="fp16").validate()
+    assert DistillConfig.from_dict({}).fit_precision == "fp32"  # runs written before the option
+    from marineformer.cli import main
+
+    out = tmp_path / "run"
+    small = ["--num-envs", "2", "--first-labels", "80", "--round-labels", "40", "--grad-steps", "2"]
+    assert main(["distill", "--test-set", "test-2", "--rounds", "1", *small, "--out", str(out)]) == 0
+    first = json.loads((out / "checkpoints" / "round-0000" / "config.json").read_text())
+    assert first["distill"]["fit_precision"] == "fp32"
+    assert main(["distill", "--resume", str(out), "--rounds", "2", "--fit-precision", "bf16"]) == 0
+    conf = json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
+    assert conf["distill"]["fit_precision"] == "bf16" and conf["round"] == 2

@@ -44,7 +44,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from marineformer.algos.distill import LR_SCHEDULES, DistillConfig, Distiller
+from marineformer.algos.distill import FIT_PRECISIONS, LR_SCHEDULES, DistillConfig, Distiller
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.nn.marineformer import (
@@ -666,6 +666,14 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         help="also write a checkpoint (and a progress line) every N gradient steps inside a fit, so that "
         "a killed run resumes there (default 0: after each round only)",
     )
+    p.add_argument(
+        "--fit-precision",
+        choices=FIT_PRECISIONS,
+        default=None,
+        help=f"the fits' arithmetic (default {dc.fit_precision}; bf16: CPU autocast, the matrix products in "
+        "bfloat16 on the CPU's BF16/AMX units, weights, optimiser and loss in float32; `python "
+        "bench/distill.py` times both)",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.set_defaults(func=_run)
 
@@ -695,6 +703,7 @@ def _run(args: argparse.Namespace) -> int:
             ("round_grad_steps", args.round_grad_steps),
             ("label_threads", args.label_threads),
             ("fit_checkpoint_steps", args.fit_checkpoint_steps),
+            ("fit_precision", args.fit_precision),
         )
         if v is not None
     }

@@ -40,9 +40,10 @@ from marineformer.nn.marineformer import ActorCritic, BinnedActionHead
 from marineformer.oracle import OracleConfig, OracleLabeler
 from marineformer.spaces import obs_shapes
 
-__all__ = ["LR_SCHEDULES", "DistillConfig", "Dataset", "Distiller", "sample_windows"]
+__all__ = ["FIT_PRECISIONS", "LR_SCHEDULES", "DistillConfig", "Dataset", "Distiller", "sample_windows"]
 
 LR_SCHEDULES = ("constant", "cosine")
+FIT_PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,10 @@ class DistillConfig:
     # (seed, round) and each such stretch of the fit from (seed, round, stretch): a run killed and
     # resumed then ends with the same weights as one never stopped (tested)
     fit_checkpoint_steps: int = 0
+    # the fits' forward and backward: "fp32", or "bf16" (CPU autocast: the matrix products in
+    # bfloat16, on the CPU's BF16/AMX units where it has them; weights, Adam, the input normaliser
+    # and the loss stay float32). Only the fits: the student drives and is saved in float32
+    fit_precision: str = "fp32"
 
     def validate(self) -> DistillConfig:
         for name in ("num_envs", "first_round_labels", "round_labels", "rounds", "batch", "window"):
@@ -102,6 +107,10 @@ class DistillConfig:
             raise ConfigError(
                 f"distill.min_learning_rate={self.min_learning_rate}: give 0 < min_learning_rate <= "
                 f"learning_rate ({self.learning_rate})"
+            )
+        if self.fit_precision not in FIT_PRECISIONS:
+            raise ConfigError(
+                f"distill.fit_precision={self.fit_precision!r} is invalid: allowed {', '.join(FIT_PRECISIONS)}"
             )
         if self.label_threads < 1:
             raise ConfigError(f"distill.label_threads={self.label_threads} is invalid: allowed >= 1")
@@ -361,6 +370,7 @@ class Distiller:
         losses = []
         lr0, lr1 = self.cfg.learning_rate, self.cfg.min_learning_rate
         every = self.cfg.fit_checkpoint_steps
+        bf16 = self.cfg.fit_precision == "bf16"
         rng = None
         for k in range(start, grad_steps):
             if every > 0 and (k == start or k % every == 0):
@@ -371,11 +381,14 @@ class Distiller:
                 for group in self.optimizer.param_groups:
                     group["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1.0 + math.cos(math.pi * k / grad_steps))
             obs, starts, y, mask = self._batch(rng)
-            feat = bb.sequence(obs, starts)
-            if isinstance(pol.actor_mean, BinnedActionHead):  # cross-entropy over the action bins
-                err = pol.actor_mean.loss(feat, y)
-            else:
-                mean = pol.actor_mean(feat)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                feat = bb.sequence(obs, starts)
+                if isinstance(pol.actor_mean, BinnedActionHead):  # cross-entropy over the action bins
+                    err = pol.actor_mean.loss(feat, y).float()
+                else:
+                    mean = pol.actor_mean(feat)
+            if not isinstance(pol.actor_mean, BinnedActionHead):
+                mean = mean.float()  # the loss in float32
                 clipped = mean.clamp(-1.0, 1.0)
                 err = (clipped - y).square().sum(-1) + 0.01 * (mean.abs() - 1.0).clamp(min=0.0).square().sum(
                     -1

@@ -372,6 +372,14 @@ def test_a_run_killed_inside_a_fit_resumes_there_and_ends_as_if_never_stopped(
         return collect(self, labels, oracle_drives, driver)
 
     monkeypatch.setattr(Distiller, "collect", recording)
+    # settings that would change the fit under way are refused (later rounds may take new ones)
+    with pytest.raises(
+        ConfigError, match=r"inside round 1's fit \(step 6 of 7\); round 1's gradient steps 7 -> 9"
+    ):
+        distill(run, resume=True, overrides={"grad_steps": 9}, progress=False)
+    with pytest.raises(ConfigError, match="learning_rate 0.001 -> 0.002, batch 8 -> 4"):
+        distill(run, resume=True, overrides={"learning_rate": 2e-3, "batch": 4}, progress=False)
+    assert collects == []
     resumed = distill(run, resume=True, progress=False)
     assert collects == []  # round 1's labels were kept: only its last step was left to fit
     assert resumed.round == 2 and len(resumed.history) == 2

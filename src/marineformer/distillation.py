@@ -225,6 +225,38 @@ def _restore(d: Distiller, run_dir: Path) -> dict[str, Any]:
     return cfg
 
 
+# the settings of a fit that a run resumed inside it must keep (its steps, draws and learning rates)
+_FIT_FIELDS = (
+    "learning_rate",
+    "min_learning_rate",
+    "lr_schedule",
+    "batch",
+    "window",
+    "max_grad_norm",
+    "fit_precision",
+)
+
+
+def _same_fit(old: DistillConfig, new: DistillConfig, r: int, step: int) -> None:
+    """Refuse new settings that would change the fit a checkpoint is inside of (round ``r``)."""
+
+    def steps(c: DistillConfig) -> int:
+        return c.round_grad_steps[r] if r < len(c.round_grad_steps) else c.grad_steps
+
+    changed = [
+        f"{f} {getattr(old, f)} -> {getattr(new, f)}"
+        for f in _FIT_FIELDS
+        if getattr(old, f) != getattr(new, f)
+    ]
+    if steps(old) != steps(new):
+        changed.insert(0, f"round {r}'s gradient steps {steps(old)} -> {steps(new)}")
+    if changed:
+        raise ConfigError(
+            f"the run stopped inside round {r}'s fit (step {step} of {steps(old)}); {', '.join(changed)} would "
+            "change that fit midway: resume with its settings (give later rounds theirs once it has ended)"
+        )
+
+
 def distill(
     out: Path | str,
     arch: str = "marineformer",
@@ -280,6 +312,8 @@ def distill(
     wall = 0.0
     if resume:
         _restore(d, out)
+        if d.fit_progress is not None and prior is not None:
+            _same_fit(DistillConfig.from_dict(prior["distill"]), cfg, d.round, int(d.fit_progress["step"]))
         wall = float(prior["wall_clock_s"]) if prior else 0.0
         for group in d.optimizer.param_groups:  # the rounds to come use this run's (maybe new) rate
             group["lr"] = cfg.learning_rate

@@ -371,6 +371,7 @@ class Distiller:
         lr0, lr1 = self.cfg.learning_rate, self.cfg.min_learning_rate
         every = self.cfg.fit_checkpoint_steps
         bf16 = self.cfg.fit_precision == "bf16"
+        binned = isinstance(pol.actor_mean, BinnedActionHead)
         rng = None
         for k in range(start, grad_steps):
             if every > 0 and (k == start or k % every == 0):
@@ -383,12 +384,13 @@ class Distiller:
             obs, starts, y, mask = self._batch(rng)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
                 feat = bb.sequence(obs, starts)
-                if isinstance(pol.actor_mean, BinnedActionHead):  # cross-entropy over the action bins
-                    err = pol.actor_mean.loss(feat, y).float()
-                else:
-                    mean = pol.actor_mean(feat)
-            if not isinstance(pol.actor_mean, BinnedActionHead):
-                mean = mean.float()  # the loss in float32
+                # binned: cross-entropy over the action bins; else the action mean
+                head = pol.actor_mean
+                out = head.loss(feat, y) if isinstance(head, BinnedActionHead) else head(feat)
+            if binned:
+                err = out.float()
+            else:
+                mean = out.float()  # the loss in float32
                 clipped = mean.clamp(-1.0, 1.0)
                 err = (clipped - y).square().sum(-1) + 0.01 * (mean.abs() - 1.0).clamp(min=0.0).square().sum(
                     -1

@@ -240,19 +240,16 @@ _FIT_FIELDS = (
 def _same_fit(old: DistillConfig, new: DistillConfig, r: int, step: int) -> None:
     """Refuse new settings that would change the fit a checkpoint is inside of (round ``r``)."""
 
-    def steps(c: DistillConfig) -> int:
-        return c.round_grad_steps[r] if r < len(c.round_grad_steps) else c.grad_steps
-
     changed = [
         f"{f} {getattr(old, f)} -> {getattr(new, f)}"
         for f in _FIT_FIELDS
         if getattr(old, f) != getattr(new, f)
     ]
-    if steps(old) != steps(new):
-        changed.insert(0, f"round {r}'s gradient steps {steps(old)} -> {steps(new)}")
+    if old.grad_steps_of(r) != new.grad_steps_of(r):
+        changed.insert(0, f"round {r}'s gradient steps {old.grad_steps_of(r)} -> {new.grad_steps_of(r)}")
     if changed:
         raise ConfigError(
-            f"the run stopped inside round {r}'s fit (step {step} of {steps(old)}); {', '.join(changed)} would "
+            f"the run stopped inside round {r}'s fit (step {step} of {old.grad_steps_of(r)}); {', '.join(changed)} would "
             "change that fit midway: resume with its settings (give later rounds theirs once it has ended)"
         )
 

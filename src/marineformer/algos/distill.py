@@ -128,6 +128,11 @@ class DistillConfig:
             raise ConfigError("distill.grad_steps >= 0, learning_rate > 0 and max_grad_norm > 0 are required")
         return self
 
+    def grad_steps_of(self, r: int) -> int:
+        """Gradient steps after round ``r`` (``round_grad_steps``, then ``grad_steps``)."""
+        steps = self.round_grad_steps
+        return int(steps[r]) if r < len(steps) else int(self.grad_steps)
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
@@ -413,8 +418,7 @@ class Distiller:
 
     def grad_steps_of(self, r: int) -> int:
         """Gradient steps after round ``r`` (``round_grad_steps``, then ``grad_steps``)."""
-        steps = self.cfg.round_grad_steps
-        return int(steps[r]) if r < len(steps) else int(self.cfg.grad_steps)
+        return self.cfg.grad_steps_of(r)
 
     def run_round(
         self,

@@ -13,7 +13,8 @@ through) says how well the fit carries over to the states that student reaches.
 :meth:`marineformer.algos.distill.Distiller.fit` (the same loss, input normaliser, Adam, gradient
 clipping and learning-rate schedule as ``marineformer distill``), for N gradient steps of B windows of
 W loss steps (the node options, e.g. ``--d-model 160``, change the fresh student's network from
-RUN's; ``--fit-precision bf16`` fits in bfloat16 autocast, as ``distill`` does with it); written as
+RUN's; ``--fit-precision bf16`` fits in bfloat16 autocast, as ``distill`` does with it; ``--lr``,
+``--min-lr`` and ``--max-grad-norm`` change RUN's learning rates and clipping); written as
 ``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint DIR`` loads it). It
 labels nothing and drives nothing, so its time is no training budget: it compares fits on the same
 labels.
@@ -139,6 +140,9 @@ def cmd_fit(args: argparse.Namespace) -> dict:
         round_grad_steps=(args.steps,),
         fit_checkpoint_steps=0,
         fit_precision=args.fit_precision,
+        learning_rate=run_cfg.learning_rate if args.lr is None else args.lr,
+        min_learning_rate=run_cfg.min_learning_rate if args.min_lr is None else args.min_lr,
+        max_grad_norm=run_cfg.max_grad_norm if args.max_grad_norm is None else args.max_grad_norm,
         label_threads=1,
         first_driver=None,
     ).validate()
@@ -166,6 +170,10 @@ def cmd_fit(args: argparse.Namespace) -> dict:
             "batch": args.batch,
             "window": args.window,
             "fit_precision": args.fit_precision,
+            "learning_rate": cfg.learning_rate,
+            "min_learning_rate": cfg.min_learning_rate,
+            "lr_schedule": cfg.lr_schedule,
+            "max_grad_norm": cfg.max_grad_norm,
             "fit_s": fit_s,
             "threads": torch.get_num_threads(),
             "network": net_opts,
@@ -197,6 +205,11 @@ def main() -> None:
     fi.add_argument("--seed", type=int, default=None, help="default: the run's")
     fi.add_argument(
         "--fit-precision", choices=FIT_PRECISIONS, default=DistillConfig.fit_precision, help="as for distill"
+    )
+    fi.add_argument("--lr", type=float, default=None, help="peak learning rate (default: the run's)")
+    fi.add_argument("--min-lr", type=float, default=None, help="cosine schedule's end (default: the run's)")
+    fi.add_argument(
+        "--max-grad-norm", type=float, default=None, help="gradient clipping (default: the run's)"
     )
     fi.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     fi.add_argument("--out", required=True)

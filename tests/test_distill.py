@@ -508,11 +508,19 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     run = tmp_path / "run"
     distill(run, cfg=TINY, seed=2, progress=False)  # 2 rounds: the planner's, then the student's
     script = [sys.executable, str(Path(__file__).resolve().parents[1] / "scripts" / "fit_check.py")]
-    for name, steps in (("untrained", 0), ("trained", 60)):
+    trained_opts = ["--lr", "2e-3", "--max-grad-norm", "0.5"]
+    for name, steps, opts in (("untrained", 0, []), ("trained", 60, trained_opts)):
         fit = [*script, "fit", "--run", str(run), "--rounds", "2", "--steps", str(steps), "--batch", "8"]
-        subprocess.run([*fit, "--window", "4", "--threads", "1", "--out", str(tmp_path / name)], check=True)
+        subprocess.run(
+            [*fit, *opts, "--window", "4", "--threads", "1", "--out", str(tmp_path / name)], check=True
+        )
     conf = json.loads((tmp_path / "trained" / "checkpoints" / "fit" / "config.json").read_text())
     assert conf["fit_check"]["steps"] == 60 and conf["distill"]["window"] == 4
+    # --lr and --max-grad-norm replace the run's; --min-lr stays the run's
+    assert conf["distill"]["learning_rate"] == 2e-3 and conf["distill"]["max_grad_norm"] == 0.5
+    assert conf["fit_check"]["min_learning_rate"] == TINY.min_learning_rate
+    untrained = json.loads((tmp_path / "untrained" / "checkpoints" / "fit" / "config.json").read_text())
+    assert untrained["distill"]["learning_rate"] == TINY.learning_rate
     assert (
         conf["labels"]
         == json.loads((run / "checkpoints" / "round-0001" / "config.json").read_text())["labels"]
@@ -542,6 +550,9 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     bad = subprocess.run([*script, "fit", "--run", str(run), "--rounds", "3", "--steps", "1", "--out",
                           str(tmp_path / "x")], capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and "round-0002.npz is missing" in bad.stderr and "Traceback" not in bad.stderr
+    bad = subprocess.run([*script, "fit", "--run", str(run), "--rounds", "2", "--steps", "1", "--lr", "0",
+                          "--out", str(tmp_path / "y")], capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and "learning_rate > 0" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_a_branch_goes_on_from_a_round_as_its_run_would_or_with_new_later_settings(cfg, tmp_path, capsys):

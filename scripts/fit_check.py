@@ -14,7 +14,8 @@ through) says how well the fit carries over to the states that student reaches.
 clipping and learning-rate schedule as ``marineformer distill``), for N gradient steps of B windows of
 W loss steps (the node options, e.g. ``--d-model 160``, change the fresh student's network from
 RUN's; ``--fit-precision bf16`` fits in bfloat16 autocast, as ``distill`` does with it; ``--lr``,
-``--min-lr`` and ``--max-grad-norm`` change RUN's learning rates and clipping); written as
+``--min-lr`` and ``--max-grad-norm`` change RUN's learning rates and clipping, saved with the fit's
+other distill settings); written as
 ``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint DIR`` loads it). It
 labels nothing and drives nothing, so its time is no training budget: it compares fits on the same
 labels.
@@ -170,10 +171,6 @@ def cmd_fit(args: argparse.Namespace) -> dict:
             "batch": args.batch,
             "window": args.window,
             "fit_precision": args.fit_precision,
-            "learning_rate": cfg.learning_rate,
-            "min_learning_rate": cfg.min_learning_rate,
-            "lr_schedule": cfg.lr_schedule,
-            "max_grad_norm": cfg.max_grad_norm,
             "fit_s": fit_s,
             "threads": torch.get_num_threads(),
             "network": net_opts,

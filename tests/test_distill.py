@@ -518,7 +518,7 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     assert conf["fit_check"]["steps"] == 60 and conf["distill"]["window"] == 4
     # --lr and --max-grad-norm replace the run's; --min-lr stays the run's
     assert conf["distill"]["learning_rate"] == 2e-3 and conf["distill"]["max_grad_norm"] == 0.5
-    assert conf["fit_check"]["min_learning_rate"] == TINY.min_learning_rate
+    assert conf["distill"]["min_learning_rate"] == TINY.min_learning_rate
     untrained = json.loads((tmp_path / "untrained" / "checkpoints" / "fit" / "config.json").read_text())
     assert untrained["distill"]["learning_rate"] == TINY.learning_rate
     assert (

@@ -245,11 +245,12 @@ def _same_fit(old: DistillConfig, new: DistillConfig, r: int, step: int) -> None
         for f in _FIT_FIELDS
         if getattr(old, f) != getattr(new, f)
     ]
-    if old.grad_steps_of(r) != new.grad_steps_of(r):
-        changed.insert(0, f"round {r}'s gradient steps {old.grad_steps_of(r)} -> {new.grad_steps_of(r)}")
+    n_old, n_new = old.grad_steps_of(r), new.grad_steps_of(r)
+    if n_old != n_new:
+        changed.insert(0, f"round {r}'s gradient steps {n_old} -> {n_new}")
     if changed:
         raise ConfigError(
-            f"the run stopped inside round {r}'s fit (step {step} of {old.grad_steps_of(r)}); {', '.join(changed)} would "
+            f"the run stopped inside round {r}'s fit (step {step} of {n_old}); {', '.join(changed)} would "
             "change that fit midway: resume with its settings (give later rounds theirs once it has ended)"
         )
 

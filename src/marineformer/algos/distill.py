@@ -376,7 +376,8 @@ class Distiller:
         lr0, lr1 = self.cfg.learning_rate, self.cfg.min_learning_rate
         every = self.cfg.fit_checkpoint_steps
         bf16 = self.cfg.fit_precision == "bf16"
-        binned = isinstance(pol.actor_mean, BinnedActionHead)
+        head = pol.actor_mean
+        binned = isinstance(head, BinnedActionHead)
         rng = None
         for k in range(start, grad_steps):
             if every > 0 and (k == start or k % every == 0):
@@ -390,7 +391,6 @@ class Distiller:
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
                 feat = bb.sequence(obs, starts)
                 # binned: cross-entropy over the action bins; else the action mean
-                head = pol.actor_mean
                 out = head.loss(feat, y) if isinstance(head, BinnedActionHead) else head(feat)
             if binned:
                 err = out.float()

@@ -14,9 +14,8 @@ through) says how well the fit carries over to the states that student reaches.
 clipping and learning-rate schedule as ``marineformer distill``), for N gradient steps of B windows of
 W loss steps (the node options, e.g. ``--d-model 160``, change the fresh student's network from
 RUN's; ``--fit-precision bf16`` fits in bfloat16 autocast, as ``distill`` does with it; ``--lr``,
-``--min-lr`` and ``--max-grad-norm`` change RUN's learning rates and clipping, saved with the fit's
-other distill settings); written as
-``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint DIR`` loads it). It
+``--min-lr`` and ``--max-grad-norm`` change RUN's learning rates and clipping, ``--mirror-prob`` its
+mirror augmentation, all saved with the fit's other distill settings); written as ``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint DIR`` loads it). It
 labels nothing and drives nothing, so its time is no training budget: it compares fits on the same
 labels.
 """
@@ -144,6 +143,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
         learning_rate=run_cfg.learning_rate if args.lr is None else args.lr,
         min_learning_rate=run_cfg.min_learning_rate if args.min_lr is None else args.min_lr,
         max_grad_norm=run_cfg.max_grad_norm if args.max_grad_norm is None else args.max_grad_norm,
+        mirror_prob=run_cfg.mirror_prob if args.mirror_prob is None else args.mirror_prob,
         label_threads=1,
         first_driver=None,
     ).validate()
@@ -208,6 +208,7 @@ def main() -> None:
     fi.add_argument(
         "--max-grad-norm", type=float, default=None, help="gradient clipping (default: the run's)"
     )
+    fi.add_argument("--mirror-prob", type=float, default=None, help="as for distill (default: the run's)")
     fi.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     fi.add_argument("--out", required=True)
     add_node_options(fi)

@@ -508,7 +508,7 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     run = tmp_path / "run"
     distill(run, cfg=TINY, seed=2, progress=False)  # 2 rounds: the planner's, then the student's
     script = [sys.executable, str(Path(__file__).resolve().parents[1] / "scripts" / "fit_check.py")]
-    trained_opts = ["--lr", "2e-3", "--max-grad-norm", "0.5"]
+    trained_opts = ["--lr", "2e-3", "--max-grad-norm", "0.5", "--mirror-prob", "0.5"]
     for name, steps, opts in (("untrained", 0, []), ("trained", 60, trained_opts)):
         fit = [*script, "fit", "--run", str(run), "--rounds", "2", "--steps", str(steps), "--batch", "8"]
         subprocess.run(
@@ -519,8 +519,10 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     # --lr and --max-grad-norm replace the run's; --min-lr stays the run's
     assert conf["distill"]["learning_rate"] == 2e-3 and conf["distill"]["max_grad_norm"] == 0.5
     assert conf["distill"]["min_learning_rate"] == TINY.min_learning_rate
+    assert conf["distill"]["mirror_prob"] == 0.5
     untrained = json.loads((tmp_path / "untrained" / "checkpoints" / "fit" / "config.json").read_text())
     assert untrained["distill"]["learning_rate"] == TINY.learning_rate
+    assert untrained["distill"]["mirror_prob"] == TINY.mirror_prob
     assert (
         conf["labels"]
         == json.loads((run / "checkpoints" / "round-0001" / "config.json").read_text())["labels"]
@@ -643,3 +645,44 @@ def test_a_bf16_fit_follows_the_fp32_fit_and_keeps_float32_weights(cfg, tmp_path
     assert main(["distill", "--resume", str(out), "--rounds", "2", "--fit-precision", "bf16"]) == 0
     conf = json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
     assert conf["distill"]["fit_precision"] == "bf16" and conf["round"] == 2
+
+
+def test_mirror_prob_mirrors_whole_windows_of_a_fit_and_leaves_runs_without_it_unchanged(cfg, tmp_path):
+    from marineformer.spaces import mirror
+
+    env = MarineNavVectorEnv(cfg, 4, seed=5)
+    d = Distiller(build_actor_critic(NetworkConfig(), cfg, seed=0), env, cfg, TINY, seed=0)
+    d.collect(240, oracle_drives=True)
+    plain = d._batch(np.random.default_rng(3))
+    # off: the batch is the stored windows, drawn as before the option existed
+    idx, _, _ = sample_windows(d.data.starts[: d.data.size], d.policy.backbone.context_len, 8, 8,
+                               np.random.default_rng(3))  # fmt: skip
+    np.testing.assert_array_equal(plain[2].numpy(), d.data.labels[idx])
+    lo, hi = cfg.flow.attack_angle_range
+    for p in (1.0, 0.5):
+        d.cfg = DistillConfig(**{**TINY.__dict__, "mirror_prob": p})
+        obs, starts, y, mask = d._batch(np.random.default_rng(3))
+        np.testing.assert_array_equal(starts.numpy(), plain[1].numpy())
+        np.testing.assert_array_equal(mask.numpy(), plain[3].numpy())
+        flip = np.random.default_rng(3)
+        n_first = max(1, d.data.size - d.policy.backbone.context_len - 8)
+        flip.integers(0, n_first, 8)  # the windows' draw, then which windows flip
+        flipped = flip.random(8) < p
+        assert flipped.any() and (p == 1.0 or not flipped.all())
+        want, want_y = mirror({k: v.numpy() for k, v in plain[0].items()}, plain[2].numpy(), 0.5 * (lo + hi))
+        for k in obs:  # each window wholly mirrored, or wholly as stored
+            np.testing.assert_allclose(obs[k].numpy()[:, flipped], want[k][:, flipped], atol=1e-6)
+            np.testing.assert_array_equal(obs[k].numpy()[:, ~flipped], plain[0][k].numpy()[:, ~flipped])
+        np.testing.assert_array_equal(y.numpy()[:, flipped], want_y[:, flipped])
+        np.testing.assert_array_equal(y.numpy()[:, ~flipped], plain[2].numpy()[:, ~flipped])
+    with pytest.raises(ConfigError, match="mirror_prob=1.5 is invalid: allowed 0 .. 1"):
+        DistillConfig(mirror_prob=1.5).validate()
+    assert DistillConfig.from_dict({}).mirror_prob == 0.0  # runs written before the option
+    from marineformer.cli import main
+
+    out = tmp_path / "run"
+    small = ["--num-envs", "2", "--first-labels", "80", "--round-labels", "40", "--grad-steps", "2"]
+    assert main(["distill", "--test-set", "test-2", "--rounds", "1", *small, "--out", str(out)]) == 0
+    assert main(["distill", "--resume", str(out), "--rounds", "2", "--mirror-prob", "0.5"]) == 0
+    conf = json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
+    assert conf["distill"]["mirror_prob"] == 0.5 and conf["round"] == 2

@@ -234,6 +234,7 @@ _FIT_FIELDS = (
     "window",
     "max_grad_norm",
     "fit_precision",
+    "mirror_prob",
 )
 
 
@@ -706,6 +707,15 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         "bfloat16 on the CPU's BF16/AMX units, weights, optimiser and loss in float32; `python "
         "bench/distill.py` times both)",
     )
+    p.add_argument(
+        "--mirror-prob",
+        type=float,
+        default=None,
+        metavar="P",
+        help="replace each window of a fit, with probability P, by its mirror image (the world reflected in "
+        "the line that halves the uniform stream's attack-angle range; its labels mirrored with it): "
+        f"states the planner never labelled, for free (default {dc.mirror_prob}: off)",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.set_defaults(func=_run)
 
@@ -736,6 +746,7 @@ def _run(args: argparse.Namespace) -> int:
             ("label_threads", args.label_threads),
             ("fit_checkpoint_steps", args.fit_checkpoint_steps),
             ("fit_precision", args.fit_precision),
+            ("mirror_prob", args.mirror_prob),
         )
         if v is not None
     }

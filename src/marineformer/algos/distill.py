@@ -38,7 +38,7 @@ from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
 from marineformer.nn.marineformer import ActorCritic, BinnedActionHead
 from marineformer.oracle import OracleConfig, OracleLabeler
-from marineformer.spaces import obs_shapes
+from marineformer.spaces import mirror, obs_shapes
 
 __all__ = ["FIT_PRECISIONS", "LR_SCHEDULES", "DistillConfig", "Dataset", "Distiller", "sample_windows"]
 
@@ -86,6 +86,10 @@ class DistillConfig:
     # bfloat16, on the CPU's BF16/AMX units where it has them; weights, Adam, the input normaliser
     # and the loss stay float32). Only the fits: the student drives and is saved in float32
     fit_precision: str = "fp32"
+    # each window of a fit is, with this probability, replaced by its mirror image
+    # (:func:`marineformer.spaces.mirror`, in the line that halves the uniform stream's attack-angle
+    # range): labelled states the planner never had to visit, at no labelling cost. 0: off
+    mirror_prob: float = 0.0
 
     def validate(self) -> DistillConfig:
         for name in ("num_envs", "first_round_labels", "round_labels", "rounds", "batch", "window"):
@@ -112,6 +116,8 @@ class DistillConfig:
             raise ConfigError(
                 f"distill.fit_precision={self.fit_precision!r} is invalid: allowed {', '.join(FIT_PRECISIONS)}"
             )
+        if not 0.0 <= self.mirror_prob <= 1.0:
+            raise ConfigError(f"distill.mirror_prob={self.mirror_prob} is invalid: allowed 0 .. 1")
         if self.label_threads < 1:
             raise ConfigError(f"distill.label_threads={self.label_threads} is invalid: allowed >= 1")
         if self.fit_checkpoint_steps < 0:
@@ -343,12 +349,24 @@ class Distiller:
         self, rng: np.random.Generator | None = None
     ) -> tuple[dict[str, Tensor], Tensor, Tensor, Tensor]:
         d, cfg = self.data, self.cfg
+        rng = self.rng if rng is None else rng
         idx, starts_np, mask = sample_windows(
-            d.starts[: d.size], self.policy.backbone.context_len, cfg.window, cfg.batch,
-            self.rng if rng is None else rng,
-        )  # fmt: skip
-        obs = {k: torch.from_numpy(v[idx]) for k, v in d.obs.items()}
-        return obs, torch.from_numpy(starts_np), torch.from_numpy(d.labels[idx]), torch.from_numpy(mask)
+            d.starts[: d.size], self.policy.backbone.context_len, cfg.window, cfg.batch, rng
+        )
+        obs_np = {k: v[idx] for k, v in d.obs.items()}
+        labels = d.labels[idx]
+        if cfg.mirror_prob > 0:  # (drawn only then: runs without it keep their batches)
+            flip = rng.random(cfg.batch) < cfg.mirror_prob
+            if flip.any():
+                lo, hi = self.env_cfg.flow.attack_angle_range
+                m_obs, m_lab = mirror(
+                    {k: v[:, flip] for k, v in obs_np.items()}, labels[:, flip], 0.5 * (lo + hi)
+                )
+                for k, v in m_obs.items():
+                    obs_np[k][:, flip] = v
+                labels[:, flip] = m_lab
+        obs = {k: torch.from_numpy(v) for k, v in obs_np.items()}
+        return obs, torch.from_numpy(starts_np), torch.from_numpy(labels), torch.from_numpy(mask)
 
     def fit(
         self,

@@ -48,6 +48,12 @@
    zero: whether the student reads the current around it or only where it is (section 4's
    planner that knows the current only where the USV is lands where the students do).
 
+10. *Mirror*: ``models/mf-dagger5`` sees the mirror image of every observation (the world reflected in
+   the line that halves the uniform stream's attack-angle range, :func:`marineformer.spaces.mirror`)
+   and its action is mirrored back, so it drives the mirror image of each scene, which it was never
+   trained on; and the average of that action and its own: whether the student is short of such
+   states (what ``distill --mirror-prob`` adds to a fit).
+
 ``--sections oracle`` (etc.) reruns only those sections and keeps the others.
 """
 
@@ -71,6 +77,7 @@ from marineformer.policies import BatchPolicy, make_policy
 from marineformer.policy import load_batch_policy
 from marineformer.scenes import fixed_scene
 from marineformer.sensors import nearest_obstacle_distances
+from marineformer.spaces import mirror
 from marineformer.vector_env import MarineNavVectorEnv
 from marineformer.world import RUNNING, World
 
@@ -468,22 +475,18 @@ class FlowGridAltered:
 FLOW_GRID_STUDENT = "models/mf-dagger4"
 
 
-def flow_grid(episodes: int) -> dict[str, dict]:
-    """The shipped wide student with its flow grid as sensed, flattened to the centre value, or zeroed."""
-    modes = {
-        "as sensed": "sensed",
-        "every cell = the mean of the 4 centre cells": "centre",
-        "all zero": "zero",
-    }
-    print(f"9. {FLOW_GRID_STUDENT} with its flow grid altered, episodes 0..{episodes - 1}")
-    print("| flow grid | set | success | collision: static | collision: dynamic | timeout |")
+def _altered_rows(title: str, student: str, make: Callable[..., BatchPolicy], modes: dict[str, str],
+                  episodes: int, column: str) -> dict[str, dict]:  # fmt: skip
+    """One table: ``student`` wrapped by ``make(path, cfg, num_envs=, mode=)`` in each of ``modes``, both sets."""
+    print(f"{title}, episodes 0..{episodes - 1}")
+    print(f"| {column} | set | success | collision: static | collision: dynamic | timeout |")
     print("|---|---|---|---|---|---|")
-    out: dict[str, dict] = {"student": FLOW_GRID_STUDENT}
+    out: dict[str, dict] = {"student": student}
     for name, mode in modes.items():
         out[name] = {}
         for ts in ("test-1", "test-2"):
             cfg = env_config_for(ts)
-            policy_of = functools.partial(FlowGridAltered, ROOT / FLOW_GRID_STUDENT, cfg, mode=mode)
+            policy_of = functools.partial(make, ROOT / student, cfg, mode=mode)
             s = _summary(ts, cfg, episodes, lambda nb, make=policy_of: make(num_envs=nb))
             r = {k: s[k] for k in ("episodes", "success_rate", "collision_static_rate",
                                    "collision_dynamic_rate", "timeout_rate")}  # fmt: skip
@@ -493,6 +496,51 @@ def flow_grid(episodes: int) -> dict[str, dict]:
                 f"{r['collision_dynamic_rate'] * 100:.1f} % | {r['timeout_rate'] * 100:.1f} % |"
             )
     return out
+
+
+def flow_grid(episodes: int) -> dict[str, dict]:
+    """The shipped wide student with its flow grid as sensed, flattened to the centre value, or zeroed."""
+    modes = {
+        "as sensed": "sensed",
+        "every cell = the mean of the 4 centre cells": "centre",
+        "all zero": "zero",
+    }
+    title = f"9. {FLOW_GRID_STUDENT} with its flow grid altered"
+    return _altered_rows(title, FLOW_GRID_STUDENT, FlowGridAltered, modes, episodes, "flow grid")
+
+
+class Mirrored:
+    """A student that sees each observation's mirror image (:func:`marineformer.spaces.mirror`, in the line
+    halving the stream's attack-angle range) and whose action is mirrored back: it drives the mirror
+    image of each scene (``mode`` "mirrored"), or the average of that and its own action ("averaged", a
+    second streaming memory); "sensed" leaves it as it is."""
+
+    def __init__(self, student: Path, cfg: EnvConfig, num_envs: int, mode: str) -> None:
+        self.plain = load_batch_policy(student, num_envs=num_envs, env_cfg=cfg)
+        self.mirrored = load_batch_policy(student, num_envs=num_envs, env_cfg=cfg)
+        lo, hi = cfg.flow.attack_angle_range
+        self.line, self.mode = 0.5 * (lo + hi), mode
+
+    def reset(self, env_mask: np.ndarray) -> None:
+        self.plain.reset(env_mask)
+        self.mirrored.reset(env_mask)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if self.mode == "sensed":
+            return self.plain.act(obs)
+        seen, _ = mirror(obs, np.zeros((len(obs["ego"]), 2), np.float32), self.line)
+        _, back = mirror(seen, self.mirrored.act(seen), self.line)
+        return back if self.mode == "mirrored" else 0.5 * (back + self.plain.act(obs))
+
+
+MIRROR_STUDENT = "models/mf-dagger5"
+
+
+def mirrored(episodes: int) -> dict[str, dict]:
+    """The best shipped student in the mirror image of each scene, and averaged with itself there."""
+    modes = {"as sensed": "sensed", "mirrored": "mirrored", "averaged with its mirror image": "averaged"}
+    title = f"10. {MIRROR_STUDENT} in the mirror image of each scene (never trained on one)"
+    return _altered_rows(title, MIRROR_STUDENT, Mirrored, modes, episodes, "observations")
 
 
 SECTIONS = {
@@ -505,6 +553,7 @@ SECTIONS = {
     "imitation": imitation,
     "softmin": softmin,
     "flowgrid": flow_grid,
+    "mirror": mirrored,
 }
 
 

@@ -177,3 +177,50 @@ def test_baselines_turn_away_from_an_obstacle_ahead(policy_cls):
     a = pol.act(_single_obstacle_obs(cfg, 1.5))[0]
     assert a[1] < -0.01  # obstacle slightly to the left: turn right
     assert np.all(np.abs(a) <= 0.1 + 1e-7)
+
+
+def test_float64_policy_follows_float32_and_gives_the_same_rollouts_with_narrower_cpu_kernels(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    import torch
+
+    from marineformer.errors import ConfigError
+    from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
+    from marineformer.policy import MarineBatchPolicy
+    from marineformer.vector_env import MarineNavVectorEnv
+
+    cfg = env_config_for("test-2")
+    obs, _ = MarineNavVectorEnv(cfg, 4, seed=3).reset(seed=3)
+    pols = {
+        p: MarineBatchPolicy(build_actor_critic(NetworkConfig(), cfg, seed=0), cfg, 4, precision=p)
+        for p in ("float32", "float64")
+    }
+    assert all(t.dtype == torch.float64 for t in pols["float64"].net.parameters())
+    for _ in range(3):  # the streaming memory too
+        a32, a64 = (pols[p].act(obs) for p in pols)
+        assert a64.dtype == np.float32 and np.abs(a64 - a32).max() < 1e-5
+    with pytest.raises(ConfigError, match="precision='float16' is invalid: allowed float32, float64"):
+        pols["float32"].set_precision("float16")
+    with pytest.raises(ConfigError, match="--precision 'half' is invalid"):
+        evaluate("apf", "test-1", episodes=1, precision="half")
+    # the same episodes with torch's kernels held to scalar code: float64 gives identical rollouts
+    # (of a saved network: an untrained one's initial weights are drawn by those kernels too)
+    from pathlib import Path
+
+    shipped = Path(__file__).resolve().parents[1] / "models" / "mf-dagger5"
+    runs = []
+    for env in (
+        {},
+        {"ATEN_CPU_CAPABILITY": "default", "MKL_CBWR": "COMPATIBLE", "ONEDNN_MAX_CPU_ISA": "SSE41"},
+    ):
+        out = tmp_path / f"eval-{len(runs)}.json"
+        cmd = [sys.executable, "-m", "marineformer.cli", "eval", "--method", "mf-dagger", "--checkpoint",
+               str(shipped), "--test-set", "test-2", "--episodes", "16", "--precision", "float64", "--out",
+               str(out)]  # fmt: skip
+        subprocess.run(cmd, check=True, env={**os.environ, **env}, capture_output=True)
+        rep = json.loads(out.read_text())
+        assert rep["precision"] == "float64"
+        runs.append([(e["outcome"], e["steps"], e["path_length"]) for e in rep["episodes"]])
+    assert runs[0] == runs[1]

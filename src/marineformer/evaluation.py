@@ -229,8 +229,13 @@ def evaluate(
     start: int = 0,
     checkpoint: str | Path | None = None,
     num_envs: int = 64,
+    precision: str = "float32",
 ) -> dict[str, Any]:
-    """Evaluate ``method`` on episodes ``start..start+episodes-1`` of ``test_set``."""
+    """Evaluate ``method`` on episodes ``start..start+episodes-1`` of ``test_set``.
+
+    ``precision`` "float64" runs a learned method's network in float64 (the baselines compute in
+    numpy float64 anyway): the same rollouts whichever CPU kernels torch picks.
+    """
     cfg = env_config_for(test_set)
     if episodes < 1 or start < 0 or start + episodes > TEST_SET_SIZE:
         raise ConfigError(
@@ -238,7 +243,13 @@ def evaluate(
         )
     idx = list(range(start, start + episodes))
     scenes = [fixed_scene(test_set, k, cfg) for k in idx]
+    from marineformer.policy import PRECISIONS, MarineBatchPolicy
+
+    if precision not in PRECISIONS:
+        raise ConfigError(f"--precision {precision!r} is invalid: allowed {', '.join(PRECISIONS)}")
     policy = make_policy(method, cfg, min(num_envs, episodes), checkpoint)
+    if isinstance(policy, MarineBatchPolicy):
+        policy.set_precision(precision)
     t0 = time.perf_counter()
     results = run_episodes(policy, cfg, scenes, num_envs=num_envs, indices=idx)
     wall = time.perf_counter() - t0
@@ -247,6 +258,7 @@ def evaluate(
         "test_set": test_set,
         "checkpoint": str(checkpoint) if checkpoint is not None else None,
         "start": start,
+        "precision": precision,
         "summary": summarise(results),
         "wall_seconds": wall,
         "episodes": results,
@@ -273,7 +285,9 @@ def format_table(reports: list[dict[str, Any]]) -> str:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    report = evaluate(args.method, args.test_set, args.episodes, args.start, args.checkpoint, args.num_envs)
+    report = evaluate(
+        args.method, args.test_set, args.episodes, args.start, args.checkpoint, args.num_envs, args.precision
+    )
     print(format_table([report]))
     print(f"({report['wall_seconds']:.1f} s)")
     if args.out:
@@ -315,4 +329,11 @@ def register_cli(sub: Any) -> None:
     p.add_argument("--checkpoint", default=None, help="policy directory for learned methods")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--out", default=None, help="write the JSON report here")
+    p.add_argument(
+        "--precision",
+        choices=("float32", "float64"),
+        default="float32",
+        help="a learned method's arithmetic (default float32, as trained and shipped; its rollouts differ a "
+        "little between CPUs whose torch kernels differ: float64 gives the same rollouts on all of them)",
+    )
     p.set_defaults(func=_cmd_eval)

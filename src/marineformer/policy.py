@@ -46,6 +46,8 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "marineformer-checkpoint/1"
+# the arithmetic a loaded policy's network runs in (MarineBatchPolicy.set_precision)
+PRECISIONS = {"float32": torch.float32, "float64": torch.float64}
 
 
 @dataclass(frozen=True)
@@ -162,7 +164,13 @@ class MarineBatchPolicy:
     """
 
     def __init__(
-        self, net: ActorCritic, env_cfg: EnvConfig, num_envs: int, deterministic: bool = True, seed: int = 0
+        self,
+        net: ActorCritic,
+        env_cfg: EnvConfig,
+        num_envs: int,
+        deterministic: bool = True,
+        seed: int = 0,
+        precision: str = "float32",
     ) -> None:
         self.net = net.eval()
         self.env_cfg = env_cfg
@@ -171,8 +179,22 @@ class MarineBatchPolicy:
         space = action_space(env_cfg)
         self.low, self.high = space.low.astype(np.float32), space.high.astype(np.float32)
         self.generator = torch.Generator().manual_seed(seed)
-        self._state = net.backbone.initial_state(num_envs)
-        self._starts = torch.ones(num_envs, dtype=torch.bool)
+        self.set_precision(precision)
+
+    def set_precision(self, precision: str) -> None:
+        """Run the network in ``precision`` ("float32", "float64") from a fresh memory on.
+
+        float32 rollouts depend, by a point or so of success rate over 500 episodes, on which CPU
+        kernels torch picks (AVX2, AVX-512, AMX: the last bits of an action differ and a closed loop
+        amplifies them); in float64 those differences stay below the float32 actions' rounding.
+        """
+        if precision not in PRECISIONS:
+            raise ConfigError(f"precision={precision!r} is invalid: allowed {', '.join(PRECISIONS)}")
+        self.dtype = PRECISIONS[precision]
+        self.net.to(self.dtype)
+        state = self.net.backbone.initial_state(self.num_envs)
+        self._state = type(state)(*(t.to(self.dtype) if t.is_floating_point() else t for t in state))
+        self._starts = torch.ones(self.num_envs, dtype=torch.bool)
 
     def reset(self, env_mask: np.ndarray | None = None) -> None:
         mask = np.ones(self.num_envs, bool) if env_mask is None else np.asarray(env_mask, bool)
@@ -182,6 +204,8 @@ class MarineBatchPolicy:
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         o = obs_to_tensor(obs)
         assert isinstance(o, dict)
+        if self.dtype != torch.float32:  # the float32 observation, computed in float64 from here on
+            o = {k: v.to(self.dtype) for k, v in o.items()}
         if o["ego"].shape[0] != self.num_envs:
             raise ConfigError(f"expected a batch of {self.num_envs} observations, got {o['ego'].shape[0]}")
         feat, self._state = self.net.backbone.step(o, self._starts, self._state)
@@ -212,6 +236,7 @@ def load_batch_policy(
     env_cfg: EnvConfig | None = None,
     expect_arch: str | None = None,
     deterministic: bool = True,
+    precision: str = "float32",
 ) -> MarineBatchPolicy:
     """Batched policy from a checkpoint (or run) directory.
 
@@ -227,7 +252,9 @@ def load_batch_policy(
         )
     env_cfg = env_cfg or ckpt.env_cfg
     _check_obs_layout(ckpt, env_cfg)
-    return MarineBatchPolicy(build_from_checkpoint(ckpt), env_cfg, num_envs, deterministic)
+    return MarineBatchPolicy(
+        build_from_checkpoint(ckpt), env_cfg, num_envs, deterministic, precision=precision
+    )
 
 
 def load_policy(

@@ -15,8 +15,9 @@ clipping and learning-rate schedule as ``marineformer distill``), for N gradient
 W loss steps (the node options, e.g. ``--d-model 160``, change the fresh student's network from
 RUN's; ``--fit-precision bf16`` fits in bfloat16 autocast, as ``distill`` does with it; ``--lr``,
 ``--min-lr`` and ``--max-grad-norm`` change RUN's learning rates and clipping, ``--mirror-prob`` its
-mirror augmentation, all saved with the fit's other distill settings); written as ``DIR/checkpoints/fit`` (``marineformer eval --method mf-dagger --checkpoint DIR`` loads it). It
-labels nothing and drives nothing, so its time is no training budget: it compares fits on the same
+mirror augmentation, ``--newest-share`` its share of windows from the last round, all saved with
+the fit's other distill settings); written as ``DIR/checkpoints/fit`` (``marineformer eval --method
+mf-dagger --checkpoint DIR`` loads it). It labels nothing and drives nothing, so its time is no training budget: it compares fits on the same
 labels.
 """
 
@@ -144,6 +145,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
         min_learning_rate=run_cfg.min_learning_rate if args.min_lr is None else args.min_lr,
         max_grad_norm=run_cfg.max_grad_norm if args.max_grad_norm is None else args.max_grad_norm,
         mirror_prob=run_cfg.mirror_prob if args.mirror_prob is None else args.mirror_prob,
+        newest_share=run_cfg.newest_share if args.newest_share is None else args.newest_share,
         label_threads=1,
         first_driver=None,
     ).validate()
@@ -153,6 +155,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
     env = MarineNavVectorEnv(env_cfg, 1, test_set=src["test_set"], seed=seed)
     d = Distiller(build_actor_critic(net_cfg, env_cfg, seed=seed), env, env_cfg, cfg, seed=seed)
     for r in range(args.rounds):  # one round at a time: the data is held once
+        d.newest_from = d.data.size  # the last round read is the newest (--newest-share)
         d.data.add_block(*_read(run, r))
     t0 = time.perf_counter()
     res = d.fit(args.steps)
@@ -209,6 +212,12 @@ def main() -> None:
         "--max-grad-norm", type=float, default=None, help="gradient clipping (default: the run's)"
     )
     fi.add_argument("--mirror-prob", type=float, default=None, help="as for distill (default: the run's)")
+    fi.add_argument(
+        "--newest-share",
+        type=float,
+        default=None,
+        help="as for distill, the newest round being the last of --rounds (default: the run's)",
+    )
     fi.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     fi.add_argument("--out", required=True)
     add_node_options(fi)

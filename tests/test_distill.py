@@ -508,7 +508,16 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     run = tmp_path / "run"
     distill(run, cfg=TINY, seed=2, progress=False)  # 2 rounds: the planner's, then the student's
     script = [sys.executable, str(Path(__file__).resolve().parents[1] / "scripts" / "fit_check.py")]
-    trained_opts = ["--lr", "2e-3", "--max-grad-norm", "0.5", "--mirror-prob", "0.5"]
+    trained_opts = [
+        "--lr",
+        "2e-3",
+        "--max-grad-norm",
+        "0.5",
+        "--mirror-prob",
+        "0.5",
+        "--newest-share",
+        "0.25",
+    ]
     for name, steps, opts in (("untrained", 0, []), ("trained", 60, trained_opts)):
         fit = [*script, "fit", "--run", str(run), "--rounds", "2", "--steps", str(steps), "--batch", "8"]
         subprocess.run(
@@ -519,7 +528,7 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     # --lr and --max-grad-norm replace the run's; --min-lr stays the run's
     assert conf["distill"]["learning_rate"] == 2e-3 and conf["distill"]["max_grad_norm"] == 0.5
     assert conf["distill"]["min_learning_rate"] == TINY.min_learning_rate
-    assert conf["distill"]["mirror_prob"] == 0.5
+    assert conf["distill"]["mirror_prob"] == 0.5 and conf["distill"]["newest_share"] == 0.25
     untrained = json.loads((tmp_path / "untrained" / "checkpoints" / "fit" / "config.json").read_text())
     assert untrained["distill"]["learning_rate"] == TINY.learning_rate
     assert untrained["distill"]["mirror_prob"] == TINY.mirror_prob
@@ -686,3 +695,40 @@ def test_mirror_prob_mirrors_whole_windows_of_a_fit_and_leaves_runs_without_it_u
     assert main(["distill", "--resume", str(out), "--rounds", "2", "--mirror-prob", "0.5"]) == 0
     conf = json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
     assert conf["distill"]["mirror_prob"] == 0.5 and conf["round"] == 2
+
+
+def test_newest_share_draws_that_share_of_windows_from_the_newest_round_and_is_kept_by_a_resume(
+    cfg, tmp_path
+):
+    env = MarineNavVectorEnv(cfg, 4, seed=5)
+    d = Distiller(build_actor_critic(NetworkConfig(), cfg, seed=0), env, cfg, TINY, seed=0)
+    d.collect(240, oracle_drives=True)
+    d.newest_from = d.data.size
+    d.collect(120, oracle_drives=False)  # the "newest round"
+    ctx = d.policy.backbone.context_len
+    plain = d._batch(np.random.default_rng(4))
+    for share, n_new in ((1.0, 8), (0.5, 4), (0.3, 2)):
+        d.cfg = DistillConfig(**{**TINY.__dict__, "newest_share": share})
+        obs, starts, y, mask = d._batch(np.random.default_rng(4))
+        first = obs["ego"][0].numpy()  # each window's first step, found back in the data
+        rows = [int(np.flatnonzero((d.data.obs["ego"][: d.data.size] == f).all(1))[0]) for f in first]
+        assert sum(r >= d.newest_from for r in rows[8 - n_new :]) == n_new  # the last n_new: the newest round
+        assert y.shape == plain[2].shape and mask.shape == plain[3].shape and bool(starts[0].all())
+        if share < 1.0:  # the other windows as drawn from all the data
+            idx, _, _ = sample_windows(
+                d.data.starts[: d.data.size], ctx, 8, 8 - n_new, np.random.default_rng(4)
+            )
+            np.testing.assert_array_equal(y.numpy()[:, : 8 - n_new], d.data.labels[idx])
+    d.newest_from = d.data.size - ctx  # a newest round shorter than one window: all windows from all data
+    np.testing.assert_array_equal(d._batch(np.random.default_rng(4))[2].numpy(), plain[2].numpy())
+    with pytest.raises(ConfigError, match="newest_share=-0.1 is invalid: allowed 0 .. 1"):
+        DistillConfig(newest_share=-0.1).validate()
+    assert DistillConfig.from_dict({}).newest_share == 0.0  # runs written before the option
+    from marineformer.cli import main
+
+    out = tmp_path / "run"
+    small = ["--num-envs", "2", "--first-labels", "80", "--round-labels", "60", "--grad-steps", "2"]
+    assert main(["distill", "--test-set", "test-2", "--rounds", "1", *small, "--out", str(out)]) == 0
+    assert main(["distill", "--resume", str(out), "--rounds", "2", "--newest-share", "0.5"]) == 0
+    conf = json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
+    assert conf["distill"]["newest_share"] == 0.5 and conf["round"] == 2

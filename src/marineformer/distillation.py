@@ -235,6 +235,7 @@ _FIT_FIELDS = (
     "max_grad_norm",
     "fit_precision",
     "mirror_prob",
+    "newest_share",
 )
 
 
@@ -716,6 +717,14 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         "the line that halves the uniform stream's attack-angle range; its labels mirrored with it): "
         f"states the planner never labelled, for free (default {dc.mirror_prob}: off)",
     )
+    p.add_argument(
+        "--newest-share",
+        type=float,
+        default=None,
+        metavar="F",
+        help="draw this share of each fit batch's windows from the newest round's labels alone (the states the "
+        f"latest student drove through), the rest from all labels (default {dc.newest_share}: all from all)",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.set_defaults(func=_run)
 
@@ -747,6 +756,7 @@ def _run(args: argparse.Namespace) -> int:
             ("fit_checkpoint_steps", args.fit_checkpoint_steps),
             ("fit_precision", args.fit_precision),
             ("mirror_prob", args.mirror_prob),
+            ("newest_share", args.newest_share),
         )
         if v is not None
     }

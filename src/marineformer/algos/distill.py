@@ -90,6 +90,10 @@ class DistillConfig:
     # (:func:`marineformer.spaces.mirror`, in the line that halves the uniform stream's attack-angle
     # range): labelled states the planner never had to visit, at no labelling cost. 0: off
     mirror_prob: float = 0.0
+    # the share of each fit batch's windows drawn from the newest round's labels alone (the rest from
+    # all labels so far): the states the latest student drove through, nearest those it will meet.
+    # 0: every window from all labels
+    newest_share: float = 0.0
 
     def validate(self) -> DistillConfig:
         for name in ("num_envs", "first_round_labels", "round_labels", "rounds", "batch", "window"):
@@ -116,6 +120,8 @@ class DistillConfig:
             raise ConfigError(
                 f"distill.fit_precision={self.fit_precision!r} is invalid: allowed {', '.join(FIT_PRECISIONS)}"
             )
+        if not 0.0 <= self.newest_share <= 1.0:
+            raise ConfigError(f"distill.newest_share={self.newest_share} is invalid: allowed 0 .. 1")
         if not 0.0 <= self.mirror_prob <= 1.0:
             raise ConfigError(f"distill.mirror_prob={self.mirror_prob} is invalid: allowed 0 .. 1")
         if self.label_threads < 1:
@@ -253,6 +259,7 @@ class Distiller:
         # the round in progress once its labels are in: collection record, fit steps done, and so on
         # (what a checkpoint inside the fit saves; set by a resume to continue that fit)
         self.fit_progress: dict[str, Any] | None = None
+        self.newest_from = 0  # where the newest round's labels begin in :attr:`data` (set by each round)
 
     # ------------------------------------------------------------------ collection
     def _start(self, i: int) -> None:
@@ -350,9 +357,15 @@ class Distiller:
     ) -> tuple[dict[str, Tensor], Tensor, Tensor, Tensor]:
         d, cfg = self.data, self.cfg
         rng = self.rng if rng is None else rng
-        idx, starts_np, mask = sample_windows(
-            d.starts[: d.size], self.policy.backbone.context_len, cfg.window, cfg.batch, rng
-        )
+        ctx = self.policy.backbone.context_len
+        # windows from the newest round alone (none while it is shorter than one window)
+        n_new = round(cfg.newest_share * cfg.batch) if d.size - self.newest_from >= ctx + cfg.window else 0
+        idx, starts_np, mask = sample_windows(d.starts[: d.size], ctx, cfg.window, cfg.batch - n_new, rng)
+        if n_new > 0:
+            at = self.newest_from
+            i2, s2, m2 = sample_windows(d.starts[at : d.size], ctx, cfg.window, n_new, rng)
+            idx, starts_np = np.concatenate([idx, i2 + at], 1), np.concatenate([starts_np, s2], 1)
+            mask = np.concatenate([mask, m2], 1)
         obs_np = {k: v[idx] for k, v in d.obs.items()}
         labels = d.labels[idx]
         if cfg.mirror_prob > 0:  # (drawn only then: runs without it keep their batches)
@@ -496,6 +509,7 @@ class Distiller:
                 "loss_steps": 0,
             }
         self.fit_progress = part
+        self.newest_from = int(part["data_from"])
         done, fit_s0 = int(part["step"]), float(part["fit_s"])
         loss0, n0 = float(part["loss_sum"]), int(part["loss_steps"])
         t1 = time.perf_counter()

@@ -656,6 +656,26 @@ def test_a_bf16_fit_follows_the_fp32_fit_and_keeps_float32_weights(cfg, tmp_path
     assert conf["distill"]["fit_precision"] == "bf16" and conf["round"] == 2
 
 
+def _resumed_with(tmp_path, *opts: str, round_labels: int) -> dict:
+    """A one-round CLI run resumed for a second round with ``opts``: that round's checkpoint config."""
+    from marineformer.cli import main
+
+    out = tmp_path / "run"
+    small = [
+        "--num-envs",
+        "2",
+        "--first-labels",
+        "80",
+        "--round-labels",
+        str(round_labels),
+        "--grad-steps",
+        "2",
+    ]
+    assert main(["distill", "--test-set", "test-2", "--rounds", "1", *small, "--out", str(out)]) == 0
+    assert main(["distill", "--resume", str(out), "--rounds", "2", *opts]) == 0
+    return json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
+
+
 def test_mirror_prob_mirrors_whole_windows_of_a_fit_and_leaves_runs_without_it_unchanged(cfg, tmp_path):
     from marineformer.spaces import mirror
 
@@ -687,13 +707,7 @@ def test_mirror_prob_mirrors_whole_windows_of_a_fit_and_leaves_runs_without_it_u
     with pytest.raises(ConfigError, match="mirror_prob=1.5 is invalid: allowed 0 .. 1"):
         DistillConfig(mirror_prob=1.5).validate()
     assert DistillConfig.from_dict({}).mirror_prob == 0.0  # runs written before the option
-    from marineformer.cli import main
-
-    out = tmp_path / "run"
-    small = ["--num-envs", "2", "--first-labels", "80", "--round-labels", "40", "--grad-steps", "2"]
-    assert main(["distill", "--test-set", "test-2", "--rounds", "1", *small, "--out", str(out)]) == 0
-    assert main(["distill", "--resume", str(out), "--rounds", "2", "--mirror-prob", "0.5"]) == 0
-    conf = json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
+    conf = _resumed_with(tmp_path, "--mirror-prob", "0.5", round_labels=40)
     assert conf["distill"]["mirror_prob"] == 0.5 and conf["round"] == 2
 
 
@@ -724,11 +738,5 @@ def test_newest_share_draws_that_share_of_windows_from_the_newest_round_and_is_k
     with pytest.raises(ConfigError, match="newest_share=-0.1 is invalid: allowed 0 .. 1"):
         DistillConfig(newest_share=-0.1).validate()
     assert DistillConfig.from_dict({}).newest_share == 0.0  # runs written before the option
-    from marineformer.cli import main
-
-    out = tmp_path / "run"
-    small = ["--num-envs", "2", "--first-labels", "80", "--round-labels", "60", "--grad-steps", "2"]
-    assert main(["distill", "--test-set", "test-2", "--rounds", "1", *small, "--out", str(out)]) == 0
-    assert main(["distill", "--resume", str(out), "--rounds", "2", "--newest-share", "0.5"]) == 0
-    conf = json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
+    conf = _resumed_with(tmp_path, "--newest-share", "0.5", round_labels=60)
     assert conf["distill"]["newest_share"] == 0.5 and conf["round"] == 2

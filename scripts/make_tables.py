@@ -225,7 +225,7 @@ def policies_md() -> str:
             f"{r['trained_on']}, **{r['env_steps'] / 1e6:.1f} M env steps in {r['wall_clock_hours']:.2f} h** "
             f"of wall-clock on {m['cores']} cores ({m['cpu']}, torch {m['torch']}); {sr} "
             f"(500 episodes each, deterministic; `{r['evaluation_command']}`). Files: `config.json`, "
-            f"`model.safetensors`, `eval-test-1.json`, `eval-test-2.json`, `training_curve.png`, `report.json`."
+            f"`model.safetensors`, `eval-test-1.json`, `eval-test-2.json`, `training_curve.png`, `report.json`, `reference-float64.json`."
             + "".join(f" {n}" for n in r.get("training_notes", []))
         )
     return "\n".join(rows) if rows else "(no policy shipped yet)"

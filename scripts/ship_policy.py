@@ -1,11 +1,15 @@
 """Ship a trained policy under models/: weights + config, its evaluation, its training curve.
 
     python scripts/ship_policy.py --run /work/runs/mf-ppo --name mf-ppo
+    python scripts/ship_policy.py --name mf-ppo --reference-only
 
 Copies the run's latest checkpoint's ``config.json`` and ``model.safetensors`` (not
 the optimizer state) to ``models/<name>/``, evaluates it with ``marineformer eval``
 on both test sets (500 episodes each, deterministic actions) into
-``models/<name>/eval-test-{1,2}.json``, draws ``training_curve.png`` from the run's
+``models/<name>/eval-test-{1,2}.json``, runs the first test-2 episodes again with the network in
+float64 into ``models/<name>/reference-float64.json`` (rollouts that every CPU reproduces, for
+``tests/test_models.py``; ``--reference-only`` writes just that file for a policy already shipped),
+draws ``training_curve.png`` from the run's
 TensorBoard logs, and writes ``models/<name>/report.json`` with the training budget:
 env steps, wall-clock hours (the summed active spans of the TensorBoard log, so
 resumed runs add up), and the machine. A run started with ``marineformer train
@@ -35,6 +39,18 @@ from marineformer.policy import resolve_checkpoint  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 GAP_S = 600.0  # a pause longer than this between two logged updates is not training time
+REFERENCE = "reference-float64.json"
+REFERENCE_EPISODES = 24  # float64 rollouts of the first test-2 episodes, for the reproducibility test
+
+
+def write_reference(dest: Path) -> dict[str, Any]:
+    """Evaluate the shipped policy in ``dest`` on the first test-2 episodes in float64; write REFERENCE."""
+    method = json.loads((dest / "config.json").read_text())["method"]
+    rep = evaluate(method, "test-2", episodes=REFERENCE_EPISODES, checkpoint=dest, precision="float64")
+    rep["checkpoint"] = f"models/{dest.name}"
+    rep["machine"] = {"cpu": cpu_name(), "torch": torch.__version__}
+    (dest / REFERENCE).write_text(json.dumps(rep, indent=1))
+    return rep
 
 
 def _scalars(run: Path) -> dict[str, list[tuple[float, int, float]]]:
@@ -108,7 +124,7 @@ def _distill_curve(config: dict, title: str, out: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--run", type=Path, required=True, help="training run directory (with latest.json, tb/)")
+    ap.add_argument("--run", type=Path, help="training run directory (with latest.json, tb/)")
     ap.add_argument("--name", required=True, help="models/<name>")
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument(
@@ -117,10 +133,23 @@ def main() -> None:
         default=[],
         help="a line on how the budget was spent (e.g. cores shared with another run); repeatable",
     )
+    ap.add_argument(
+        "--reference-only",
+        action="store_true",
+        help=f"only (re)write models/<name>/{REFERENCE} for a policy already shipped (no --run)",
+    )
     args = ap.parse_args()
 
-    ckpt = resolve_checkpoint(args.run)
     dest = ROOT / "models" / args.name
+    if args.reference_only:
+        if not (dest / "config.json").is_file():
+            raise SystemExit(f"{dest} holds no shipped policy (config.json): ship it first, with --run")
+        rep = write_reference(dest)
+        print(f"{args.name}: wrote {REFERENCE} ({rep['summary']['episodes']} test-2 episodes, float64)")
+        return
+    if args.run is None:
+        raise SystemExit("--run RUN is required (unless --reference-only)")
+    ckpt = resolve_checkpoint(args.run)
     dest.mkdir(parents=True, exist_ok=True)
     for f in ("config.json", "model.safetensors"):
         shutil.copy2(ckpt / f, dest / f)
@@ -135,6 +164,7 @@ def main() -> None:
         evals[test_set] = rep["summary"]
         s = rep["summary"]
         print(f"{args.name} {test_set}: SR {s['success_rate'] * 100:.1f}% PL {s['path_length']}")
+    write_reference(dest)
 
     init = config.get("init")  # set when the run started from a `marineformer distill` student
     if config.get("algo") == "distill":  # a DAgger student: its budget and curve are in config.json

@@ -21,6 +21,7 @@ FILES = (
     "eval-test-2.json",
     "training_curve.png",
     "report.json",
+    "reference-float64.json",
 )
 
 
@@ -67,6 +68,28 @@ def test_shipped_evaluation_reproduces(model: Path):
         assert abs(wins[0] - wins[1]) <= 3, (
             f"{model.name}: {wins[0]} successes of 40 against {wins[1]} shipped"
         )
+
+
+@pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)
+def test_shipped_float64_rollouts_reproduce_on_any_cpu(model: Path):
+    """In float64 the first test-2 episodes end exactly as the shipped reference says, whatever the CPU.
+
+    (``scripts/ship_policy.py`` writes reference-float64.json; float64 keeps the kernels' rounding
+    differences below the float32 actions' rounding, so no episode may differ.)
+    """
+    ref = json.loads((model / "reference-float64.json").read_text())
+    assert ref["precision"] == "float64" and ref["test_set"] == "test-2" and ref["start"] == 0
+    n = len(ref["episodes"])
+    assert n >= 16, f"{model.name}: reference-float64.json holds only {n} episodes"
+    cfg = json.loads((model / "config.json").read_text())
+    rerun = evaluate(cfg["method"], "test-2", episodes=n, checkpoint=model, precision="float64")["episodes"]
+    for a, b in zip(rerun, ref["episodes"]):
+        assert (a["index"], a["outcome"], a["steps"]) == (b["index"], b["outcome"], b["steps"]), (
+            f"{model.name}: episode {b['index']} ended {a['outcome']} after {a['steps']} steps in float64, "
+            f"not {b['outcome']} after {b['steps']} as in reference-float64.json (made on {ref['machine']['cpu']})"
+        )
+        assert a["path_length"] == pytest.approx(b["path_length"], rel=1e-9)
+        assert a["return"] == pytest.approx(b["return"], rel=1e-9, abs=1e-9)
 
 
 @pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)

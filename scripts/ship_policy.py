@@ -43,12 +43,21 @@ REFERENCE = "reference-float64.json"
 REFERENCE_EPISODES = 24  # float64 rollouts of the first test-2 episodes, for the reproducibility test
 
 
+def _machine() -> dict[str, Any]:
+    return {
+        "cpu": cpu_name(),
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+    }
+
+
 def write_reference(dest: Path) -> dict[str, Any]:
     """Evaluate the shipped policy in ``dest`` on the first test-2 episodes in float64; write REFERENCE."""
     method = json.loads((dest / "config.json").read_text())["method"]
     rep = evaluate(method, "test-2", episodes=REFERENCE_EPISODES, checkpoint=dest, precision="float64")
     rep["checkpoint"] = f"models/{dest.name}"
-    rep["machine"] = {"cpu": cpu_name(), "torch": torch.__version__}
+    rep["machine"] = _machine()
     (dest / REFERENCE).write_text(json.dumps(rep, indent=1))
     return rep
 
@@ -148,7 +157,7 @@ def main() -> None:
         print(f"{args.name}: wrote {REFERENCE} ({rep['summary']['episodes']} test-2 episodes, float64)")
         return
     if args.run is None:
-        raise SystemExit("--run RUN is required (unless --reference-only)")
+        ap.error("--run RUN is required (unless --reference-only)")
     ckpt = resolve_checkpoint(args.run)
     dest.mkdir(parents=True, exist_ok=True)
     for f in ("config.json", "model.safetensors"):
@@ -223,12 +232,7 @@ def main() -> None:
         "updates": config.get("n_updates", config.get("round")),
         "wall_clock_hours": sum(st["wall_clock_hours"] for st in stages),
         "stages": stages,
-        "machine": {
-            "cpu": cpu_name(),
-            "cores": os.cpu_count(),
-            "torch": torch.__version__,
-            "python": platform.python_version(),
-        },
+        "machine": _machine(),
         "parameters": config["num_parameters"],
         "evaluation": evals,
         "training_notes": args.note,

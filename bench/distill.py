@@ -20,7 +20,9 @@
   ``ratio`` = threaded / one thread.
 
 Usage: ``python bench/distill.py --out results/bench-distill.json`` (short: other jobs
-may share the CPU; numbers are only comparable within one invocation).
+may share the CPU; numbers are only comparable within one invocation);
+``--only-precision --out results/bench-distill-precision-NAME.json`` times only
+``fit_precision`` (another CPU's float32 / bf16 ratio, listed beside the first).
 """
 
 from __future__ import annotations
@@ -31,13 +33,15 @@ import json
 import os
 import platform
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from marineformer.algos.distill import DistillConfig, Distiller
+from marineformer.algos.distill import DistillConfig, Distiller, cpu_bf16_units
 from marineformer.config import env_config_for
+from marineformer.evaluation import cpu_name
 from marineformer.nn import marineformer as mf
 from marineformer.oracle import OracleLabeler
 from marineformer.policy import load_batch_policy
@@ -125,17 +129,6 @@ def bench_fit(threads: int, steps: int, seed: int) -> dict[str, float]:
     }
 
 
-def _bf16_flags() -> list[str]:
-    """The CPU's bfloat16 instruction sets (Linux /proc/cpuinfo; [] elsewhere or without them)."""
-    try:
-        flags = next(
-            (line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags")), []
-        )
-    except OSError:
-        return []
-    return [f for f in ("avx512_bf16", "amx_bf16") if f in flags]
-
-
 def _loss(d: Distiller, batch: tuple, bf16: bool) -> float:
     obs, starts, y, mask = batch
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
@@ -189,31 +182,41 @@ def main() -> None:
     ap.add_argument("--label-steps", type=int, default=200, help="env steps of the labelling run (16 envs)")
     ap.add_argument("--label-threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--only-precision",
+        action="store_true",
+        help="time only fit_precision (float32 against bf16 on another CPU: write it to "
+        "results/bench-distill-precision-NAME.json, which the README lists beside bench-distill.json's)",
+    )
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    drive(16, 2, 1, args.seed)  # compile the planner (numba) outside the timings
-    one, _, rate1 = drive(16, args.label_steps, 1, args.seed)
-    many, _, rate_n = drive(16, args.label_steps, args.label_threads, args.seed)
-    res = {
+    res: dict = {
         "machine": {
+            "cpu": cpu_name(),
             "cpus": os.cpu_count(),
             "python": platform.python_version(),
             "torch": torch.__version__,
-            "bf16_units": _bf16_flags(),
-        },
-        "labels_per_second": {
+            "bf16_units": cpu_bf16_units() or [],
+        }
+    }
+    if not args.only_precision:
+        drive(16, 2, 1, args.seed)  # compile the planner (numba) outside the timings
+        one, _, rate1 = drive(16, args.label_steps, 1, args.seed)
+        many, _, rate_n = drive(16, args.label_steps, args.label_threads, args.seed)
+        res["labels_per_second"] = {
             "one_thread": round(rate1),
             f"{args.label_threads}_threads": round(rate_n),
             "ratio": round(rate_n / rate1, 2),
             "identical_labels": bool(np.array_equal(one, many)),
-        },
-        "fit_step": {"threads": args.threads, **bench_fit(args.threads, args.fit_steps, args.seed)},
-        "fit_precision": {
+        }
+        res["fit_step"] = {"threads": args.threads, **bench_fit(args.threads, args.fit_steps, args.seed)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the slow-bf16 warning: timing it is the point
+        res["fit_precision"] = {
             "threads": args.threads,
             **bench_precision(args.threads, args.fit_steps, args.seed),
-        },
-    }
+        }
     text = json.dumps(res, indent=2)
     print(text)
     if args.out is not None:

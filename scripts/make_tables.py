@@ -125,6 +125,22 @@ def outcomes_md() -> str:
     return "\n".join(lines)
 
 
+def _precision_line(b: dict, lead: str = "The same step") -> str:
+    """bench/distill.py's float32 against bfloat16 fit step, on the CPU that timed it."""
+    m, prec = b["machine"], b["fit_precision"]
+    units = m.get("bf16_units") or ["none"]
+    cpu = f"{m['cpu']}, " if "cpu" in m else ""
+    s, big = prec["shipped"], prec["large"]
+    return (
+        f"{lead} in bfloat16 autocast (`--fit-precision bf16`; {cpu}BF16 units: "
+        f"{', '.join(units)}; {prec['threads']} threads): the shipped student's network ({s['parameters']:,} parameters) "
+        f"{s['fp32_ms']:.1f} ms in float32, {s['bf16_ms']:.1f} ms in bfloat16, ratio **{s['ratio']:.2f}×**; "
+        f"a {big['parameters']:,}-parameter one {big['fp32_ms']:.1f} / {big['bf16_ms']:.1f} ms, ratio "
+        f"**{big['ratio']:.2f}×** (one batch's loss at the same weights differs by "
+        f"{s['loss_relative_difference']:.1e} / {big['loss_relative_difference']:.1e} of itself)."
+    )
+
+
 def bench_md() -> str:
     out = []
     p = RESULTS / "bench-sim.json"
@@ -166,18 +182,11 @@ def bench_md() -> str:
             f"{lab['one_thread']:,} on one; ratio **{lab['ratio']:.2f}×** "
             f"(identical labels: {'yes' if lab['identical_labels'] else 'no'})."
         )
-        prec = b.get("fit_precision")
-        if prec is not None:
-            units = b["machine"].get("bf16_units") or ["none"]
-            s, big = prec["shipped"], prec["large"]
-            out.append(
-                f"  The same step in bfloat16 autocast (`--fit-precision bf16`; this CPU's BF16 units: "
-                f"{', '.join(units)}): the shipped student's network ({s['parameters']:,} parameters) "
-                f"{s['fp32_ms']:.1f} ms in float32, {s['bf16_ms']:.1f} ms in bfloat16, ratio **{s['ratio']:.2f}×**; "
-                f"a {big['parameters']:,}-parameter one {big['fp32_ms']:.1f} / {big['bf16_ms']:.1f} ms, ratio "
-                f"**{big['ratio']:.2f}×** (one batch's loss at the same weights differs by "
-                f"{s['loss_relative_difference']:.1e} / {big['loss_relative_difference']:.1e} of itself)."
-            )
+        if b.get("fit_precision") is not None:
+            out.append("  " + _precision_line(b))
+        for q in sorted(RESULTS.glob("bench-distill-precision-*.json")):
+            lead = f"Another CPU (`python bench/distill.py --only-precision --out results/{q.name}`): the same step"
+            out.append("  " + _precision_line(json.loads(q.read_text()), lead))
     p = RESULTS / "bench-ros.json"
     if p.exists():
         out.append(

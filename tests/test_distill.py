@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -10,7 +12,8 @@ import torch
 from safetensors.torch import load_file
 
 from marineformer import load_policy
-from marineformer.algos.distill import Dataset, DistillConfig, Distiller, sample_windows
+from marineformer.algos import distill as distill_algo
+from marineformer.algos.distill import Dataset, DistillConfig, Distiller, cpu_bf16_units, sample_windows
 from marineformer.config import env_config_for
 from marineformer.distillation import distill
 from marineformer.errors import CheckpointError, ConfigError
@@ -654,6 +657,32 @@ def test_a_bf16_fit_follows_the_fp32_fit_and_keeps_float32_weights(cfg, tmp_path
     assert main(["distill", "--resume", str(out), "--rounds", "2", "--fit-precision", "bf16"]) == 0
     conf = json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
     assert conf["distill"]["fit_precision"] == "bf16" and conf["round"] == 2
+
+
+def test_a_bf16_fit_warns_on_a_cpu_without_bf16_units(cfg, tmp_path, monkeypatch):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f\n\nflags\t\t: ignored amx_bf16\n")
+    assert cpu_bf16_units(str(info)) == []  # the first CPU's flags count
+    info.write_text("flags\t\t: avx2 avx512_bf16 amx_tile amx_bf16\n")
+    assert cpu_bf16_units(str(info)) == ["avx512_bf16", "amx_bf16"]
+    assert cpu_bf16_units(str(tmp_path / "none")) is None  # no /proc/cpuinfo: unknown, no warning
+    net = build_actor_critic(NetworkConfig(), cfg, seed=0)
+    dc = DistillConfig(**{**TINY.__dict__, "fit_precision": "bf16"})
+    d = Distiller(net, MarineNavVectorEnv(cfg, 4, seed=5), cfg, dc, seed=0)
+    d.collect(120, oracle_drives=True)
+    monkeypatch.setattr(distill_algo, "cpu_bf16_units", lambda: [])
+    with pytest.warns(RuntimeWarning, match="without BF16 units.*drop --fit-precision bf16"):
+        d.fit(1)
+    for units in (["amx_bf16"], None):
+        monkeypatch.setattr(distill_algo, "cpu_bf16_units", lambda units=units: units)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            d.fit(1)
+    d.cfg = dataclasses.replace(dc, fit_precision="fp32")
+    monkeypatch.setattr(distill_algo, "cpu_bf16_units", lambda: [])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d.fit(1)  # float32 never warns
 
 
 def _resumed_with(tmp_path, *opts: str, round_labels: int) -> dict:

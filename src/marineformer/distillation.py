@@ -705,8 +705,9 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         choices=FIT_PRECISIONS,
         default=None,
         help=f"the fits' arithmetic (default {dc.fit_precision}; bf16: CPU autocast, the matrix products in "
-        "bfloat16 on the CPU's BF16/AMX units, weights, optimiser and loss in float32; `python "
-        "bench/distill.py` times both)",
+        "bfloat16 on the CPU's BF16/AMX units, weights, optimiser and loss in float32; emulated, and "
+        "several times slower, on a CPU without them, where a fit warns; `python bench/distill.py` "
+        "times both)",
     )
     p.add_argument(
         "--mirror-prob",

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -40,10 +41,41 @@ from marineformer.nn.marineformer import ActorCritic, BinnedActionHead
 from marineformer.oracle import OracleConfig, OracleLabeler
 from marineformer.spaces import mirror, obs_shapes
 
-__all__ = ["FIT_PRECISIONS", "LR_SCHEDULES", "DistillConfig", "Dataset", "Distiller", "sample_windows"]
+__all__ = [
+    "FIT_PRECISIONS",
+    "LR_SCHEDULES",
+    "DistillConfig",
+    "Dataset",
+    "Distiller",
+    "cpu_bf16_units",
+    "sample_windows",
+]
 
 LR_SCHEDULES = ("constant", "cosine")
 FIT_PRECISIONS = ("fp32", "bf16")
+BF16_UNITS = ("avx512_bf16", "amx_bf16")
+
+
+def cpu_bf16_units(cpuinfo: str = "/proc/cpuinfo") -> list[str] | None:
+    """The CPU's bfloat16 instruction sets named in ``cpuinfo`` (None: no such file, e.g. not Linux)."""
+    try:
+        with open(cpuinfo) as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
+    except OSError:
+        return None
+    return [u for u in BF16_UNITS if u in flags]
+
+
+def warn_slow_bf16(units: list[str] | None) -> None:
+    """Warn that a bf16 fit on a CPU without BF16 units is emulated (several times slower than float32)."""
+    if units is not None and not units:
+        warnings.warn(
+            "--fit-precision bf16 on a CPU without BF16 units (/proc/cpuinfo names neither avx512_bf16 "
+            "nor amx_bf16): bfloat16 is emulated and a fit step runs several times slower than in float32 "
+            "(`python bench/distill.py` times both here); drop --fit-precision bf16 on this machine",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 @dataclass(frozen=True)
@@ -407,6 +439,8 @@ class Distiller:
         lr0, lr1 = self.cfg.learning_rate, self.cfg.min_learning_rate
         every = self.cfg.fit_checkpoint_steps
         bf16 = self.cfg.fit_precision == "bf16"
+        if bf16 and grad_steps > start:
+            warn_slow_bf16(cpu_bf16_units())
         head = pol.actor_mean
         binned = isinstance(head, BinnedActionHead)
         rng = None

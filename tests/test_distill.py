@@ -627,6 +627,7 @@ def test_a_branch_goes_on_from_a_round_as_its_run_would_or_with_new_later_settin
     assert not (tmp_path / "b3").exists()
 
 
+@pytest.mark.filterwarnings("ignore:--fit-precision bf16 on a CPU without BF16 units")  # tested below
 def test_a_bf16_fit_follows_the_fp32_fit_and_keeps_float32_weights(cfg, tmp_path):
     nets, fits = [], []
     for precision in ("fp32", "bf16"):

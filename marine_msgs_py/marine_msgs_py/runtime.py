@@ -2,7 +2,8 @@
 
 * :func:`msg_class` — the Python class of a ``pkg/msg/Type`` name (or a topic key of
   :data:`marine_msgs_py.topics.MSG_TYPES`).
-* :func:`run_node` — the Jazzy ``main`` idiom: ``rclpy.init`` → work (spin by default)
+* :func:`run_node` — the Jazzy ``main`` idiom: ``rclpy.init`` → work (by default spin, in
+  waits of at most :data:`SPIN_PERIOD_S`, until the context is shut down)
   → ``KeyboardInterrupt`` / ``ExternalShutdownException`` end it quietly, and so does an
   error raised by a callback that ran while the context was being shut down (rclpy's
   signal handler invalidates the context before the executor stops, so a timer that
@@ -18,7 +19,10 @@ from typing import Any
 
 from marine_msgs_py import topics
 
-__all__ = ["msg_class", "run_node"]
+__all__ = ["SPIN_PERIOD_S", "msg_class", "run_node"]
+
+SPIN_PERIOD_S = 0.1
+"""Longest wait of the default spin: how late a node notices that a signal shut its context down."""
 
 
 def msg_class(name: str) -> type:
@@ -42,7 +46,12 @@ def run_node(
         if work is None:
             executor = SingleThreadedExecutor()
             executor.add_node(node)
-            executor.spin()
+            # spin_once with a timeout, not spin(): rclpy's SIGINT/SIGTERM handler shuts the
+            # rcl context down from its own thread without waking a wait that has already
+            # begun, so spin() of a node that receives nothing more (the recorder after the
+            # simulator stopped) can block forever; the timeout bounds the stop to SPIN_PERIOD_S
+            while executor.context.ok():
+                executor.spin_once(timeout_sec=SPIN_PERIOD_S)
         else:
             work(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -47,3 +47,46 @@ def test_a_callback_error_while_running_still_raises():
     with pytest.raises(RuntimeError, match="a bug in a callback"):
         run_node(lambda: _node_that(True)(), args=[])
     assert not rclpy.ok()
+
+
+_SILENT_NODE = """
+import sys, threading, time
+import rclpy
+from marine_msgs_py.runtime import run_node
+from rclpy.node import Node
+from std_msgs.msg import String
+
+
+class Silent(Node):
+    def __init__(self):
+        super().__init__("runtime_silent_probe")
+        self.create_subscription(String, "runtime_silent_probe", lambda m: None, 1)
+        threading.Thread(target=self._shut, daemon=True).start()
+
+    def _shut(self):
+        time.sleep(0.5)  # the executor is waiting by now
+        ctx = rclpy.get_default_context()
+        with ctx.handle:
+            ctx.handle.shutdown()  # rcl_shutdown alone: what rclpy's signal handler thread does
+
+    def close(self):
+        print("closed", flush=True)
+
+
+run_node(Silent, args=[])
+print("returned", flush=True)
+"""
+
+
+def test_the_default_spin_returns_when_the_context_is_shut_down_without_a_wake_up():
+    """A signal shuts the context down without waking the wait: a node that receives nothing still stops."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}  # this process's marine_msgs_py
+    done = subprocess.run(
+        [sys.executable, "-c", _SILENT_NODE], env=env, capture_output=True, text=True, timeout=30
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == ["closed", "returned"], done.stdout

@@ -40,6 +40,8 @@ ROWS = [
     ("MF-DAgger 4 (not in the paper)", "mf-dagger", "models/mf-dagger4", None, None, None, None),
     # its round 0 reused, 4 student rounds: fewer labels (2.2 M), more fit steps (88,000)
     ("MF-DAgger 5 (not in the paper)", "mf-dagger", "models/mf-dagger5", None, None, None, None),
+    # its recipe with --newest-share 0.5: half of each batch's windows from the newest round
+    ("MF-DAgger 6 (not in the paper)", "mf-dagger", "models/mf-dagger6", None, None, None, None),
 ]
 SETS = ("test-1", "test-2")
 

@@ -29,7 +29,7 @@ import numpy as np
 import rclpy
 from marine_msgs_py.errors import CodecError
 from marine_msgs_py.markers import dynamic_markers, scene_markers
-from marine_msgs_py.runtime import msg_class, run_node
+from marine_msgs_py.runtime import SPIN_PERIOD_S, msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
@@ -299,7 +299,7 @@ def _spin_until_done(node: SimNode) -> None:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     while rclpy.ok() and not (node.finished and node.shutdown_when_done):
-        executor.spin_once(timeout_sec=0.1)
+        executor.spin_once(timeout_sec=SPIN_PERIOD_S)
 
 
 def main(args: list[str] | None = None) -> None:

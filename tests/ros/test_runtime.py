@@ -50,7 +50,7 @@ def test_a_callback_error_while_running_still_raises():
 
 
 _SILENT_NODE = """
-import sys, threading, time
+import threading, time
 import rclpy
 from marine_msgs_py.runtime import run_node
 from rclpy.node import Node

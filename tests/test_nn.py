@@ -141,6 +141,50 @@ def test_multi_head_kv_attention_equals_per_head_attention() -> None:
     assert not torch.allclose(one(q, phi, mask), att(q, phi, mask))
 
 
+def sonar_obs(n: int, hit_share: float, seed: int) -> dict[str, torch.Tensor]:
+    """random_obs with a sonar as the sensor gives it: a beam without a return reads (range, 0)."""
+    obs = random_obs((n,), seed=seed)
+    rng = np.random.default_rng(seed)
+    r_max = ENV_CFG.sensors.sonar_range
+    hit = rng.random(obs["so"].shape[:-1]) < hit_share
+    so = np.stack([np.where(hit, rng.uniform(0.1, r_max, hit.shape), r_max), hit], -1).astype(np.float32)
+    if hit_share > 0:
+        so[7, 2] = (r_max, 1.0)  # a return right at the sonar's range: not a no-return beam
+    obs["so"] = torch.from_numpy(so)
+    return obs
+
+
+@pytest.mark.parametrize("heads", [1, 4])
+@pytest.mark.parametrize("hit_share", [0.0, 0.05, 1.0])
+def test_training_sonar_node_equals_the_dense_form(heads: int, hit_share: float) -> None:
+    """In training the sonar node computes each no-return beam's φ once (KVAttention.shared_keys):
+    the same h0 and the same gradients as the dense form that acting uses."""
+    ac = build_actor_critic(NetworkConfig(node_heads=heads, node_layers=2), ENV_CFG, seed=3).double()
+    enc = ac.backbone.encoder
+    # float64: rounding out of sight
+    obs = {k: v.double() for k, v in sonar_obs(64, hit_share, seed=4).items()}
+    out, grads = {}, {}
+    for mode in ("train", "eval"):
+        getattr(enc, mode)()
+        ac.zero_grad()
+        h0 = enc(obs)
+        h0.square().sum().backward()
+        out[mode] = h0.detach()
+        grads[mode] = {k: p.grad.clone() for k, p in enc.named_parameters() if p.grad is not None}
+    torch.testing.assert_close(out["train"], out["eval"], rtol=1e-10, atol=1e-10)
+    assert grads["train"].keys() == grads["eval"].keys() and any(k.startswith("so_") for k in grads["eval"])
+    for k, g in grads["eval"].items():
+        torch.testing.assert_close(
+            grads["train"][k], g, rtol=1e-8, atol=1e-12, msg=lambda m, k=k: f"{k}: {m}"
+        )
+    # the beams do matter: a return on one beam changes that step's h0 and no other step's
+    hit = dict(obs, so=obs["so"].clone())
+    hit["so"][5, 3] = torch.tensor([1.0, 1.0])
+    enc.train()
+    moved = (enc(hit) - enc(obs)).abs().amax(-1).detach()
+    assert moved[5] > 1e-4 and moved[torch.arange(64) != 5].max() < 1e-12
+
+
 @pytest.mark.parametrize("name", ["marineformer", "gru", "2-layer-2-head", "deep-nodes"])
 def test_causality(name: str) -> None:
     ac = net(name)

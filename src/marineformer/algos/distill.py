@@ -275,7 +275,9 @@ class Distiller:
         self.seed = seed
         total = self.cfg.first_round_labels + (self.cfg.rounds - 1) * self.cfg.round_labels
         self.data = Dataset(env_cfg, total + self.cfg.num_envs * env_cfg.world.max_steps)
-        self.optimizer = torch.optim.Adam(policy.parameters(), lr=self.cfg.learning_rate)
+        # fused: one kernel for all parameters (the per-tensor loop took ~4 ms of a ~90 ms CPU fit
+        # step). A resumed run keeps the setting its checkpoint saved with its param groups.
+        self.optimizer = torch.optim.Adam(policy.parameters(), lr=self.cfg.learning_rate, fused=True)
         self.generator = torch.Generator().manual_seed(seed)
         self.rng = np.random.default_rng(seed)
         space = env.single_action_space

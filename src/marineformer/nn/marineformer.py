@@ -288,6 +288,37 @@ class KVAttention(nn.Module):
         msg = torch.einsum("bhk,hdk->bhd", z, self.value.weight.view(heads, dh, hid))
         return (msg + w.sum(1)[..., None] * self.value.bias.view(heads, dh)).reshape(bsz, -1)
 
+    def shared_keys(
+        self, q: Tensor, phi_shared: Tensor, rows: tuple[Tensor, Tensor], phi_rows: Tensor
+    ) -> Tensor:
+        """:meth:`forward` (no mask) where most nodes' φ are one row per node index.
+
+        φ[i, n] = ``phi_rows[r]`` for the listed rows (i, n) = (``rows[0][r]``, ``rows[1][r]``),
+        and ``phi_shared[n]`` (N, h) for every other (i, n). The same eq. 5, computed without the
+        (B, N, h) tensor: scores and messages of the shared rows are two matrix products
+        over the batch, the listed rows corrections on top. For the sonar, whose beams
+        mostly return nothing (then a beam's node is the same in every step: 99 % of the
+        test-2 beams the students drove through), that is several times cheaper than
+        :meth:`forward` (``bench/distill.py``, ``sonar_node``).
+        """
+        bsz, n_nodes, hid = q.shape[0], phi_shared.shape[0], phi_shared.shape[1]
+        heads = self.heads
+        dh = q.shape[-1] // heads
+        i, n = rows
+        u = torch.einsum("bhd,hdk->bhk", q.view(bsz, heads, dh), self.key.weight.view(heads, dh, hid))
+        scores = (u.reshape(bsz * heads, hid) @ phi_shared.T).view(bsz, heads, n_nodes)
+        if i.numel() > 0:  # the listed rows' own scores replace the shared ones
+            own = (u[i] * phi_rows[:, None, :]).sum(-1)  # (R, heads)
+            flat = scores.transpose(1, 2).reshape(bsz * n_nodes, heads)
+            scores = flat.index_put((i * n_nodes + n,), own).view(bsz, n_nodes, heads).transpose(1, 2)
+        w = torch.softmax(scores * self.scale, -1)  # (B, heads, N)
+        z = (w.reshape(bsz * heads, n_nodes) @ phi_shared).view(bsz, heads, hid)
+        if i.numel() > 0:  # Σ_n w φ: the listed rows' difference from the shared φ on top
+            diff = phi_rows - phi_shared[n]  # (R, h)
+            z = z.index_add(0, i, w[i, :, n][:, :, None] * diff[:, None, :])
+        msg = torch.einsum("bhk,hdk->bhd", z, self.value.weight.view(heads, dh, hid))
+        return (msg + w.sum(-1)[..., None] * self.value.bias.view(heads, dh)).reshape(bsz, -1)
+
 
 class RunningNorm(nn.Module):
     """Running mean/variance (parallel Welford, as in SB3's RunningMeanStd) as buffers.
@@ -478,6 +509,23 @@ class MarineEncoder(nn.Module):
         a = torch.softmax(logits.masked_fill(~mask[:, None, :], _NEG), dim=-1) * both
         return a.sort(dim=-1, descending=True).values
 
+    def _sonar_sparse(self, so: Tensor, q_so: Tensor) -> Tensor:
+        """The sonar node's attention message, as the dense form gives it, at a fraction of its cost.
+
+        A beam without a return (range = ``sonar_range``, hit flag 0) has the same input, so
+        the same φ, in every step: φ is computed once per beam for those and only for the
+        beams with a return otherwise (:meth:`KVAttention.shared_keys`). Used in training
+        (the fits' batches: exact up to float rounding, tested against the dense form).
+        """
+        rng = so[..., 0] / self.scaling.sonar_scale  # (B, beams)
+        hit = so[..., 1]
+        i, n = ((rng != 1.0) | (hit != 0.0)).nonzero(as_tuple=True)
+        bdir = self.beam_dir
+        free = torch.cat([torch.ones_like(bdir[:, :1]), torch.zeros_like(bdir[:, :1]), bdir, bdir], -1)
+        r, d = rng[i, n, None], bdir[n]
+        phi_rows = self.so_hidden(torch.cat([r, hit[i, n, None], d, r * d], -1))
+        return self.so_attn.shared_keys(q_so, self.so_hidden(free), (i, n), phi_rows)
+
     def forward(self, obs: dict[str, Tensor]) -> Tensor:
         ego = obs["ego"]
         bsz = ego.shape[0]
@@ -497,11 +545,14 @@ class MarineEncoder(nn.Module):
             eps_cf = e_ego  # no_flow ablation: obstacle queries from the ego embedding
 
         # so node (all beams always present; "no return" is the hit flag)
-        rng = obs["so"][..., 0:1] / self.scaling.sonar_scale
-        bdir = self.beam_dir.expand(bsz, -1, -1)
-        phi_so = self.so_hidden(torch.cat([rng, obs["so"][..., 1:2], bdir, rng * bdir], -1))
         q_so = self.so_q(eps_cf)
-        eps_so = self.so_norm(q_so + self.so_attn(q_so, phi_so))
+        if self.training:
+            eps_so = self.so_norm(q_so + self._sonar_sparse(obs["so"], q_so))
+        else:  # acting: the dense form, which the shipped policies' evaluations were made with
+            rng = obs["so"][..., 0:1] / self.scaling.sonar_scale
+            bdir = self.beam_dir.expand(bsz, -1, -1)
+            phi_so = self.so_hidden(torch.cat([rng, obs["so"][..., 1:2], bdir, rng * bdir], -1))
+            eps_so = self.so_norm(q_so + self.so_attn(q_so, phi_so))
 
         # ao node. Only the slots up to the batch's last valid one are computed: the
         # others are masked and would contribute exact zeros, so this is exact (and
@@ -602,26 +653,28 @@ class TransformerLayer(nn.Module):
 
     def qkv_of(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """(..., d) layer input -> query (..., d) and keys|values (..., 2d)."""
-        qkv = self.qkv(self.ln1(x))
         d = x.shape[-1]
-        return qkv[..., :d], qkv[..., d:]
+        q, kv = self.qkv(self.ln1(x)).split([d, 2 * d], -1)  # (split: one gradient, not two zero-filled)
+        return q, kv
 
-    def attend(self, x: Tensor, q: Tensor, kv: list[Tensor], mask: Tensor) -> Tensor:
+    def attend(self, x: Tensor, q: Tensor, ks: list[Tensor], vs: list[Tensor], mask: Tensor) -> Tensor:
         """Residual attention + feed-forward for queries of any leading shape.
 
-        x, q (..., d); kv: tau tensors (..., 2d), the window's keys|values, oldest first;
-        mask (..., tau). Written as tau multiply-reduce steps over aligned tensors, so
+        x, q (..., d); ks, vs: tau tensors (..., d) each, the window's keys and values, oldest
+        first; mask (..., tau). Written as tau multiply-reduce steps over aligned tensors, so
         the sequence forward can pass shifted *views* of one (T, E) tensor and never
-        materialises the (T, E, tau, d) windows.
+        materialises the (T, E, tau, d) windows. (Keys and values as views of separate
+        tensors, not halves of one: each half-slice would cost a zero-filled gradient of the
+        whole in the backward, about half the core's backward time on CPU.)
         """
         d = x.shape[-1]
         lead = x.shape[:-1]
         qh = q.reshape(*lead, self.h, self.dh) * (1.0 / math.sqrt(self.dh))
-        logits = torch.stack([(qh * k[..., :d].reshape(*lead, self.h, self.dh)).sum(-1) for k in kv], -1)
+        logits = torch.stack([(qh * k.reshape(*lead, self.h, self.dh)).sum(-1) for k in ks], -1)
         logits = logits + self.age_bias.flip(-1)  # slot j has age tau-1-j
         m = mask[..., None, :]
         w = torch.softmax(logits.masked_fill(~m, _NEG), -1) * m  # (..., H, tau)
-        att = sum(w[..., j, None] * v[..., d:].reshape(*lead, self.h, self.dh) for j, v in enumerate(kv))
+        att = sum(w[..., j, None] * v.reshape(*lead, self.h, self.dh) for j, v in enumerate(vs))
         assert isinstance(att, Tensor)
         y = x + self.out(att.reshape(*lead, d))
         return y + self.ff(self.ln2(y))
@@ -661,7 +714,8 @@ class TransformerCore(nn.Module):
             q, kv = layer.qkv_of(x)
             window = torch.cat([buf[:, 1:], kv[:, None]], 1)  # cached keys|values, newest last
             new_kv.append(window)
-            x = layer.attend(x, q, list(window.unbind(1)), valid)
+            d = x.shape[-1]
+            x = layer.attend(x, q, list(window[..., :d].unbind(1)), list(window[..., d:].unbind(1)), valid)
         return self.ln_f(x), MemoryState(torch.stack(new_kv), valid, state.hidden)
 
     def sequence(self, h0: Tensor, starts: Tensor, hidden0: Tensor | None = None) -> Tensor:
@@ -676,9 +730,11 @@ class TransformerCore(nn.Module):
         d = self.d
         for layer in self._layers():
             q, kv = layer.qkv_of(x)  # K, V of every step computed once
-            kv_pad = torch.cat([kv.new_zeros(tau - 1, e, 2 * d), kv], 0)
-            # window slot j of step t is step t-(tau-1)+j: a shifted view of kv_pad
-            x = layer.attend(x, q, [kv_pad[j : j + t_len] for j in range(tau)], mask)
+            k, v = (torch.cat([y.new_zeros(tau - 1, e, d), y], 0) for y in kv.split(d, -1))
+            # window slot j of step t is step t-(tau-1)+j: shifted views of the padded K and V
+            x = layer.attend(
+                x, q, [k[j : j + t_len] for j in range(tau)], [v[j : j + t_len] for j in range(tau)], mask
+            )
         return self.ln_f(x)
 
 

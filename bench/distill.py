@@ -19,10 +19,18 @@
   ``--label-threads`` (per-step seeds: the labels are checked to be identical);
   ``ratio`` = threaded / one thread.
 
+* ``sonar_node``: the sonar node's forward + backward on one such fit batch (the shipped
+  student's network, ``models/mf-dagger6``), in the dense form that acting uses (``dense``:
+  φ of every beam of every step) and in the form the fits use (``ours``: each no-return
+  beam's φ once, ``KVAttention.shared_keys``), alternating blocks (median); ``ratio`` =
+  dense / ours, with the share of beams without a return in the batch and the largest
+  difference of the two outputs; and the whole fit step with each form (``fit_step_*``).
+
 Usage: ``python bench/distill.py --out results/bench-distill.json`` (short: other jobs
 may share the CPU; numbers are only comparable within one invocation);
 ``--only-precision --out results/bench-distill-precision-NAME.json`` times only
-``fit_precision`` (another CPU's float32 / bf16 ratio, listed beside the first).
+``fit_precision`` (another CPU's float32 / bf16 ratio, listed beside the first);
+``--only-sonar --out results/bench-distill-sonar.json`` times only ``sonar_node``.
 """
 
 from __future__ import annotations
@@ -129,6 +137,59 @@ def bench_fit(threads: int, steps: int, seed: int) -> dict[str, float]:
     }
 
 
+def bench_sonar_node(threads: int, steps: int, seed: int, blocks: int = 5) -> dict[str, float]:
+    """The sonar node's forward + backward on one fit batch: the dense form against training's."""
+    cfg = env_config_for("test-2")
+    torch.set_num_threads(1)
+    shipped = json.loads((REPO / "models" / "mf-dagger6" / "config.json").read_text())["network"]
+    net = mf.build_actor_critic(mf.NetworkConfig.from_dict(shipped), cfg, seed=seed)
+    env = MarineNavVectorEnv(cfg, 16, test_set="test-2", seed=seed)
+    d = Distiller(net, env, cfg, DistillConfig(first_round_labels=6_000, rounds=1, oracle=PLANNER), seed=seed)
+    d.collect(6_000, oracle_drives=True)
+    torch.set_num_threads(threads)
+    obs, _, _, _ = d._batch()
+    so = obs["so"].flatten(0, 1)  # (T * E, beams, 2), as the encoder sees a fit batch
+    enc = net.backbone.encoder
+    q = torch.randn(so.shape[0], enc.so_q.out_features, generator=torch.Generator().manual_seed(seed))
+    q.requires_grad_(True)
+    forms = {"dense": enc._sonar_dense, "ours": enc._sonar_sparse}
+    diff = float((forms["dense"](so, q) - forms["ours"](so, q)).abs().max())
+    times: dict[str, list[float]] = {k: [] for k in forms}
+    for _ in range(blocks):
+        for name, form in forms.items():
+            form(so, q).square().sum().backward()  # warm-up
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                form(so, q).square().sum().backward()
+            times[name].append((time.perf_counter() - t0) / steps)
+    ours, dense = float(np.median(times["ours"])), float(np.median(times["dense"]))
+    # the whole fit step with each form (the dense one patched in for training)
+    steps_t: dict[str, list[float]] = {"dense": [], "ours": []}
+    sparse = mf.MarineEncoder._sonar_sparse
+    try:
+        for _ in range(blocks):
+            for name in steps_t:
+                mf.MarineEncoder._sonar_sparse = mf.MarineEncoder._sonar_dense if name == "dense" else sparse  # type: ignore[method-assign]
+                d.fit(2)  # warm-up
+                t0 = time.perf_counter()
+                d.fit(steps)
+                steps_t[name].append((time.perf_counter() - t0) / steps)
+    finally:
+        mf.MarineEncoder._sonar_sparse = sparse  # type: ignore[method-assign]
+    step_ours, step_dense = float(np.median(steps_t["ours"])), float(np.median(steps_t["dense"]))
+    return {
+        "batch_steps": int(so.shape[0]),
+        "beams_without_return": round(float(((so[..., 0] == cfg.sensors.sonar_range) & (so[..., 1] == 0)).float().mean()), 4),
+        "ours_ms": round(ours * 1e3, 2),
+        "dense_ms": round(dense * 1e3, 2),
+        "ratio": round(dense / ours, 2),
+        "max_output_difference": diff,
+        "fit_step_ours_ms": round(step_ours * 1e3, 1),
+        "fit_step_dense_ms": round(step_dense * 1e3, 1),
+        "fit_step_ratio": round(step_dense / step_ours, 2),
+    }  # fmt: skip
+
+
 def _loss(d: Distiller, batch: tuple, bf16: bool) -> float:
     obs, starts, y, mask = batch
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
@@ -188,6 +249,11 @@ def main() -> None:
         help="time only fit_precision (float32 against bf16 on another CPU: write it to "
         "results/bench-distill-precision-NAME.json, which the README lists beside bench-distill.json's)",
     )
+    ap.add_argument(
+        "--only-sonar",
+        action="store_true",
+        help="time only sonar_node (write it to results/bench-distill-sonar.json, which the README cites)",
+    )
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -200,7 +266,8 @@ def main() -> None:
             "bf16_units": cpu_bf16_units() or [],
         }
     }
-    if not args.only_precision:
+    everything = not (args.only_precision or args.only_sonar)
+    if everything:
         drive(16, 2, 1, args.seed)  # compile the planner (numba) outside the timings
         one, _, rate1 = drive(16, args.label_steps, 1, args.seed)
         many, _, rate_n = drive(16, args.label_steps, args.label_threads, args.seed)
@@ -211,12 +278,18 @@ def main() -> None:
             "identical_labels": bool(np.array_equal(one, many)),
         }
         res["fit_step"] = {"threads": args.threads, **bench_fit(args.threads, args.fit_steps, args.seed)}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # the slow-bf16 warning: timing it is the point
-        res["fit_precision"] = {
+    if everything or args.only_sonar:
+        res["sonar_node"] = {
             "threads": args.threads,
-            **bench_precision(args.threads, args.fit_steps, args.seed),
+            **bench_sonar_node(args.threads, args.fit_steps, args.seed),
         }
+    if everything or args.only_precision:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the slow-bf16 warning: timing it is the point
+            res["fit_precision"] = {
+                "threads": args.threads,
+                **bench_precision(args.threads, args.fit_steps, args.seed),
+            }
     text = json.dumps(res, indent=2)
     print(text)
     if args.out is not None:

@@ -189,6 +189,19 @@ def bench_md() -> str:
         for q in sorted(RESULTS.glob("bench-distill-precision-*.json")):
             lead = f"Another CPU (`python bench/distill.py --only-precision --out results/{q.name}`): the same step"
             out.append("  " + _precision_line(json.loads(q.read_text()), lead))
+    p = RESULTS / "bench-distill-sonar.json"
+    if p.exists():
+        b = json.loads(p.read_text())
+        s = b["sonar_node"]
+        out.append(
+            f"  The sonar node's forward + backward on one fit batch ({s['batch_steps']:,} steps; "
+            f"`python bench/distill.py --only-sonar --out results/bench-distill-sonar.json`; {b['machine']['cpu']}, "
+            f"{s['threads']} threads): **{s['ours_ms']:.1f} ms** in the form the fits use (each no-return beam's φ "
+            f"once), {s['dense_ms']:.1f} ms in the dense form acting uses; ratio **{s['ratio']:.2f}×** "
+            f"({100 * s['beams_without_return']:.1f} % of the beams without a return; largest output difference "
+            f"{s['max_output_difference']:.1e}); the whole training step {s['fit_step_ours_ms']:.1f} ms against "
+            f"{s['fit_step_dense_ms']:.1f} ms, ratio **{s['fit_step_ratio']:.2f}×**."
+        )
     p = RESULTS / "bench-ros.json"
     if p.exists():
         out.append(

@@ -297,9 +297,9 @@ class KVAttention(nn.Module):
         and ``phi_shared[n]`` (N, h) for every other (i, n). The same eq. 5, computed without the
         (B, N, h) tensor: scores and messages of the shared rows are two matrix products
         over the batch, the listed rows corrections on top. For the sonar, whose beams
-        mostly return nothing (then a beam's node is the same in every step: 99 % of the
-        test-2 beams the students drove through), that is several times cheaper than
-        :meth:`forward` (``bench/distill.py``, ``sonar_node``).
+        mostly return nothing (then a beam's node is the same in every step: about 99 % of
+        the beams of a test-2 fit batch), that is cheaper than :meth:`forward`
+        (``bench/distill.py``'s ``sonar_node`` prints both and the share).
         """
         bsz, n_nodes, hid = q.shape[0], phi_shared.shape[0], phi_shared.shape[1]
         heads = self.heads
@@ -509,6 +509,13 @@ class MarineEncoder(nn.Module):
         a = torch.softmax(logits.masked_fill(~mask[:, None, :], _NEG), dim=-1) * both
         return a.sort(dim=-1, descending=True).values
 
+    def _sonar_dense(self, so: Tensor, q_so: Tensor) -> Tensor:
+        """The sonar node's attention message: φ of every beam of every step (B, beams, h)."""
+        rng = so[..., 0:1] / self.scaling.sonar_scale
+        bdir = self.beam_dir.expand(so.shape[0], -1, -1)
+        phi_so = self.so_hidden(torch.cat([rng, so[..., 1:2], bdir, rng * bdir], -1))
+        return self.so_attn(q_so, phi_so)
+
     def _sonar_sparse(self, so: Tensor, q_so: Tensor) -> Tensor:
         """The sonar node's attention message, as the dense form gives it, at a fraction of its cost.
 
@@ -546,13 +553,9 @@ class MarineEncoder(nn.Module):
 
         # so node (all beams always present; "no return" is the hit flag)
         q_so = self.so_q(eps_cf)
-        if self.training:
-            eps_so = self.so_norm(q_so + self._sonar_sparse(obs["so"], q_so))
-        else:  # acting: the dense form, which the shipped policies' evaluations were made with
-            rng = obs["so"][..., 0:1] / self.scaling.sonar_scale
-            bdir = self.beam_dir.expand(bsz, -1, -1)
-            phi_so = self.so_hidden(torch.cat([rng, obs["so"][..., 1:2], bdir, rng * bdir], -1))
-            eps_so = self.so_norm(q_so + self.so_attn(q_so, phi_so))
+        # acting: the dense form, which the shipped policies' evaluations were made with
+        sonar = self._sonar_sparse if self.training else self._sonar_dense
+        eps_so = self.so_norm(q_so + sonar(obs["so"], q_so))
 
         # ao node. Only the slots up to the batch's last valid one are computed: the
         # others are masked and would contribute exact zeros, so this is exact (and
@@ -664,8 +667,8 @@ class TransformerLayer(nn.Module):
         first; mask (..., tau). Written as tau multiply-reduce steps over aligned tensors, so
         the sequence forward can pass shifted *views* of one (T, E) tensor and never
         materialises the (T, E, tau, d) windows. (Keys and values as views of separate
-        tensors, not halves of one: each half-slice would cost a zero-filled gradient of the
-        whole in the backward, about half the core's backward time on CPU.)
+        tensors, not halves of one: the backward of each half-slice fills a zero gradient of
+        the whole, which doubled this attention's forward + backward time on CPU.)
         """
         d = x.shape[-1]
         lead = x.shape[:-1]

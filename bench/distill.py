@@ -26,11 +26,18 @@
   dense / ours, with the share of beams without a return in the batch and the largest
   difference of the two outputs; and the whole fit step with each form (``fit_step_*``).
 
+* ``collect``: a round's collection as ``marineformer distill`` runs it when the student drives
+  (``models/mf-dagger6`` drives 16 envs, the planner labels every state on ``--label-threads``),
+  one after the other (``sequential``) and with the planner labelling in a thread while the
+  student acts (``overlap``, ``Distiller.overlap``), alternating blocks (median); ``ratio`` =
+  overlap / sequential labels per second, and whether the labels are identical.
+
 Usage: ``python bench/distill.py --out results/bench-distill.json`` (short: other jobs
 may share the CPU; numbers are only comparable within one invocation);
 ``--only-precision --out results/bench-distill-precision-NAME.json`` times only
 ``fit_precision`` (another CPU's float32 / bf16 ratio, listed beside the first);
-``--only-sonar --out results/bench-distill-sonar.json`` times only ``sonar_node``.
+``--only-sonar --out results/bench-distill-sonar.json`` times only ``sonar_node``,
+``--only-collect --out results/bench-distill-collect.json`` only ``collect``.
 """
 
 from __future__ import annotations
@@ -52,7 +59,7 @@ from marineformer.config import env_config_for
 from marineformer.evaluation import cpu_name
 from marineformer.nn import marineformer as mf
 from marineformer.oracle import OracleLabeler
-from marineformer.policy import load_batch_policy
+from marineformer.policy import build_from_checkpoint, load_batch_policy, read_checkpoint
 from marineformer.vector_env import MarineNavVectorEnv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -190,6 +197,39 @@ def bench_sonar_node(threads: int, steps: int, seed: int, blocks: int = 5) -> di
     }  # fmt: skip
 
 
+def bench_collect(label_threads: int, labels: int, seed: int, blocks: int = 3) -> dict[str, float]:
+    """A student-driven collection (models/mf-dagger6 drives, the planner labels): one after the other
+    against the planner labelling in a thread while the student acts (``Distiller.overlap``)."""
+    cfg = env_config_for("test-2")
+    torch.set_num_threads(2)
+    times: dict[str, list[float]] = {"sequential": [], "overlap": []}
+    data = {}
+    for b in range(blocks):
+        for name in times:
+            net = build_from_checkpoint(read_checkpoint(REPO / "models" / "mf-dagger6"))
+            env = MarineNavVectorEnv(cfg, 16, test_set="test-2", seed=seed)
+            dc = DistillConfig(
+                first_round_labels=labels, rounds=1, oracle=PLANNER, label_threads=label_threads
+            )
+            d = Distiller(net, env, cfg, dc, seed=seed)
+            d.overlap = name == "overlap"
+            if b == 0:
+                d.collect(16 * 4, oracle_drives=False)  # compile the planner (numba) outside the timings
+            t0 = time.perf_counter()
+            got = d.collect(labels, oracle_drives=False)["labels"]
+            times[name].append(got / (time.perf_counter() - t0))
+            data[name] = d.data.labels[: d.data.size].copy()
+    seq, ovl = float(np.median(times["sequential"])), float(np.median(times["overlap"]))
+    return {
+        "label_threads": label_threads,
+        "labels": labels,
+        "sequential_labels_per_s": round(seq),
+        "overlap_labels_per_s": round(ovl),
+        "ratio": round(ovl / seq, 2),
+        "identical_labels": bool(np.array_equal(data["sequential"], data["overlap"])),
+    }
+
+
 def _loss(d: Distiller, batch: tuple, bf16: bool) -> float:
     obs, starts, y, mask = batch
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
@@ -254,6 +294,12 @@ def main() -> None:
         action="store_true",
         help="time only sonar_node (write it to results/bench-distill-sonar.json, which the README cites)",
     )
+    ap.add_argument(
+        "--only-collect",
+        action="store_true",
+        help="time only collect (write it to results/bench-distill-collect.json, which the README cites)",
+    )
+    ap.add_argument("--collect-labels", type=int, default=20_000, help="labels of each timed collection")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -266,7 +312,7 @@ def main() -> None:
             "bf16_units": cpu_bf16_units() or [],
         }
     }
-    everything = not (args.only_precision or args.only_sonar)
+    everything = not (args.only_precision or args.only_sonar or args.only_collect)
     if everything:
         drive(16, 2, 1, args.seed)  # compile the planner (numba) outside the timings
         one, _, rate1 = drive(16, args.label_steps, 1, args.seed)
@@ -278,6 +324,8 @@ def main() -> None:
             "identical_labels": bool(np.array_equal(one, many)),
         }
         res["fit_step"] = {"threads": args.threads, **bench_fit(args.threads, args.fit_steps, args.seed)}
+    if everything or args.only_collect:
+        res["collect"] = bench_collect(args.label_threads, args.collect_labels, args.seed)
     if everything or args.only_sonar:
         res["sonar_node"] = {
             "threads": args.threads,

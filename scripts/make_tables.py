@@ -189,6 +189,17 @@ def bench_md() -> str:
         for q in sorted(RESULTS.glob("bench-distill-precision-*.json")):
             lead = f"Another CPU (`python bench/distill.py --only-precision --out results/{q.name}`): the same step"
             out.append("  " + _precision_line(json.loads(q.read_text()), lead))
+    p = RESULTS / "bench-distill-collect.json"
+    if p.exists():
+        b = json.loads(p.read_text())
+        c = b["collect"]
+        out.append(
+            f"  A student-driven collection (`python bench/distill.py --only-collect --out results/bench-distill-collect.json`; "
+            f"{b['machine']['cpu']}, `models/mf-dagger6` drives 16 envs, the planner labels on {c['label_threads']} threads, "
+            f"{c['labels']:,} labels per block): **{c['overlap_labels_per_s']:,} labels/s** with the planner labelling while "
+            f"the student acts, {c['sequential_labels_per_s']:,} one after the other; ratio **{c['ratio']:.2f}×** "
+            f"(identical labels: {'yes' if c['identical_labels'] else 'no'})."
+        )
     p = RESULTS / "bench-distill-sonar.json"
     if p.exists():
         b = json.loads(p.read_text())

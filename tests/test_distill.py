@@ -70,6 +70,32 @@ def test_sample_windows_masks_steps_without_their_episode_start_or_context():
     assert idx.shape == (5, 3) and (idx[:, 0] == np.arange(5)).all()
 
 
+@pytest.mark.parametrize("label_threads", [1, 2])
+def test_labelling_beside_the_student_gives_the_data_of_one_after_the_other(cfg, label_threads):
+    """The planner labels in a thread while the student acts (Distiller.overlap): the same data."""
+    dc = dataclasses.replace(
+        TINY, label_threads=label_threads, oracle=dataclasses.replace(TINY.oracle, per_step_seeds=True)
+    )
+    runs = []
+    for overlap in (False, True):
+        d = Distiller(
+            build_actor_critic(NetworkConfig(), cfg, seed=0),
+            MarineNavVectorEnv(cfg, 4, seed=5),
+            cfg,
+            dc,
+            seed=0,
+        )
+        d.overlap = overlap
+        d.collect(160, oracle_drives=False)
+        runs.append(d.data)
+    a, b = runs
+    assert a.size == b.size >= 160
+    assert np.array_equal(a.labels[: a.size], b.labels[: b.size]) and np.array_equal(a.starts, b.starts)
+    for k in a.obs:
+        assert np.array_equal(a.obs[k][: a.size], b.obs[k][: b.size]), k
+    assert np.abs(a.labels[: a.size]).max() > 0  # labels, not zeros
+
+
 def test_oracle_driven_round_labels_its_own_actions_and_fit_lowers_the_loss(cfg):
     net = build_actor_critic(NetworkConfig(), cfg, seed=0)
     env = MarineNavVectorEnv(cfg, 4, seed=5)

@@ -26,6 +26,7 @@ import math
 import time
 import warnings
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -294,6 +295,10 @@ class Distiller:
         # (what a checkpoint inside the fit saves; set by a resume to continue that fit)
         self.fit_progress: dict[str, Any] | None = None
         self.newest_from = 0  # where the newest round's labels begin in :attr:`data` (set by each round)
+        # label while the student (or a driver) acts, in a thread: the same labels and actions as
+        # one after the other (tested); off until bench/distill.py's collect shows it faster
+        self.overlap = False
+        self._labelling: ThreadPoolExecutor | None = None
 
     # ------------------------------------------------------------------ collection
     def _start(self, i: int) -> None:
@@ -334,15 +339,21 @@ class Distiller:
         done_all = False
         while not done_all:
             live = env.live.copy()
-            teacher = self.labeler.act(live)  # (E, 2) env units, float64
-            if self.cfg.effective_labels:
-                v = env.world.usv_v
-                teacher[:, 0] = np.clip(v + teacher[:, 0], 0.0, self.env_cfg.world.max_steer_speed) - v
-            u_teacher = np.clip((2.0 * (teacher - self.low) / (self.high - self.low) - 1.0), -1.0, 1.0)
+            # where the student or a driver acts, the planner labels the same states meanwhile, in a
+            # thread (its numba code releases the GIL): neither reads what the other computes
+            labelling = (
+                self._labels_pool().submit(self.labeler.act, live)
+                if self.overlap and not oracle_drives
+                else None
+            )
+            teacher = (
+                self._effective(self.labeler.act(live)) if labelling is None else None
+            )  # (E, 2) env units
             if oracle_drives or driver is not None:
                 if self.cfg.student_noise > 0:  # the same draws as when the student drives
                     torch.randn((E, 2), generator=self.generator)
                 if oracle_drives:
+                    assert teacher is not None
                     act = teacher.astype(np.float32)
                 else:
                     act = np.asarray(driver.act(obs), np.float32)
@@ -352,6 +363,10 @@ class Distiller:
                 if self.cfg.student_noise > 0:
                     mean = mean + self.cfg.student_noise * torch.randn(mean.shape, generator=self.generator)
                 act = scale_action(mean, self.low, self.high)
+            if labelling is not None:
+                teacher = self._effective(labelling.result())
+            assert teacher is not None
+            u_teacher = np.clip((2.0 * (teacher - self.low) / (self.high - self.low) - 1.0), -1.0, 1.0)
             self.labeler.applied(act, live)
             for i in np.flatnonzero(live):
                 ep_obs[i].append({k: v[i] for k, v in obs.items()})
@@ -374,6 +389,18 @@ class Distiller:
             self._flush(ep_obs, ep_lab, slot)
         n_ep = max(1, sum(outcomes.values()))
         return {"labels": float(got), "episodes": float(n_ep), "success_rate": outcomes["success"] / n_ep}
+
+    def _effective(self, teacher: np.ndarray) -> np.ndarray:
+        """The planner's (E, 2) actions as labels: Δv as the change it makes (``cfg.effective_labels``)."""
+        if self.cfg.effective_labels:
+            v = self.env.world.usv_v
+            teacher[:, 0] = np.clip(v + teacher[:, 0], 0.0, self.env_cfg.world.max_steer_speed) - v
+        return teacher
+
+    def _labels_pool(self) -> ThreadPoolExecutor:
+        if self._labelling is None:
+            self._labelling = ThreadPoolExecutor(1, thread_name_prefix="labels")
+        return self._labelling
 
     def _flush(
         self, ep_obs: list[list[dict[str, np.ndarray]]], ep_lab: list[list[np.ndarray]], i: int

@@ -296,7 +296,8 @@ class Distiller:
         self.fit_progress: dict[str, Any] | None = None
         self.newest_from = 0  # where the newest round's labels begin in :attr:`data` (set by each round)
         # label while the student (or a driver) acts, in a thread: the same labels and actions as
-        # one after the other (tested); off until bench/distill.py's collect shows it faster
+        # one after the other (tested); off: on 2 cores the threads contend and it is slower
+        # (bench/distill.py's collect, 0.85x); it may pay where the planner's threads leave cores idle
         self.overlap = False
         self._labelling: ThreadPoolExecutor | None = None
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """ROS latency benchmark: sensor messages in -> command out, inference alone, lock-step loop rate.
 
-    python bench/ros_latency.py [--steps 2000] [--model apf|DIR|""] [--out FILE.json]
+    python bench/ros_latency.py [--steps 2000] [--model apf|mpc|DIR|""] [--shield mpc] [--out FILE.json]
 
 * ``sensor_to_cmd``: this process plays the lock-step simulator (the core env via
   ``marine_sim.core.SimCore``, test-2 episodes in order): it publishes one step's
@@ -13,6 +13,10 @@
   network (its default config; untrained weights time like trained ones) when the
   node's model is a classical method.
 * ``loop_steps_per_second``: lock-step steps per second including the env step.
+* ``decision``: the whole decision at batch 1 on one core over the same
+  observations for the sensor-only MPC (``model:=mpc``) and for the node's
+  policy with the MPC shield (``shield:=mpc``; target p99 <= 20 ms, the control
+  period is 250 ms). ``--model``/``--shield`` choose what the timed node runs.
 
 Prints one JSON object.
 """
@@ -64,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--model", default="", help="policy_node model (default: shipped MF-PPO, else apf)")
+    ap.add_argument("--shield", default="", help="policy_node shield (mpc; default none)")
     ap.add_argument("--test-set", default="test-2")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -88,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     proc = rosnodes.start(
         "marine_nav",
         "policy_node",
-        {"model": args.model, "test_set": args.test_set, "lock_step": True},
+        {"model": args.model, "shield": args.shield, "test_set": args.test_set, "lock_step": True},
         env,
         install,
         log,
@@ -165,6 +170,15 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         rosnodes.stop(proc)
     policy, label, cfg = make_node_policy(args.model, core.cfg)
+    from marineformer.baselines.mpc import MPCPolicy, ShieldedPolicy
+
+    decision = {
+        "mpc": inference_latency(MPCPolicy(cfg, 1), observations),
+        f"{label} + shield mpc": inference_latency(ShieldedPolicy(policy, cfg, 1), observations),
+    }
+    if args.shield:
+        policy = ShieldedPolicy(policy, cfg, 1)
+        label += f" + shield {args.shield}"
     result = {
         "policy": label,
         "steps": args.steps,
@@ -172,7 +186,8 @@ def main(argv: list[str] | None = None) -> int:
         "cmd_timeouts": timeouts,
         "loop_steps_per_second": loop_rate,
         "inference": {label: inference_latency(policy, observations, repeats=4)},
-        "targets": {"sensor_to_cmd_p99_ms": 5.0, "inference_p99_ms": 2.0},
+        "decision": decision,
+        "targets": {"sensor_to_cmd_p99_ms": 5.0, "inference_p99_ms": 2.0, "decision_p99_ms": 20.0},
     }
     if not label.startswith("checkpoint"):
         from marineformer.config import env_config_for
@@ -184,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         result["inference"]["marineformer (default config, untrained)"] = inference_latency(
             MarineBatchPolicy(net, cfg, 1), observations, repeats=4
         )
-    text = json.dumps(result, indent=1)
+    text = json.dumps(result, indent=1).replace(f"{REPO}/", "")  # paths relative to the repository
     print(text)
     if args.out:
         args.out.write_text(text)

@@ -3,11 +3,14 @@
     python scripts/make_tables.py            # evaluate (500 episodes per set) and update README.md
     python scripts/make_tables.py --no-eval  # only re-render README.md from results/*.json
 
-Table I rows: APF and ORCA always; MF-PPO, PPO+GRU and MF-DAgger (MarineFormer
-distilled from the privileged planner, not a row of the paper) when their
-policies are shipped under ``models/``. Each row is ``marineformer eval`` on the fixed test
-sets (deterministic actions), written to ``results/<method>-<set>.json`` (for a
-shipped policy: ``models/<name>/eval-<set>.json``, the report of its numbers). The
+Table I rows: APF, ORCA and the sensor-only MPC always; MF-PPO, PPO+GRU and MF-DAgger
+(MarineFormer distilled from the privileged planner, not a row of the paper) when their
+policies are shipped under ``models/``; and learned policies shielded by the MPC
+(``--shield mpc``). Each row is ``marineformer eval`` on the fixed test sets and the
+validation sets (deterministic actions), written to ``results/<name>-<set>.json`` (for a
+shipped policy's test sets: ``models/<name>/eval-<set>.json``, the report of its numbers;
+validation sets under ``results/val/``). The validation table is what choices between
+policies read; the test sets are reported, not selected on. The
 benchmark section renders ``results/bench-sim.json`` (``python bench/sim.py
 --out results/bench-sim.json``) and ``results/bench-train.json`` when present.
 """
@@ -24,10 +27,12 @@ from marineformer.evaluation import evaluate
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 
-# (label, method, checkpoint dir or None, paper SR-1, PL-1, SR-2, PL-2) — paper Table I (SPEC §8)
+# (label, method, checkpoint dir or None, paper SR-1, PL-1, SR-2, PL-2[, shield]) — paper Table I (SPEC §8)
 ROWS = [
     ("APF", "apf", None, 62, 201.84, 60, 195.23),
     ("ORCA", "orca", None, 7, 112.46, 5, 105.57),
+    # not in the paper: receding-horizon planning on the observation alone (marineformer.baselines.mpc)
+    ("MPC (not in the paper)", "mpc", None, None, None, None, None),
     ("PPO+GRU", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
     ("MF-PPO", "mf-ppo", "models/mf-ppo", 91, 61.47, 87, 61.93),
     # not in the paper: MarineFormer imitating the privileged planner (DAgger, `marineformer distill`)
@@ -42,31 +47,56 @@ ROWS = [
     ("MF-DAgger 5 (not in the paper)", "mf-dagger", "models/mf-dagger5", None, None, None, None),
     # its recipe with --newest-share 0.5: half of each batch's windows from the newest round
     ("MF-DAgger 6 (not in the paper)", "mf-dagger", "models/mf-dagger6", None, None, None, None),
+    # not in the paper: a learned policy drives, the MPC's model checks its action near obstacles.
+    # MF-DAgger 5 is the best MarineFormer on the validation sets (the validation table)
+    (
+        "MF-DAgger 5 + MPC shield (not in the paper)",
+        "mf-dagger",
+        "models/mf-dagger5",
+        None,
+        None,
+        None,
+        None,
+        "mpc",
+    ),
+    ("MF-PPO + MPC shield (not in the paper)", "mf-ppo", "models/mf-ppo", None, None, None, None, "mpc"),
 ]
 SETS = ("test-1", "test-2")
+VAL_SETS = ("val-1", "val-2")
 
 
-def _result_path(method: str, ckpt: str | None, test_set: str) -> Path:
-    """results/<method>-<set>.json; a shipped policy's numbers live beside it in models/<name>/."""
-    if ckpt is not None:
+def _shield(row: tuple) -> str | None:
+    return row[7] if len(row) > 7 else None
+
+
+def _result_path(method: str, ckpt: str | None, test_set: str, shield: str | None = None) -> Path:
+    """results/<name>-<set>.json (validation sets under results/val/), <name> the method or the policy's
+    directory, with "+shield-<shield>" for a shielded row; a shipped policy's own test-set numbers live
+    beside it in models/<name>/."""
+    if ckpt is not None and shield is None and test_set in SETS:
         return ROOT / ckpt / f"eval-{test_set}.json"
-    return RESULTS / f"{method}-{test_set}.json"
+    name = (Path(ckpt).name if ckpt else method) + (f"+shield-{shield}" if shield else "")
+    return (RESULTS / "val" if test_set in VAL_SETS else RESULTS) / f"{name}-{test_set}.json"
 
 
-def run_evals(episodes: int) -> None:
-    RESULTS.mkdir(exist_ok=True)
-    for label, method, ckpt, *_ in ROWS:
+def run_evals(episodes: int, sets: tuple[str, ...] = SETS + VAL_SETS) -> None:
+    for row in ROWS:
+        label, method, ckpt = row[:3]
         if ckpt is not None and not (ROOT / ckpt).exists():
             continue
-        for s in SETS:
-            rep = evaluate(method, s, episodes=episodes, checkpoint=ROOT / ckpt if ckpt else None)
+        for s in sets:
+            rep = evaluate(
+                method, s, episodes=episodes, checkpoint=ROOT / ckpt if ckpt else None, shield=_shield(row)
+            )
             rep["checkpoint"] = ckpt
-            _result_path(method, ckpt, s).write_text(json.dumps(rep, indent=1))
+            out = _result_path(method, ckpt, s, _shield(row))
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps(rep, indent=1))
             print(f"{label:8s} {s}: SR {rep['summary']['success_rate'] * 100:.1f}%")
 
 
-def _cell(method: str, ckpt: str | None, test_set: str) -> tuple[str, str, str]:
-    p = _result_path(method, ckpt, test_set)
+def _cell(method: str, ckpt: str | None, test_set: str, shield: str | None = None) -> tuple[str, str, str]:
+    p = _result_path(method, ckpt, test_set, shield)
     if not p.exists():
         return ("—", "—", "—")
     s = json.loads(p.read_text())["summary"]
@@ -80,9 +110,10 @@ def table_md() -> str:
         "| method | ours SR-1 (95 % CI) | ours PL-1 | paper SR-1 | paper PL-1 | ours SR-2 (95 % CI) | ours PL-2 | paper SR-2 | paper PL-2 |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for label, method, ckpt, sr1, pl1, sr2, pl2 in ROWS:
-        a = _cell(method, ckpt, "test-1")
-        b = _cell(method, ckpt, "test-2")
+    for row in ROWS:
+        label, method, ckpt, sr1, pl1, sr2, pl2 = row[:7]
+        a = _cell(method, ckpt, "test-1", _shield(row))
+        b = _cell(method, ckpt, "test-2", _shield(row))
         if a[0] == "—" and b[0] == "—":
             continue
         p1 = "—" if sr1 is None else f"{sr1} %"
@@ -94,7 +125,7 @@ def table_md() -> str:
         )
     n = None
     for _, method, ckpt, *_ in ROWS:
-        p = _result_path(method, ckpt, "test-1")
+        p = _result_path(method, ckpt, "test-1", None)
         if p.exists():
             n = json.loads(p.read_text())["summary"]["episodes"]
             break
@@ -112,9 +143,11 @@ def outcomes_md() -> str:
         "| method | set | success | collision: static (sonar) | collision: dynamic (tracker) | timeout |",
         "|---|---|---|---|---|---|",
     ]
-    for label, method, ckpt, *_ in ROWS:
+    shielded = []
+    for row in ROWS:
+        label, method, ckpt = row[:3]
         for ts in SETS:
-            p = _result_path(method, ckpt, ts)
+            p = _result_path(method, ckpt, ts, _shield(row))
             if not p.exists():
                 continue
             s = json.loads(p.read_text())["summary"]
@@ -124,6 +157,29 @@ def outcomes_md() -> str:
                 f"| {label} | {ts} | {s['success_rate'] * 100:.1f} % | {s['collision_static_rate'] * 100:.1f} % | "
                 f"{s['collision_dynamic_rate'] * 100:.1f} % | {s['timeout_rate'] * 100:.1f} % |"
             )
+            if "shield_share" in s:
+                shielded.append(
+                    f"{label.split(' (')[0]} on {ts}: checked {s['shield_near_share'] * 100:.1f} % of the steps, "
+                    f"replaced the action on {s['shield_share'] * 100:.1f} %, {s['shield_ms_per_step']:.2f} ms per step"
+                )
+    if shielded:
+        lines += ["", "The shield (`--shield mpc`): " + "; ".join(shielded) + "."]
+    return "\n".join(lines)
+
+
+def validation_md() -> str:
+    """Every row on the validation sets: what choices between policies and settings read."""
+    lines = [
+        "| method | SR val-1 (95 % CI) | PL val-1 | SR val-2 (95 % CI) | PL val-2 |",
+        "|---|---|---|---|---|",
+    ]
+    for row in ROWS:
+        label, method, ckpt = row[:3]
+        a = _cell(method, ckpt, "val-1", _shield(row))
+        b = _cell(method, ckpt, "val-2", _shield(row))
+        if a[0] == "—" and b[0] == "—":
+            continue
+        lines.append(f"| {label} | {a[0]} {a[1]} | {a[2]} | {b[0]} {b[1]} | {b[2]} |")
     return "\n".join(lines)
 
 
@@ -283,11 +339,13 @@ def main() -> None:
     readme = ROOT / "README.md"
     text = _replace(readme.read_text(), "table1", table_md())
     text = _replace(text, "outcomes", outcomes_md())
+    text = _replace(text, "validation", validation_md())
     text = _replace(text, "bench", bench_md())
     text = _replace(text, "policies", policies_md())
     readme.write_text(text)
     print(table_md())
     print(outcomes_md())
+    print(validation_md())
     print(bench_md())
 
 

@@ -26,7 +26,7 @@ import rosnodes  # noqa: E402
 
 from marineformer.bag_eval import bag_episodes, evaluate_bag, format_episodes, read_bag  # noqa: E402
 
-__all__ = ["run", "plot_bag", "main"]
+__all__ = ["run", "check_against_eval", "plot_bag", "main"]
 
 
 def run(
@@ -39,8 +39,10 @@ def run(
     install: Path | None = None,
     timeout: float = 600.0,
     step_timeout: float = 2.0,
+    shield: str = "",
 ) -> dict:
-    """Run the episodes, record ``bag``; returns the bag evaluation report."""
+    """Run the episodes, record ``bag``; returns the bag evaluation report (``shield``: the policy
+    node's ``shield`` parameter, "" for none)."""
     install = install if install is not None else rosnodes.default_install()
     env = rosnodes.node_env(install, rosnodes.domain_id())
     logs.mkdir(parents=True, exist_ok=True)
@@ -59,7 +61,7 @@ def run(
         pol = rosnodes.start(
             "marine_nav",
             "policy_node",
-            {"model": policy, "test_set": test_set, "lock_step": True},
+            {"model": policy, "shield": shield, "test_set": test_set, "lock_step": True},
             env,
             install,
             logs / "policy.log",
@@ -96,6 +98,22 @@ def run(
         for p in reversed(procs):
             rosnodes.stop(p)
     return evaluate_bag(bag)
+
+
+def check_against_eval(
+    report: dict, test_set: str, start: int, episodes: int, policy: str, shield: str = ""
+) -> tuple[list[tuple[int, str, int]], list[tuple[int, str, int]]]:
+    """(index, outcome, steps) of ``marineformer eval`` on the same episodes and of the bag ``report``."""
+    from marineformer.bag_eval import make_node_policy
+    from marineformer.config import env_config_for
+    from marineformer.evaluation import evaluate
+
+    spec = make_node_policy(policy, env_config_for(test_set))[1]
+    method, ckpt = (spec, None) if not spec.startswith("checkpoint ") else ("mf-ppo", spec[11:])
+    ref = evaluate(method, test_set, episodes, start, checkpoint=ckpt, shield=shield or None)
+    want = [(e["index"], e["outcome"], e["steps"]) for e in ref["episodes"]]
+    got = [(e["index"], e["outcome"], e["steps"]) for e in report["episodes"]]
+    return want, got
 
 
 def plot_bag(bag: Path, png: Path) -> Path:
@@ -160,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", type=Path, default=None, help="trajectory PNG (default <bag>.png)")
     ap.add_argument("--install", type=Path, default=None, help="colcon install tree (default ./install)")
     ap.add_argument("--timeout", type=float, default=600.0)
+    ap.add_argument("--shield", default="", help="the policy node's safety shield: mpc (default: none)")
     ap.add_argument("--check", action="store_true", help="also run marineformer eval and compare outcomes")
     args = ap.parse_args(argv)
     bag = args.bag or rosnodes.REPO / "bags" / f"run-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -172,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         bag.parent / f"{bag.name}.logs",
         args.install,
         args.timeout,
+        shield=args.shield,
     )
     print(format_episodes(report["episodes"]))
     s = report["summary"]
@@ -186,15 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     for err in report["errors"]:
         print(f"error: {err}", file=sys.stderr)
     if args.check:
-        from marineformer.bag_eval import make_node_policy
-        from marineformer.config import env_config_for
-        from marineformer.evaluation import evaluate
-
-        spec = make_node_policy(args.policy, env_config_for(args.test_set))[1]
-        method, ckpt = (spec, None) if not spec.startswith("checkpoint ") else ("mf-ppo", spec[11:])
-        ref = evaluate(method, args.test_set, args.episodes, args.start, checkpoint=ckpt)
-        want = [(e["index"], e["outcome"], e["steps"]) for e in ref["episodes"]]
-        got = [(e["index"], e["outcome"], e["steps"]) for e in report["episodes"]]
+        want, got = check_against_eval(report, args.test_set, args.start, args.episodes, args.policy, args.shield)
         print("marineformer eval agrees" if want == got else f"MISMATCH: eval {want} vs ROS {got}")
         return 0 if want == got else 1
     return 1 if report["errors"] else 0

@@ -14,8 +14,14 @@ command (hold the heading, slow down by the largest Δv per period) and a WARN
 diagnostic until fresh input returns. /diagnostics also carries the inference
 latency (p50/p99) and the sensor-in -> command-out latency.
 
+With ``shield:=mpc`` the sensor-only MPC checks the policy's action while an
+obstacle is near and replaces it when the held action collides in its model
+(:class:`marineformer.baselines.mpc.ShieldedPolicy`); /diagnostics then carries
+a "shield" status: how many steps it checked and replaced, and its latency.
+
 Parameters: model ("" = the shipped MF-PPO under models/ if present, else apf; a
-checkpoint directory; or a method name such as apf, orca, mf-ppo), test_set (the
+checkpoint directory; or a method name such as apf, orca, mpc, mf-ppo), shield
+("" = none, or mpc), test_set (the
 env config whose sensor layout and limits to use; a checkpoint brings its own),
 namespace, lock_step (reliable sensor QoS), control_rate (Hz), stale_periods,
 diagnostics_period (s), threads (torch threads, default 1).
@@ -49,6 +55,7 @@ class PolicyNode(Node):
         super().__init__("policy_node", **kwargs)
         world = WorldConfig()
         self.declare_parameter("model", "")
+        self.declare_parameter("shield", "")
         self.declare_parameter("test_set", "test-2")
         self.declare_parameter("namespace", topics.DEFAULT_NAMESPACE)
         self.declare_parameter("lock_step", False)
@@ -67,6 +74,20 @@ class PolicyNode(Node):
         torch.set_num_threads(max(1, int(p("threads").value)))
         cfg = env_config_for(str(p("test_set").value))
         self.policy, self.policy_name, self.cfg = make_node_policy(str(p("model").value), cfg)
+        shield = str(p("shield").value).strip()
+        self.shield: Any = None
+        if shield:
+            from marineformer.evaluation import SHIELDS
+
+            if shield not in SHIELDS:
+                raise ValueError(f"shield must be one of {[s for s in SHIELDS if s]} or empty, got {shield!r}")
+            from marineformer.baselines.mpc import ShieldedPolicy
+
+            self.shield = ShieldedPolicy(self.policy, self.cfg, 1)
+            self.policy = self.shield
+            self.policy_name += f" + shield {shield}"
+        self.shield_ms: deque[float] = deque(maxlen=2000)  # the shield's time per step
+        self._shield_s = 0.0  # the shield's seconds this episode at the last step
         self.layout = SensorLayout.from_config(self.cfg)
         self.asm = StepAssembler(self.layout)
         self.period = 1.0 / float(p("control_rate").value)
@@ -106,7 +127,7 @@ class PolicyNode(Node):
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
         for prm in params:
-            if prm.name in ("model", "test_set", "namespace", "lock_step", "control_rate", "threads"):
+            if prm.name in ("model", "shield", "test_set", "namespace", "lock_step", "control_rate", "threads"):
                 return SetParametersResult(successful=False, reason=f"{prm.name} is fixed at start-up")
             if prm.name in ("stale_periods", "diagnostics_period") and not float(prm.value) > 0:
                 return SetParametersResult(successful=False, reason=f"{prm.name} must be > 0")
@@ -159,6 +180,7 @@ class PolicyNode(Node):
             return
         if event.get("event") == "start":
             self.policy.reset(np.ones(1, bool))
+            self._shield_s = 0.0
             self.episodes += 1
 
     # -- acting ----------------------------------------------------------------------
@@ -171,6 +193,9 @@ class PolicyNode(Node):
             self._reject("policy", f"{type(exc).__name__}: {exc}")
             return
         t1 = time.perf_counter()
+        if self.shield is not None:
+            self.shield_ms.append(1e3 * float(self.shield.seconds[0] - self._shield_s))
+            self._shield_s = float(self.shield.seconds[0])
         if not np.isfinite(action).all():
             self._reject("policy", f"non-finite action {action.tolist()}")
             return
@@ -257,7 +282,24 @@ class PolicyNode(Node):
             "active: holding heading, slowing down" if self.safe_mode else "inactive",
             {"active": self.safe_mode},
         )
-        self._publish_status([self._freshness_status(age), lat, inp, safe])
+        statuses = [self._freshness_status(age), lat, inp, safe]
+        if self.shield is not None:
+            sh = self.shield
+            statuses.append(
+                self._status(
+                    _OK,
+                    "shield",
+                    f"mpc: replaced {int(sh.replaced[0])} of {int(sh.near[0])} checked steps this episode",
+                    {
+                        "checked_steps": int(sh.near[0]),
+                        "replaced_steps": int(sh.replaced[0]),
+                        "replaced_last_step": bool(sh.last_replaced[0]),
+                        "shield_p50_ms": pct(self.shield_ms, 50),
+                        "shield_p99_ms": pct(self.shield_ms, 99),
+                    },
+                )
+            )
+        self._publish_status(statuses)
 
 
 def main(args: list[str] | None = None) -> None:

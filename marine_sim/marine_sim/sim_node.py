@@ -38,7 +38,7 @@ from rclpy.node import Node
 from marine_msgs_py import codecs, qos, topics
 from marine_sim.core import SimCore
 from marine_sim.node_messages import goal_message, step_messages
-from marineformer.config import TEST_SETS, WorldConfig, env_config_for
+from marineformer.config import EVAL_SETS, WorldConfig, env_config_for
 
 __all__ = ["SimNode", "main"]
 
@@ -125,7 +125,7 @@ class SimNode(Node):
             v = params.get(name)
             return getattr(v, "value", v)
 
-        sets = sorted(set(TEST_SETS) | {n for n in _density_names()})
+        sets = sorted(EVAL_SETS)
         if val("test_set") is not None and val("test_set") not in sets:
             return f"test_set must be one of {sets}, got {val('test_set')!r}"
         if val("rate") is not None and not float(val("rate")) > 0:
@@ -289,10 +289,6 @@ class SimNode(Node):
         self._advance(action)
 
 
-def _density_names() -> list[str]:
-    from marineformer.config import DENSITY_SWEEP
-
-    return list(DENSITY_SWEEP)
 
 
 def _spin_until_done(node: SimNode) -> None:

@@ -26,6 +26,8 @@ __all__ = [
     "EnvConfig",
     "TEST_SETS",
     "DENSITY_SWEEP",
+    "VALIDATION_SETS",
+    "EVAL_SETS",
     "env_config_for",
 ]
 
@@ -294,9 +296,21 @@ DENSITY_SWEEP: dict[str, ObstacleConfig] = {
 }
 
 
+# SPEC §7 validation sets: the test sets' distributions under their own names, so their episodes
+# (SeedSequence of ("val-1" | "val-2", k)) are other scenes. Every choice between runs, checkpoints or
+# settings is made on them (or on training seeds); a test set is evaluated once per shipped policy.
+VALIDATION_SETS: dict[str, ObstacleConfig] = {
+    "val-1": TEST_SETS["test-1"],
+    "val-2": TEST_SETS["test-2"],
+}
+
+# every named set of fixed episodes: what ``marineformer eval --test-set`` and the simulator node take
+EVAL_SETS: dict[str, ObstacleConfig] = {**TEST_SETS, **VALIDATION_SETS, **DENSITY_SWEEP}
+
+
 def env_config_for(test_set: str, base: EnvConfig | None = None) -> EnvConfig:
-    """The env config of a named test set (``test-1``, ``test-2`` or a density level)."""
-    sets = {**TEST_SETS, **DENSITY_SWEEP}
+    """The env config of a named set (``test-1``, ``test-2``, ``val-1``, ``val-2`` or a density level)."""
+    sets = EVAL_SETS
     if test_set not in sets:
         raise ConfigError(f"unknown test set {test_set!r}: choose one of {sorted(sets)}")
     base = base or EnvConfig()

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from marineformer.config import DENSITY_SWEEP, TEST_SETS, EnvConfig, env_config_for
+from marineformer.config import EVAL_SETS, EnvConfig, env_config_for
 from marineformer.errors import ConfigError
 from marineformer.policies import BatchPolicy, available_methods, make_policy
 from marineformer.scenes import TEST_SET_SIZE, Scene, fixed_scene
@@ -33,6 +33,7 @@ from marineformer.vector_env import MarineNavVectorEnv
 from marineformer.world import HIT_NAMES, OUTCOME_NAMES
 
 __all__ = [
+    "SHIELDS",
     "cpu_name",
     "evaluate",
     "run_episodes",
@@ -43,6 +44,8 @@ __all__ = [
     "format_table",
     "register_cli",
 ]
+
+SHIELDS = (None, "mpc")  # what ``evaluate(shield=...)`` / ``marineformer eval --shield`` take
 
 
 def cpu_name() -> str:
@@ -195,6 +198,9 @@ def run_episodes(
             hit = HIT_NAMES[int(info["hit"][i])]
             if hit is not None:
                 results[k]["hit"] = hit  # type: ignore[index]
+            extra = getattr(policy, "episode_info", None)  # e.g. a shield's activity in this episode
+            if extra is not None:
+                results[k].update(extra(int(i)))  # type: ignore[union-attr]
             if on_start is not None and env.live[i]:
                 nxt = assigned[i]
                 assert nxt is not None
@@ -219,6 +225,18 @@ def summarise(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "collision_dynamic_rate": sum(e.get("hit") == "dynamic" for e in episodes) / n if n else 0.0,
         "path_length": float(np.mean([e["path_length"] for e in succ])) if succ else None,
         "time_to_goal": float(np.mean([e["time"] for e in succ])) if succ else None,
+    } | _shield_summary(episodes)
+
+
+def _shield_summary(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """A shielded run's share of steps the shield checked and acted on, and its time per step."""
+    if not episodes or "shield_steps" not in episodes[0]:
+        return {}
+    steps = sum(e["steps"] for e in episodes)
+    return {
+        "shield_near_share": sum(e["shield_near_steps"] for e in episodes) / steps,
+        "shield_share": sum(e["shield_steps"] for e in episodes) / steps,
+        "shield_ms_per_step": 1e3 * sum(e["shield_seconds"] for e in episodes) / steps,
     }
 
 
@@ -230,11 +248,14 @@ def evaluate(
     checkpoint: str | Path | None = None,
     num_envs: int = 64,
     precision: str = "float32",
+    shield: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``method`` on episodes ``start..start+episodes-1`` of ``test_set``.
 
     ``precision`` "float64" runs a learned method's network in float64 (the baselines compute in
-    numpy float64 anyway): the same rollouts whichever CPU kernels torch picks.
+    numpy float64 anyway): the same rollouts whichever CPU kernels torch picks. ``shield`` "mpc"
+    lets the sensor-only MPC check the method's actions near obstacles
+    (:class:`marineformer.baselines.mpc.ShieldedPolicy`).
     """
     cfg = env_config_for(test_set)
     if episodes < 1 or start < 0 or start + episodes > TEST_SET_SIZE:
@@ -247,9 +268,16 @@ def evaluate(
 
     if precision not in PRECISIONS:
         raise ConfigError(f"--precision {precision!r} is invalid: allowed {', '.join(PRECISIONS)}")
-    policy = make_policy(method, cfg, min(num_envs, episodes), checkpoint)
+    if shield not in SHIELDS:
+        raise ConfigError(f"--shield {shield!r} is invalid: allowed {', '.join(s for s in SHIELDS if s)}")
+    n_slots = min(num_envs, episodes)
+    policy: BatchPolicy = make_policy(method, cfg, n_slots, checkpoint)
     if isinstance(policy, MarineBatchPolicy):
         policy.set_precision(precision)
+    if shield == "mpc":
+        from marineformer.baselines.mpc import ShieldedPolicy
+
+        policy = ShieldedPolicy(policy, cfg, n_slots)
     t0 = time.perf_counter()
     results = run_episodes(policy, cfg, scenes, num_envs=num_envs, indices=idx)
     wall = time.perf_counter() - t0
@@ -259,6 +287,7 @@ def evaluate(
         "checkpoint": str(checkpoint) if checkpoint is not None else None,
         "start": start,
         "precision": precision,
+        "shield": shield,
         "summary": summarise(results),
         "wall_seconds": wall,
         "episodes": results,
@@ -286,9 +315,16 @@ def format_table(reports: list[dict[str, Any]]) -> str:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     report = evaluate(
-        args.method, args.test_set, args.episodes, args.start, args.checkpoint, args.num_envs, args.precision
-    )
+        args.method, args.test_set, args.episodes, args.start, args.checkpoint, args.num_envs, args.precision,
+        args.shield,
+    )  # fmt: skip
     print(format_table([report]))
+    sm = report["summary"]
+    if "shield_share" in sm:
+        print(
+            f"shield: checked {sm['shield_near_share'] * 100:.1f} % of the steps, replaced the action on "
+            f"{sm['shield_share'] * 100:.1f} %, {sm['shield_ms_per_step']:.2f} ms per step"
+        )
     print(f"({report['wall_seconds']:.1f} s)")
     if args.out:
         out = Path(args.out)
@@ -323,7 +359,7 @@ def register_cli(sub: Any) -> None:
     c.set_defaults(func=_cmd_compare)
     p = sub.add_parser("eval", help="evaluate a method on a fixed test set")
     p.add_argument("--method", required=True, help=f"one of {available_methods()}")
-    p.add_argument("--test-set", required=True, choices=[*TEST_SETS, *DENSITY_SWEEP])
+    p.add_argument("--test-set", required=True, choices=list(EVAL_SETS))
     p.add_argument("--episodes", type=int, default=TEST_SET_SIZE)
     p.add_argument("--start", type=int, default=0)
     p.add_argument("--checkpoint", default=None, help="policy directory for learned methods")
@@ -335,5 +371,12 @@ def register_cli(sub: Any) -> None:
         default="float32",
         help="a learned method's arithmetic (default float32, as trained and shipped; its rollouts differ a "
         "little between CPUs whose torch kernels differ: float64 gives the same rollouts on all of them)",
+    )
+    p.add_argument(
+        "--shield",
+        choices=[s for s in SHIELDS if s],
+        default=None,
+        help="a safety shield around the method: 'mpc' checks its action near obstacles with the sensor-only "
+        "MPC's model and replaces it when the held action collides (default: none)",
     )
     p.set_defaults(func=_cmd_eval)

@@ -58,6 +58,8 @@ from marineformer.sensors import sonar_returns
 from marineformer.world import (
     COLLISION,
     HIT_NAMES,
+    NO_GRID,
+    NO_POSE,
     OUTCOME_NAMES,
     RUNNING,
     World,
@@ -175,6 +177,8 @@ def _rollout(
     src_pos: np.ndarray,
     src_str: np.ndarray,
     known_r: float,
+    grid: np.ndarray,
+    gpose: np.ndarray,
     so_pos: np.ndarray,
     so_r: np.ndarray,
     n_static: int,
@@ -190,7 +194,8 @@ def _rollout(
     """Cost of ``prefix[:m]`` then steer-for-goal, over the horizon; writes the actions taken.
 
     ``smooth`` weighs the squared change of the (limit-scaled) action per step, starting from
-    the previous action (``pv``, ``pth`` scaled the same way).
+    the previous action (``pv``, ``pth`` scaled the same way). The current is the model's
+    (:func:`marineformer.world.flow_known`: the field, or a sensed ``grid`` when it has cells).
     """
     H = out_actions.shape[0]
     pen = 0.0
@@ -210,7 +215,10 @@ def _rollout(
             d = math.hypot(gx, gy) + 1e-12
             gx /= d
             gy /= d
-            u, w = flow_known(x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq, kx, ky, known_r)
+            u, w = flow_known(
+                x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq, kx, ky, known_r, grid, gpose,
+                wp.extent,
+            )  # fmt: skip
             along = u * gx + w * gy
             px = u - along * gx
             py = w - along * gy
@@ -228,7 +236,7 @@ def _rollout(
             pv = cv
             pth = cth
         x, y, th, v, _, _ = usv_move(
-            wp, x, y, th, v, dv, dth, flow_u, vort_pos, vort_str, src_pos, src_str, kx, ky, known_r
+            wp, x, y, th, v, dv, dth, flow_u, vort_pos, vort_str, src_pos, src_str, kx, ky, known_r, grid, gpose
         )
         hit = False
         for i in range(n_static):
@@ -274,6 +282,8 @@ def _plan(
     src_pos: np.ndarray,
     src_str: np.ndarray,
     known_r: float,
+    grid: np.ndarray,
+    gpose: np.ndarray,
     so_pos: np.ndarray,
     so_r: np.ndarray,
     n_static: int,
@@ -304,7 +314,7 @@ def _plan(
     ) -> float:  # cost of the candidate in ``cand`` (its first m actions), actions into ``taken``
         return _rollout(
             wp, x, y, th, v, t0, cand, m, goal, flow_u, vort_pos, vort_str, src_pos, src_str,
-            known_r, so_pos, so_r, n_static, traj, ao_r, n_ao, clearance, smooth, pv, pth, taken,
+            known_r, grid, gpose, so_pos, so_r, n_static, traj, ao_r, n_ao, clearance, smooth, pv, pth, taken,
         )  # fmt: skip
 
     # 1. the previous best plan, shifted by one step (its tail is steer-for-goal again)
@@ -535,7 +545,8 @@ class OracleLabeler:
             jobs.append((int(i), seed, (
                 w.wp, w.usv_pos[i, 0], w.usv_pos[i, 1], w.usv_theta[i], w.usv_v[i], t0, plan, w.goal[i],
                 w.flow_u[i], w.vort_pos[i], w.vort_str[i], w.src_pos[i], w.src_str[i],
-                -1.0 if oc.flow_radius is None else float(oc.flow_radius), so_pos, so_r, S, traj, ao_r,
+                -1.0 if oc.flow_radius is None else float(oc.flow_radius), NO_GRID, NO_POSE, so_pos, so_r, S,
+                traj, ao_r,
                 n_ao, float(oc.clearance), float(oc.smoothness), int(oc.n_noisy), self._noise, plan,
                 float(oc.temperature), self._labels[i],
             )))  # fmt: skip

@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from marineformer.config import DENSITY_SWEEP, TEST_SETS, env_config_for  # noqa: E402
+from marineformer.config import EVAL_SETS, env_config_for  # noqa: E402
 from marineformer.env import MarineNavEnv  # noqa: E402
 from marineformer.policies import make_policy  # noqa: E402
 
@@ -192,7 +192,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def register_cli(sub: Any) -> None:
     p = sub.add_parser("plot-episode", help="draw one test-set episode (flow, obstacles, trajectory)")
     p.add_argument("--method", required=True)
-    p.add_argument("--test-set", required=True, choices=[*TEST_SETS, *DENSITY_SWEEP])
+    p.add_argument("--test-set", required=True, choices=list(EVAL_SETS))
     p.add_argument("--episode", type=int, required=True)
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--out", required=True, help="PNG (or GIF with --gif) to write")

@@ -39,6 +39,10 @@ from marineformer.sensors import flow_grid, sonar_scan, tracked_indices, tracker
 __all__ = [
     "World",
     "usv_move",
+    "flow_known",
+    "flow_from_grid",
+    "NO_GRID",
+    "NO_POSE",
     "OUTCOME_NAMES",
     "RUNNING",
     "SUCCESS",
@@ -55,6 +59,9 @@ OUTCOME_NAMES = {RUNNING: "running", SUCCESS: "success", COLLISION: "collision",
 # what a collision hit (the kernel tests static obstacles first, so a contact with both is "static")
 HIT_NONE, HIT_STATIC, HIT_DYNAMIC = 0, 1, 2
 HIT_NAMES = {HIT_NONE: None, HIT_STATIC: "static", HIT_DYNAMIC: "dynamic"}
+# usv_move / flow_known's grid arguments when a model uses the field itself, not a sensed grid
+NO_GRID = np.empty((0, 0, 2))
+NO_POSE = np.zeros(4)
 
 
 class WorldParams(NamedTuple):
@@ -155,6 +162,44 @@ def _new_ao_goal(
 
 
 @numba.njit(cache=True, inline="always")
+def flow_from_grid(
+    x: float, y: float, grid: np.ndarray, gpose: np.ndarray, extent: float
+) -> tuple[float, float]:
+    """The current at world (x, y) as a sensed flow grid tells it: bilinear between the cell centres,
+    the nearest edge value beyond them.
+
+    ``grid`` (G, G, 2) holds world-frame vectors at the cells of the USV-centred grid of side
+    ``extent`` (m) laid as the flow sensor lays them (SPEC §5: i along the heading, j to its left),
+    taken where ``gpose`` = (x, y, cos θ, sin θ) was the USV's pose.
+    """
+    G = grid.shape[0]
+    cell = extent / G
+    dx = x - gpose[0]
+    dy = y - gpose[1]
+    lx = gpose[2] * dx + gpose[3] * dy
+    ly = -gpose[3] * dx + gpose[2] * dy
+    fi = min(max((lx + 0.5 * extent) / cell - 0.5, 0.0), G - 1.0)
+    fj = min(max((ly + 0.5 * extent) / cell - 0.5, 0.0), G - 1.0)
+    i0 = min(int(fi), max(G - 2, 0))
+    j0 = min(int(fj), max(G - 2, 0))
+    i1 = min(i0 + 1, G - 1)
+    j1 = min(j0 + 1, G - 1)
+    ai = fi - i0
+    aj = fj - j0
+    out0 = 0.0
+    out1 = 0.0
+    for c in range(2):
+        v = (1.0 - ai) * ((1.0 - aj) * grid[i0, j0, c] + aj * grid[i0, j1, c]) + ai * (
+            (1.0 - aj) * grid[i1, j0, c] + aj * grid[i1, j1, c]
+        )
+        if c == 0:
+            out0 = v
+        else:
+            out1 = v
+    return out0, out1
+
+
+@numba.njit(cache=True, inline="always")
 def flow_known(
     x: float,
     y: float,
@@ -167,9 +212,15 @@ def flow_known(
     known_x: float,
     known_y: float,
     known_r: float,
+    grid: np.ndarray,
+    gpose: np.ndarray,
+    extent: float,
 ) -> tuple[float, float]:
-    """The current at (x, y) as a model knows it: exactly when ``known_r`` < 0, else the
-    current at the nearest point of the disc of radius ``known_r`` around (``known_x``, ``known_y``)."""
+    """The current at (x, y) as a model knows it: from a sensed grid when ``grid`` has cells
+    (:func:`flow_from_grid`; the field's arrays are then unused), else exactly when ``known_r`` < 0,
+    else the current at the nearest point of the disc of radius ``known_r`` around (``known_x``, ``known_y``)."""
+    if grid.shape[0] > 0:
+        return flow_from_grid(x, y, grid, gpose, extent)
     if known_r >= 0.0:
         ox = x - known_x
         oy = y - known_y
@@ -197,6 +248,8 @@ def usv_move(
     known_x: float,
     known_y: float,
     known_r: float,
+    grid: np.ndarray,
+    gpose: np.ndarray,
 ) -> tuple[float, float, float, float, float, float]:
     """One control step of the USV (steps 1–2 above) -> (x, y, θ, v, cos θ, sin θ) after it.
 
@@ -205,7 +258,8 @@ def usv_move(
     and the privileged planner's model (:mod:`marineformer.oracle`), so they cannot drift.
     ``known_r`` < 0 is the true current everywhere (the world). Otherwise (a planner's
     model) the current is known within ``known_r`` of (``known_x``, ``known_y``) and taken,
-    beyond it, as the current at the nearest point of that circle.
+    beyond it, as the current at the nearest point of that circle; a ``grid`` with cells replaces
+    the field by a sensed flow grid (:func:`flow_from_grid`, the observation-only MPC's model).
     """
     dv = min(max(dv, -wp.dv_max), wp.dv_max)
     dth = min(max(dth, -wp.dth_max), wp.dth_max)
@@ -217,8 +271,9 @@ def usv_move(
     h = wp.dt / wp.substeps
     for _ in range(wp.substeps):
         u, w = flow_known(
-            x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq, known_x, known_y, known_r
-        )
+            x, y, flow_u, vort_pos, vort_str, src_pos, src_str, wp.core_sq, known_x, known_y, known_r,
+            grid, gpose, wp.extent,
+        )  # fmt: skip
         x += h * (u + v * c)
         y += h * (w + v * s)
     return x, y, th, v, c, s
@@ -265,6 +320,8 @@ def _step_kernel(
     pref = np.empty((n_ao, 2))
     new_vel = np.empty((n_ao, 2))
     tracked = np.empty(wp.max_tracked, dtype=np.int64)
+    no_grid = np.empty((0, 0, 2))  # the true field (usv_move's grid model unused)
+    no_pose = np.zeros(4)
     for e in range(actions.shape[0]):
         out_reward[e] = 0.0
         out_outcome[e] = RUNNING
@@ -275,7 +332,7 @@ def _step_kernel(
         y0 = usv_pos[e, 1]
         x, y, th, v, c, s = usv_move(
             wp, x0, y0, usv_theta[e], usv_v[e], actions[e, 0], actions[e, 1],
-            flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], 0.0, 0.0, -1.0,
+            flow_u[e], vort_pos[e], vort_str[e], src_pos[e], src_str[e], 0.0, 0.0, -1.0, no_grid, no_pose,
         )  # fmt: skip
         usv_v[e] = v
         usv_theta[e] = th

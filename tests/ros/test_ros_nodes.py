@@ -46,16 +46,38 @@ def test_install_has_what_ros2_run_needs(ros_install: Path, ros_env: dict[str, s
 
 
 def _run_episodes(
-    ros_install: Path, ros_env: dict[str, str], tmp: Path, start: int, n: int, policy: str = "apf"
+    ros_install: Path,
+    ros_env: dict[str, str],
+    tmp: Path,
+    start: int,
+    n: int,
+    policy: str = "apf",
+    shield: str = "",
+    test_set: str = "test-2",
 ) -> tuple[Path, dict]:
     sys.path.insert(0, str(rh.REPO / "scripts"))
     import run_episodes
 
     bag = tmp / "bag"
     report = run_episodes.run(
-        "test-2", start, n, policy, bag, tmp / "logs", install=ros_install, timeout=180.0
+        test_set, start, n, policy, bag, tmp / "logs", install=ros_install, timeout=180.0, shield=shield
     )
     return bag, report
+
+
+@pytest.mark.parametrize(("policy", "shield"), [("mpc", ""), ("apf", "mpc")])
+def test_lockstep_mpc_and_shield_reproduce_marineformer_eval(
+    ros_install: Path, domain_id: int, tmp_path: Path, policy: str, shield: str
+) -> None:
+    """model:=mpc and shield:=mpc in the lock-step orchestration: the same outcomes as marineformer eval."""
+    import run_episodes
+
+    env = rh.node_env(ros_install, domain_id)
+    # val-1 episodes 4-5: obstacles come near, so the shield checks (and the MPC plans around them)
+    _, report = _run_episodes(ros_install, env, tmp_path, start=4, n=2, policy=policy, shield=shield, test_set="val-1")
+    assert report["errors"] == []
+    want, got = run_episodes.check_against_eval(report, "val-1", 4, 2, policy, shield)
+    assert got == want and len(got) == 2
 
 
 @pytest.fixture(scope="module")

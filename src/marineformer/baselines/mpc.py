@@ -1,0 +1,273 @@
+"""A sensor-only MPC (SPEC §8 row "MPC") and the safety shield built on it (row "… + shield").
+
+:class:`MPCPolicy` plans from the observation alone, the same dict the learned
+policies get (:mod:`marineformer.spaces`), never from the simulator:
+
+- *dynamic obstacles*: the tracked ones at their reported positions, velocities
+  and radii, predicted at constant velocity over the horizon (as the tracker's
+  own predictions are);
+- *static obstacles*: every sonar return is a disc of radius ``sonar_radius``
+  whose surface passes through the return point, centred behind it along the
+  beam; returns are kept for ``sonar_memory`` steps in the odometry frame (the
+  ego position and heading the observation reports), so what a beam saw a
+  moment ago is still avoided after the USV turned away from it;
+- *the current*: the 8 × 8 flow grid, bilinear between its cell centres and its
+  edge value beyond them (:func:`marineformer.world.flow_from_grid`), frozen at
+  the pose where it was sensed;
+- *the USV*: SPEC §2's kinematics, through the same ``usv_move`` the world
+  kernel steps with.
+
+Planning is the privileged planner's receding-horizon random shooting
+(:func:`marineformer.oracle._plan`: fixed manoeuvres "hold (Δv, Δθ) for m steps,
+then steer for the goal" plus noisy copies of the previous plan, scored by
+simulating the model), so there is no second simulator. Each plan's random
+draws are seeded from (``seed``, steps since the episode's reset), so the MPC
+is deterministic for a seed, the same in ``marineformer eval`` and in the ROS
+policy node.
+
+:class:`ShieldedPolicy` lets a learned policy drive and the MPC watch: while the
+observation shows an obstacle near (a tracked obstacle's surface within
+``shield_track_m`` or a sonar return within ``shield_sonar_m``), it rolls the
+policy's action, held, over ``shield_horizon`` steps in the MPC's model and
+substitutes the MPC's action when that rollout collides.
+
+Defaults: the sensor-level planner of ``scripts/failure_analysis.py`` section 4
+(horizon 60, 24 noisy plans, 0.6 m soft margin, smoothness 1, planned afresh each
+step); ``sonar_radius``, ``sonar_memory`` and the shield's horizon were chosen on
+the validation sets (``docs/experiments.md``, 2026-12-18).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from marineformer.baselines.common import beam_angles
+from marineformer.config import EnvConfig
+from marineformer.errors import ConfigError
+from marineformer.oracle import _COLLIDE, _plan, _rollout, _seed
+from marineformer.policies import BatchPolicy
+from marineformer.sensors import nearest_obstacle_distances
+from marineformer.world import world_params
+
+__all__ = ["MPCParams", "MPCPolicy", "ShieldedPolicy"]
+
+_EMPTY_FIELD = (
+    np.zeros(2),
+    np.zeros((0, 2)),
+    np.zeros(0),
+    np.zeros((0, 2)),
+    np.zeros(0),
+)  # unused by a grid model
+
+
+@dataclass(frozen=True)
+class MPCParams:
+    horizon: int = 60  # planning horizon (control steps; 15 s)
+    n_noisy: int = 24  # noisy copies of the previous best plan per step
+    noise: tuple[float, float, float] = (0.02, 0.05, 0.1)  # their per-step action noise (σ), cycled
+    clearance: float = 0.6  # soft margin (m) around every obstacle of the model
+    smoothness: float = 1.0  # cost (steps) per unit squared change of the limit-scaled action
+    sonar_radius: float = 0.3  # radius (m) of the disc standing for one sonar return
+    sonar_memory: int = 8  # steps a sonar return is kept (0: this step's returns only)
+    seed: int = 0
+    # the shield
+    shield_track_m: float = 3.0  # act when a tracked obstacle's surface is this close (m) ...
+    shield_sonar_m: float = 2.5  # ... or a sonar return is
+    shield_horizon: int = 16  # steps the policy's action is held in the check rollout
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "noise":
+                if len(v) == 0 or not all(isinstance(x, (int, float)) and x >= 0 for x in v):
+                    raise ConfigError(f"MPCParams.noise={v!r}: give one or more standard deviations >= 0")
+                continue
+            want_int = f.type in ("int", int)
+            if want_int and (isinstance(v, bool) or not isinstance(v, int)):
+                raise ConfigError(f"MPCParams.{f.name}={v!r}: give an int")
+            if not want_int and (
+                isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+            ):
+                raise ConfigError(f"MPCParams.{f.name}={v!r}: give a finite number")
+        positive = ("horizon", "shield_horizon", "sonar_radius")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"MPCParams.{name}={getattr(self, name)!r}: must be > 0")
+        for name in (
+            "n_noisy",
+            "clearance",
+            "smoothness",
+            "sonar_memory",
+            "shield_track_m",
+            "shield_sonar_m",
+        ):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"MPCParams.{name}={getattr(self, name)!r}: must be >= 0")
+
+
+class MPCPolicy:
+    """Batched sensor-only MPC (module docstring); keeps each env's sonar memory and last action."""
+
+    def __init__(self, cfg: EnvConfig, num_envs: int, params: MPCParams | None = None) -> None:
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.p = params or MPCParams()
+        self.wp = world_params(cfg)
+        a = beam_angles(cfg)
+        self._beam = a
+        self._noise = np.asarray(self.p.noise, np.float64)
+        E, B, M = num_envs, cfg.sensors.n_beams, self.p.sonar_memory + 1
+        self._mem_pts = np.zeros((E, M, B, 2))  # sonar disc centres (odometry frame), a ring of steps
+        self._mem_ok = np.zeros((E, M, B), np.bool_)
+        self._t = np.zeros(E, np.int64)  # steps since the env's reset
+        self._plans = np.zeros((E, self.p.horizon, 2))  # row 0: the action last taken
+        self._labels = np.zeros((E, 2))
+        self.cost = np.zeros(E)
+
+    def reset(self, env_mask: np.ndarray) -> None:
+        m = np.asarray(env_mask, np.bool_)
+        self._mem_ok[m] = False
+        self._t[m] = 0
+        self._plans[m] = 0.0
+
+    # -- the model from one observation --------------------------------------------------
+    def remember(self, obs: dict[str, np.ndarray]) -> None:
+        """Store this step's sonar returns (every env); call once per step, before planning."""
+        ego = np.asarray(obs["ego"], np.float64)
+        so = np.asarray(obs["so"], np.float64)
+        th = np.arctan2(ego[:, 8], ego[:, 7])[:, None] + self._beam[None]  # (E, B) world beam angles
+        d = np.stack([np.cos(th), np.sin(th)], axis=-1)
+        centre = ego[:, None, 0:2] + (so[..., 0:1] + self.p.sonar_radius) * d
+        slot = self._t % self._mem_pts.shape[1]
+        rows = np.arange(self.num_envs)
+        self._mem_pts[rows, slot] = centre
+        self._mem_ok[rows, slot] = so[..., 1] > 0.5
+
+    def model(self, obs: dict[str, np.ndarray], i: int) -> tuple[np.ndarray, ...]:
+        """Env ``i``'s planning model: (state, goal, grid, grid pose, static centres, static radii, the
+        tracks' predicted positions (H + 1, n, 2) and radii), all from the observation."""
+        ego = np.asarray(obs["ego"][i], np.float64)
+        x, y, v = ego[0], ego[1], ego[6]
+        c, s = ego[7], ego[8]
+        n = math.hypot(c, s)
+        c, s = (c / n, s / n) if n > 0 else (1.0, 0.0)
+        th = math.atan2(s, c)
+        rot = np.array([[c, -s], [s, c]])
+        cf = np.asarray(obs["cf"][i], np.float64)
+        grid = np.ascontiguousarray(cf @ rot.T)  # world-frame vectors at the sensed cells
+        gpose = np.array([x, y, c, s])
+        pts = self._mem_pts[i][self._mem_ok[i]]
+        so_pos = np.ascontiguousarray(pts.reshape(-1, 2))
+        so_r = np.full(so_pos.shape[0], self.p.sonar_radius)
+        mask = np.asarray(obs["ao_mask"][i]) > 0.5
+        ao = np.asarray(obs["ao"][i], np.float64)[mask]
+        pos = np.array([x, y]) + ao[:, 0:2] @ rot.T
+        vel = ao[:, 2:4] @ rot.T
+        k = np.arange(self.p.horizon + 1, dtype=np.float64)[:, None, None] * self.cfg.world.dt
+        traj = np.ascontiguousarray(pos[None] + k * vel[None])
+        ao_r = np.ascontiguousarray(ao[:, -1])
+        state = np.array([x, y, th, v])
+        return state, np.array(ego[4:6]), grid, gpose, so_pos, so_r, traj, ao_r
+
+    def _seed_of(self, i: int) -> int:
+        return (int(self.p.seed) * 1_000_003 + int(self._t[i])) % (2**32)
+
+    def plan(self, obs: dict[str, np.ndarray], i: int) -> np.ndarray:
+        """The MPC's action (2,) for env ``i`` (after :meth:`remember` of this step)."""
+        p, wp = self.p, self.wp
+        state, goal, grid, gpose, so_pos, so_r, traj, ao_r = self.model(obs, i)
+        plan = self._plans[i]
+        plan[1:] = 0.0  # planned afresh each step; row 0 (the action last taken) feeds the smoothness cost
+        _seed(self._seed_of(i))
+        self.cost[i] = _plan(
+            wp, state[0], state[1], state[2], state[3], 0, plan, goal, *_EMPTY_FIELD, -1.0, grid, gpose,
+            so_pos, so_r, so_r.shape[0], traj, ao_r, ao_r.shape[0], float(p.clearance), float(p.smoothness),
+            int(p.n_noisy), self._noise, plan, 0.0, self._labels[i],
+        )  # fmt: skip
+        return self._labels[i].copy()
+
+    def collides(self, obs: dict[str, np.ndarray], i: int, action: np.ndarray, steps: int) -> bool:
+        """Whether holding ``action`` for ``steps`` steps collides in env ``i``'s model (no margin)."""
+        wp = self.wp
+        state, goal, grid, gpose, so_pos, so_r, traj, ao_r = self.model(obs, i)
+        held = np.tile(np.asarray(action, np.float64), (steps, 1))
+        out = np.empty((steps, 2))
+        cost = _rollout(
+            wp, state[0], state[1], state[2], state[3], 0, held, steps, goal, *_EMPTY_FIELD, -1.0, grid, gpose,
+            so_pos, so_r, so_r.shape[0], traj[: steps + 1], ao_r, ao_r.shape[0], 0.0, 0.0, 0.0, 0.0, out,
+        )  # fmt: skip
+        return bool(cost >= _COLLIDE - steps)
+
+    def applied(self, i: int, action: np.ndarray) -> None:
+        """Record the action env ``i`` was given (its next plan's smoothness starts there); one step on."""
+        lim = np.array([self.wp.dv_max, self.wp.dth_max])
+        self._plans[i, 0] = np.clip(action, -lim, lim)
+
+    def step_done(self) -> None:
+        self._t += 1
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        self.remember(obs)
+        out = np.zeros((self.num_envs, 2), np.float32)
+        for i in range(self.num_envs):
+            a = self.plan(obs, i)
+            self.applied(i, a)
+            out[i] = a
+        self.step_done()
+        return out
+
+
+class ShieldedPolicy:
+    """A learned policy that drives, with the sensor-only MPC as its safety shield (module docstring).
+
+    Per env since its reset: ``near`` (steps the check ran), ``replaced`` (steps the MPC's action
+    replaced the policy's) and ``seconds`` (time in the shield); :meth:`episode_info` reports them.
+    """
+
+    def __init__(self, inner: BatchPolicy, cfg: EnvConfig, num_envs: int, params: MPCParams | None = None):
+        self.inner = inner
+        self.mpc = MPCPolicy(cfg, num_envs, params)
+        self.p = self.mpc.p
+        self.usv_radius = float(cfg.world.usv_radius)
+        self.near = np.zeros(num_envs, np.int64)
+        self.replaced = np.zeros(num_envs, np.int64)
+        self.seconds = np.zeros(num_envs)
+        self.last_replaced = np.zeros(num_envs, np.bool_)
+
+    def reset(self, env_mask: np.ndarray) -> None:
+        m = np.asarray(env_mask, np.bool_)
+        self.inner.reset(m)
+        self.mpc.reset(m)
+        self.near[m] = 0
+        self.replaced[m] = 0
+        self.seconds[m] = 0.0
+
+    def episode_info(self, i: int) -> dict[str, float]:
+        return {
+            "shield_near_steps": int(self.near[i]),
+            "shield_steps": int(self.replaced[i]),
+            "shield_seconds": float(self.seconds[i]),
+        }
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        actions = np.asarray(self.inner.act(obs), np.float32).copy()
+        self.mpc.remember(obs)
+        d_ao, d_so = nearest_obstacle_distances(obs, self.usv_radius)
+        near = (d_ao <= self.p.shield_track_m) | (d_so <= self.p.shield_sonar_m)
+        self.last_replaced[:] = False
+        for i in range(actions.shape[0]):
+            t0 = time.perf_counter()
+            if near[i]:
+                self.near[i] += 1
+                if self.mpc.collides(obs, i, actions[i], self.p.shield_horizon):
+                    actions[i] = self.mpc.plan(obs, i)
+                    self.last_replaced[i] = True
+                    self.replaced[i] += 1
+            self.mpc.applied(i, actions[i])
+            self.seconds[i] += time.perf_counter() - t0
+        self.mpc.step_done()
+        return actions

@@ -275,6 +275,13 @@ def bench_md() -> str:
             "- **ROS latency** (`python bench/ros_latency.py --out results/bench-ros.json`): "
             + _ros_line(json.loads(p.read_text()))
         )
+    for name, flags in (("mpc", "--model mpc"), ("shield", "--model models/mf-dagger5 --shield mpc")):
+        p = RESULTS / f"bench-ros-{name}.json"
+        if p.exists():
+            out.append(
+                f"  The same with `{flags}` (`python bench/ros_latency.py {flags} --out results/{p.name}`): "
+                + _ros_line(json.loads(p.read_text()))
+            )
     return "\n".join(out) if out else "(no benchmark results yet)"
 
 
@@ -290,7 +297,19 @@ def _ros_line(b: dict) -> str:
         f"p50 {s2c['p50_ms']:.2f} ms, p99 **{s2c['p99_ms']:.2f} ms** (target ≤ {b['targets']['sensor_to_cmd_p99_ms']:g} ms); "
         f"inference alone at batch 1, one thread: {inf} (target p99 ≤ {b['targets']['inference_p99_ms']:g} ms); "
         f"lock-step loop {b['loop_steps_per_second']:,.0f} steps/s."
+        + _decision_text(b)
     )
+
+
+def _decision_text(b: dict) -> str:
+    """bench/ros_latency.py's whole decision at batch 1 on one core: the MPC, and the policy with the shield."""
+    if "decision" not in b:
+        return ""
+    parts = "; ".join(
+        f"{k.replace(str(ROOT) + '/', '')} p50 {v['p50_ms']:.2f} ms / p99 **{v['p99_ms']:.2f} ms**"
+        for k, v in b["decision"].items()
+    )
+    return f" Decision at batch 1 on one core: {parts} (target p99 ≤ {b['targets']['decision_p99_ms']:g} ms)."
 
 
 def policies_md() -> str:

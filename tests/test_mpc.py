@@ -147,8 +147,8 @@ def test_flow_from_grid_is_exact_at_the_cells_and_holds_the_edge_beyond() -> Non
     env = MarineNavVectorEnv(env_config_for("val-2"), num_envs=1)
     obs, _ = env.reset(seed=3)
     w, cfg = env.world, env.cfg
-    pol = MPCPolicy(cfg, 1)
-    _, _, grid, gpose, *_ = pol.model(obs, 0)
+    pol = MPCPolicy(cfg, 1, MPCParams(flow_model="grid"))
+    _, _, _, grid, gpose, *_ = pol.model(obs, 0)
     E, G = cfg.sensors.flow_extent, cfg.sensors.flow_grid
     c, s = gpose[2], gpose[3]
 
@@ -186,3 +186,36 @@ def test_bad_mpc_settings_name_the_field(field: str, value: object) -> None:
 def test_eval_refuses_an_unknown_shield() -> None:
     with pytest.raises(ConfigError, match="--shield"):
         evaluate("apf", "val-1", episodes=1, shield="bogus")
+
+
+def test_fit_singularity_recovers_a_uniform_stream_with_a_vortex_and_a_source() -> None:
+    from marineformer.baselines.mpc import fit_singularity
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-2.5, 2.5, (64, 2)) + [3.0, 1.0]
+    uni, z0 = np.array([0.7, 0.4]), np.array([6.5, -1.0])  # outside the sampled patch, as a sink ahead
+    flow = np.array(
+        [
+            flow_at_point(x, y, uni, z0[None], np.array([20.0]), z0[None], np.array([-15.0]), 1e-9)
+            for x, y in pts
+        ]
+    )
+    got_u, got_z0, gam, lam, ratio = fit_singularity(pts, flow)
+    np.testing.assert_allclose(got_u, uni, atol=1e-9)
+    np.testing.assert_allclose(got_z0, z0, atol=1e-9)
+    assert gam == pytest.approx(20.0) and lam == pytest.approx(-15.0) and ratio < 1e-9
+    # a uniform stream alone fits no better than itself: no singularity is accepted for it
+    _, _, _, _, ratio = fit_singularity(pts, np.tile(uni, (64, 1)) + rng.normal(0, 1e-3, (64, 2)))
+    assert ratio > MPCParams().fit_tolerance
+
+
+def test_mpc_flow_models_differ_only_in_the_current() -> None:
+    cfg = env_config_for("val-1")
+    rng = np.random.default_rng(2)
+    obs = _obs(cfg, rng)
+    grid = MPCPolicy(cfg, 1, MPCParams(flow_model="grid")).model(obs, 0)
+    fit = MPCPolicy(cfg, 1, MPCParams(flow_model="fit")).model(obs, 0)
+    for a, b in zip(grid[5:], fit[5:], strict=True):  # the obstacles: the same
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ConfigError, match="MPCParams.flow_model="):
+        MPCParams(flow_model="exact")

@@ -12,6 +12,7 @@ import math
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -74,7 +75,9 @@ def test_lockstep_mpc_and_shield_reproduce_marineformer_eval(
 
     env = rh.node_env(ros_install, domain_id)
     # val-1 episodes 4-5: obstacles come near, so the shield checks (and the MPC plans around them)
-    _, report = _run_episodes(ros_install, env, tmp_path, start=4, n=2, policy=policy, shield=shield, test_set="val-1")
+    _, report = _run_episodes(
+        ros_install, env, tmp_path, start=4, n=2, policy=policy, shield=shield, test_set="val-1"
+    )
     assert report["errors"] == []
     want, got = run_episodes.check_against_eval(report, "val-1", 4, 2, policy, shield)
     assert got == want and len(got) == 2
@@ -189,9 +192,12 @@ def _wait_topic(node, executor, pred, timeout: float) -> bool:
     return False
 
 
-def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
-    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
-) -> None:
+@contextmanager
+def _policy_probe(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path, params: dict, wait: float = 20.0
+):
+    """A policy_node with ``params`` and a probe node: yields (probe, executor, cmds, diags, sensor
+    publishers) once the node subscribes to every sensor topic, with a goal published."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TwistStamped
@@ -201,12 +207,7 @@ def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
     from marine_msgs_py import codecs, qos
 
     proc = rh.start_node(
-        ros_install,
-        "marine_nav",
-        "policy_node",
-        ros_env,
-        {"model": "apf", "lock_step": True},
-        log=tmp_path / "policy.log",
+        ros_install, "marine_nav", "policy_node", ros_env, params, log=tmp_path / "policy.log"
     )
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
@@ -223,8 +224,23 @@ def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
             for name, msg in _sensor_msgs(1).items()
         }
         goal_pub = node.create_publisher(type(codecs.encode_goal(0, [0, 0])), topic("goal"), qos.LATCHED_QOS)
-        assert _wait_topic(node, ex, lambda: all(p.get_subscription_count() for p in pubs.values()), 20.0)
+        assert _wait_topic(node, ex, lambda: all(p.get_subscription_count() for p in pubs.values()), wait)
         goal_pub.publish(codecs.encode_goal(0, [10.0, 5.0]))
+        yield node, ex, cmds, diags, pubs, proc
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        assert rh.stop(proc) in (0, -2, 130), (tmp_path / "policy.log").read_text()[-2000:]
+
+
+def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    from marine_msgs_py import codecs
+
+    with _policy_probe(ros_install, ros_env, tmp_path, {"model": "apf", "lock_step": True}) as (
+        node, ex, cmds, diags, pubs, proc,
+    ):  # fmt: skip
         # a malformed flow cloud (4 x 4) and a NaN sonar are rejected with a diagnostic
         bad = _sensor_msgs(2)
         bad["flow"] = codecs.encode_flow(2, np.zeros((4, 4, 2), np.float32), 5.0)
@@ -255,10 +271,31 @@ def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
         assert all(c.twist.angular.z == 0.0 for c in safe)
         assert safe[-1].twist.linear.x < speed or speed == 0.0
         assert proc.poll() is None
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-        assert rh.stop(proc) in (0, -2, 130), (tmp_path / "policy.log").read_text()[-2000:]
+
+
+def test_policy_node_shield_reports_its_activity_in_diagnostics(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    from marine_msgs_py import codecs
+
+    params = {"model": "apf", "shield": "mpc", "lock_step": True, "diagnostics_period": 0.2}
+    with _policy_probe(ros_install, ros_env, tmp_path, params, wait=60.0) as (node, ex, cmds, diags, pubs, _):
+        for name, msg in _sensor_msgs(5).items():  # a tracked obstacle 1.6 m away: the shield checks
+            pubs[name].publish(msg)
+        # the first plan may compile the planner's kernels (numba's cache is cold on a fresh clone)
+        assert _wait_topic(node, ex, lambda: any(codecs.stamp_to_ns(c.header.stamp) == 5 for c in cmds), 90.0)
+
+        def shield_status() -> dict | None:
+            for d in reversed(diags):
+                for st in d.status:
+                    if st.name == "policy_node: shield":
+                        return {kv.key: kv.value for kv in st.values}
+            return None
+
+        assert _wait_topic(node, ex, lambda: (shield_status() or {}).get("checked_steps") == "1", 10.0)
+        got = shield_status()
+        assert got is not None and got["replaced_steps"] in ("0", "1") and float(got["shield_p99_ms"]) >= 0
+        assert any("+ shield mpc" in st.message for d in diags for st in d.status)
 
 
 def _sensor_msgs(stamp: int) -> dict:

@@ -11,9 +11,12 @@ policies get (:mod:`marineformer.spaces`), never from the simulator:
   beam; returns are kept for ``sonar_memory`` steps in the odometry frame (the
   ego position and heading the observation reports), so what a beam saw a
   moment ago is still avoided after the USV turned away from it;
-- *the current*: the 8 × 8 flow grid, bilinear between its cell centres and its
-  edge value beyond them (:func:`marineformer.world.flow_from_grid`), frozen at
-  the pose where it was sensed;
+- *the current*: from the 8 × 8 flow grid, frozen at the pose where it was
+  sensed: a uniform stream plus one vortex-source singularity fitted to the
+  grid by linear least squares (:func:`fit_singularity`), which carries a nearby
+  sink's or vortex's 1/r field beyond the grid; where that fit is poor, the
+  grid itself, bilinear between its cell centres and its edge value beyond
+  (:func:`marineformer.world.flow_from_grid`; ``flow_model="grid"`` always);
 - *the USV*: SPEC §2's kinematics, through the same ``usv_move`` the world
   kernel steps with.
 
@@ -28,13 +31,15 @@ policy node.
 :class:`ShieldedPolicy` lets a learned policy drive and the MPC watch: while the
 observation shows an obstacle near (a tracked obstacle's surface within
 ``shield_track_m`` or a sonar return within ``shield_sonar_m``), it rolls the
-policy's action, held, over ``shield_horizon`` steps in the MPC's model and
-substitutes the MPC's action when that rollout collides.
+policy's action, held, over ``shield_horizon`` steps in the MPC's model (every
+obstacle grown by ``shield_margin``) and substitutes the MPC's action when that
+rollout collides.
 
 Defaults: the sensor-level planner of ``scripts/failure_analysis.py`` section 4
 (horizon 60, 24 noisy plans, 0.6 m soft margin, smoothness 1, planned afresh each
-step); ``sonar_radius``, ``sonar_memory`` and the shield's horizon were chosen on
-the validation sets (``docs/experiments.md``, 2026-12-18).
+step). Chosen on the validation sets (``docs/experiments.md``, 2026-12-18): the
+fitted current (``flow_model="fit"``), the shield's 16-step (4 s) check and its
+0.6 m margin.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -51,10 +57,11 @@ from marineformer.errors import ConfigError
 from marineformer.oracle import _COLLIDE, _plan, _rollout, _seed
 from marineformer.policies import BatchPolicy
 from marineformer.sensors import nearest_obstacle_distances
-from marineformer.world import world_params
+from marineformer.world import NO_GRID, world_params
 
-__all__ = ["MPCParams", "MPCPolicy", "ShieldedPolicy"]
+__all__ = ["FLOW_MODELS", "MPCParams", "MPCPolicy", "ShieldedPolicy", "fit_singularity"]
 
+FLOW_MODELS = ("grid", "fit")
 _EMPTY_FIELD = (
     np.zeros(2),
     np.zeros((0, 2)),
@@ -78,10 +85,20 @@ class MPCParams:
     shield_track_m: float = 3.0  # act when a tracked obstacle's surface is this close (m) ...
     shield_sonar_m: float = 2.5  # ... or a sonar return is
     shield_horizon: int = 16  # steps the policy's action is held in the check rollout
+    shield_margin: float = 0.6  # the check counts a pass closer than contact + this (m) as a collision
+    # the current's model: "grid" (the flow grid interpolated, its edge value beyond) or "fit" (a uniform
+    # stream plus one vortex-source singularity fitted to the grid by linear least squares, which
+    # extrapolates a nearby vortex's or sink's 1/r field beyond the grid; the grid where it fits badly)
+    flow_model: str = "fit"
+    fit_tolerance: float = 0.5  # "fit" is used when its residual is below this share of a uniform stream's
 
     def __post_init__(self) -> None:
+        if self.flow_model not in FLOW_MODELS:
+            raise ConfigError(f"MPCParams.flow_model={self.flow_model!r}: allowed {', '.join(FLOW_MODELS)}")
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "flow_model":
+                continue
             if f.name == "noise":
                 if len(v) == 0 or not all(isinstance(x, (int, float)) and x >= 0 for x in v):
                     raise ConfigError(f"MPCParams.noise={v!r}: give one or more standard deviations >= 0")
@@ -93,6 +110,10 @@ class MPCParams:
                 isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
             ):
                 raise ConfigError(f"MPCParams.{f.name}={v!r}: give a finite number")
+        if self.shield_horizon > self.horizon:
+            raise ConfigError(
+                f"MPCParams.shield_horizon={self.shield_horizon}: at most the planning horizon ({self.horizon} steps)"
+            )
         positive = ("horizon", "shield_horizon", "sonar_radius")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -104,9 +125,39 @@ class MPCParams:
             "sonar_memory",
             "shield_track_m",
             "shield_sonar_m",
+            "shield_margin",
+            "fit_tolerance",
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"MPCParams.{name}={getattr(self, name)!r}: must be >= 0")
+
+
+def fit_singularity(
+    points: np.ndarray, flow: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+    """Fit u - iv = U + c / (z - z0) to flow samples (N, 2) at world points (N, 2).
+
+    A uniform stream plus a point vortex and a source at one place z0 (c = (Λ - iΓ) / 2π, SPEC §3's
+    potential flow) satisfies (u - iv) z = z0 (u - iv) + U z + (c - U z0): linear in (z0, U, c - U z0),
+    solved by least squares. Returns (uniform (2,), z0 (2,), Γ, Λ, residual / the residual of the
+    best uniform stream alone).
+    """
+    z = points[:, 0] + 1j * points[:, 1]
+    f = flow[:, 0] - 1j * flow[:, 1]
+    a = np.stack([f, z, np.ones_like(z)], axis=1)
+    (z0, u, k), *_ = np.linalg.lstsq(a, f * z, rcond=None)
+    c = k + u * z0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        res = np.linalg.norm(f - (u + c / (z - z0)))
+    base = np.linalg.norm(f - f.mean())
+    ratio = float(res / base) if base > 0 and np.isfinite(res) else float("inf")
+    return (
+        np.array([u.real, -u.imag]),
+        np.array([z0.real, z0.imag]),
+        float(-2 * math.pi * c.imag),
+        float(2 * math.pi * c.real),
+        ratio,
+    )
 
 
 class MPCPolicy:
@@ -127,6 +178,10 @@ class MPCPolicy:
         self._plans = np.zeros((E, self.p.horizon, 2))  # row 0: the action last taken
         self._labels = np.zeros((E, 2))
         self.cost = np.zeros(E)
+        G, ext = cfg.sensors.flow_grid, cfg.sensors.flow_extent
+        cells = (np.arange(G) + 0.5) * ext / G - 0.5 * ext
+        self._cells = np.stack(np.meshgrid(cells, cells, indexing="ij"), axis=-1).reshape(-1, 2)  # USV frame
+        self.fitted = 0  # plans whose current came from the fitted singularity ("fit")
 
     def reset(self, env_mask: np.ndarray) -> None:
         m = np.asarray(env_mask, np.bool_)
@@ -147,9 +202,10 @@ class MPCPolicy:
         self._mem_pts[rows, slot] = centre
         self._mem_ok[rows, slot] = so[..., 1] > 0.5
 
-    def model(self, obs: dict[str, np.ndarray], i: int) -> tuple[np.ndarray, ...]:
-        """Env ``i``'s planning model: (state, goal, grid, grid pose, static centres, static radii, the
-        tracks' predicted positions (H + 1, n, 2) and radii), all from the observation."""
+    def model(self, obs: dict[str, np.ndarray], i: int) -> tuple[Any, ...]:
+        """Env ``i``'s planning model: (state, goal, the current (the field's five arrays, grid, grid
+        pose), static centres, static radii, the tracks' predicted positions (H + 1, n, 2) and radii),
+        all from the observation."""
         ego = np.asarray(obs["ego"][i], np.float64)
         x, y, v = ego[0], ego[1], ego[6]
         c, s = ego[7], ego[8]
@@ -171,7 +227,15 @@ class MPCPolicy:
         traj = np.ascontiguousarray(pos[None] + k * vel[None])
         ao_r = np.ascontiguousarray(ao[:, -1])
         state = np.array([x, y, th, v])
-        return state, np.array(ego[4:6]), grid, gpose, so_pos, so_r, traj, ao_r
+        field: tuple[np.ndarray, ...] = _EMPTY_FIELD
+        if self.p.flow_model == "fit":
+            pts = np.array([x, y]) + self._cells @ rot.T
+            uni, z0, gam, lam, ratio = fit_singularity(pts, grid.reshape(-1, 2))
+            if ratio < self.p.fit_tolerance and np.isfinite([*uni, *z0, gam, lam]).all():
+                field = (uni, z0[None], np.array([gam]), z0[None], np.array([lam]))
+                grid = NO_GRID
+                self.fitted += 1
+        return state, np.array(ego[4:6]), field, grid, gpose, so_pos, so_r, traj, ao_r
 
     def _seed_of(self, i: int) -> int:
         return (int(self.p.seed) * 1_000_003 + int(self._t[i])) % (2**32)
@@ -179,26 +243,30 @@ class MPCPolicy:
     def plan(self, obs: dict[str, np.ndarray], i: int) -> np.ndarray:
         """The MPC's action (2,) for env ``i`` (after :meth:`remember` of this step)."""
         p, wp = self.p, self.wp
-        state, goal, grid, gpose, so_pos, so_r, traj, ao_r = self.model(obs, i)
+        state, goal, field, grid, gpose, so_pos, so_r, traj, ao_r = self.model(obs, i)
         plan = self._plans[i]
         plan[1:] = 0.0  # planned afresh each step; row 0 (the action last taken) feeds the smoothness cost
         _seed(self._seed_of(i))
         self.cost[i] = _plan(
-            wp, state[0], state[1], state[2], state[3], 0, plan, goal, *_EMPTY_FIELD, -1.0, grid, gpose,
+            wp, state[0], state[1], state[2], state[3], 0, plan, goal, *field, -1.0, grid, gpose,
             so_pos, so_r, so_r.shape[0], traj, ao_r, ao_r.shape[0], float(p.clearance), float(p.smoothness),
             int(p.n_noisy), self._noise, plan, 0.0, self._labels[i],
         )  # fmt: skip
         return self._labels[i].copy()
 
-    def collides(self, obs: dict[str, np.ndarray], i: int, action: np.ndarray, steps: int) -> bool:
-        """Whether holding ``action`` for ``steps`` steps collides in env ``i``'s model (no margin)."""
+    def collides(
+        self, obs: dict[str, np.ndarray], i: int, action: np.ndarray, steps: int, margin: float = 0.0
+    ) -> bool:
+        """Whether holding ``action`` for ``steps`` steps collides in env ``i``'s model, every obstacle
+        grown by ``margin`` (m)."""
         wp = self.wp
-        state, goal, grid, gpose, so_pos, so_r, traj, ao_r = self.model(obs, i)
+        state, goal, field, grid, gpose, so_pos, so_r, traj, ao_r = self.model(obs, i)
         held = np.tile(np.asarray(action, np.float64), (steps, 1))
         out = np.empty((steps, 2))
         cost = _rollout(
-            wp, state[0], state[1], state[2], state[3], 0, held, steps, goal, *_EMPTY_FIELD, -1.0, grid, gpose,
-            so_pos, so_r, so_r.shape[0], traj[: steps + 1], ao_r, ao_r.shape[0], 0.0, 0.0, 0.0, 0.0, out,
+            wp, state[0], state[1], state[2], state[3], 0, held, steps, goal, *field, -1.0, grid, gpose,
+            so_pos, so_r + margin, so_r.shape[0], traj[: steps + 1], ao_r + margin, ao_r.shape[0], 0.0, 0.0, 0.0,
+            0.0, out,
         )  # fmt: skip
         return bool(cost >= _COLLIDE - steps)
 
@@ -263,7 +331,7 @@ class ShieldedPolicy:
             t0 = time.perf_counter()
             if near[i]:
                 self.near[i] += 1
-                if self.mpc.collides(obs, i, actions[i], self.p.shield_horizon):
+                if self.mpc.collides(obs, i, actions[i], self.p.shield_horizon, self.p.shield_margin):
                     actions[i] = self.mpc.plan(obs, i)
                     self.last_replaced[i] = True
                     self.replaced[i] += 1

@@ -172,14 +172,16 @@ def main(argv: list[str] | None = None) -> int:
     policy, label, cfg = make_node_policy(args.model, core.cfg)
     from marineformer.baselines.mpc import MPCPolicy, ShieldedPolicy
 
-    decision = {
-        "mpc": inference_latency(MPCPolicy(cfg, 1), observations),
-        f"{label} + shield mpc": inference_latency(ShieldedPolicy(policy, cfg, 1), observations),
-    }
+    decision = {"mpc": inference_latency(MPCPolicy(cfg, 1), observations)}
+    if not isinstance(policy, MPCPolicy):
+        decision[f"{label} + shield mpc"] = inference_latency(ShieldedPolicy(policy, cfg, 1), observations)
     if args.shield:
         policy = ShieldedPolicy(policy, cfg, 1)
         label += f" + shield {args.shield}"
+    from marineformer.evaluation import cpu_name
+
     result = {
+        "machine": {"cpu": cpu_name(), "cores": os.cpu_count()},
         "policy": label,
         "steps": args.steps,
         "sensor_to_cmd": _pct(lat),

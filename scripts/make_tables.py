@@ -280,22 +280,28 @@ def bench_md() -> str:
         if p.exists():
             out.append(
                 f"  The same with `{flags}` (`python bench/ros_latency.py {flags} --out results/{p.name}`): "
-                + _ros_line(json.loads(p.read_text()))
+                + _ros_line(json.loads(p.read_text()), targets=False)
             )
     return "\n".join(out) if out else "(no benchmark results yet)"
 
 
-def _ros_line(b: dict) -> str:
+def _ros_line(b: dict, targets: bool = True) -> str:
+    """One bench/ros_latency.py JSON; ``targets``: the learned policy's latency targets (the MPC's and the
+    shield's are their decision's)."""
     s2c = b["sensor_to_cmd"]
     inf = "; ".join(
         f"{k.replace(str(ROOT) + '/', '')} p50 {v['p50_ms']:.2f} ms / p99 {v['p99_ms']:.2f} ms"
         for k, v in b["inference"].items()
     )
+    cpu = f" ({b['machine']['cpu']})" if "machine" in b else ""
     return (
-        f"sensor message in → command out over {s2c['n']:,} lock-step steps with the "
+        f"sensor message in → command out{cpu} over {s2c['n']:,} lock-step steps with the "
         f"{b['policy'].replace(str(ROOT) + '/', '')} policy: "
-        f"p50 {s2c['p50_ms']:.2f} ms, p99 **{s2c['p99_ms']:.2f} ms** (target ≤ {b['targets']['sensor_to_cmd_p99_ms']:g} ms); "
-        f"inference alone at batch 1, one thread: {inf} (target p99 ≤ {b['targets']['inference_p99_ms']:g} ms); "
+        f"p50 {s2c['p50_ms']:.2f} ms, p99 **{s2c['p99_ms']:.2f} ms**"
+        + (f" (target ≤ {b['targets']['sensor_to_cmd_p99_ms']:g} ms)" if targets else "")
+        + f"; inference alone at batch 1, one thread: {inf}"
+        + (f" (target p99 ≤ {b['targets']['inference_p99_ms']:g} ms)" if targets else "")
+        + "; "
         f"lock-step loop {b['loop_steps_per_second']:,.0f} steps/s."
         + _decision_text(b)
     )

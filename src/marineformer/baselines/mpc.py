@@ -110,10 +110,6 @@ class MPCParams:
                 isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
             ):
                 raise ConfigError(f"MPCParams.{f.name}={v!r}: give a finite number")
-        if self.shield_horizon > self.horizon:
-            raise ConfigError(
-                f"MPCParams.shield_horizon={self.shield_horizon}: at most the planning horizon ({self.horizon} steps)"
-            )
         positive = ("horizon", "shield_horizon", "sonar_radius")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -130,6 +126,10 @@ class MPCParams:
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"MPCParams.{name}={getattr(self, name)!r}: must be >= 0")
+        if self.shield_horizon > self.horizon:
+            raise ConfigError(
+                f"MPCParams.shield_horizon={self.shield_horizon}: at most the planning horizon ({self.horizon} steps)"
+            )
 
 
 def fit_singularity(
@@ -247,7 +247,7 @@ class MPCPolicy:
         plan = self._plans[i]
         plan[1:] = 0.0  # planned afresh each step; row 0 (the action last taken) feeds the smoothness cost
         _seed(self._seed_of(i))
-        self.cost[i] = _plan(
+        self.cost[i] = _plan(  # type: ignore[call-arg]
             wp, state[0], state[1], state[2], state[3], 0, plan, goal, *field, -1.0, grid, gpose,
             so_pos, so_r, so_r.shape[0], traj, ao_r, ao_r.shape[0], float(p.clearance), float(p.smoothness),
             int(p.n_noisy), self._noise, plan, 0.0, self._labels[i],
@@ -263,7 +263,7 @@ class MPCPolicy:
         state, goal, field, grid, gpose, so_pos, so_r, traj, ao_r = self.model(obs, i)
         held = np.tile(np.asarray(action, np.float64), (steps, 1))
         out = np.empty((steps, 2))
-        cost = _rollout(
+        cost = _rollout(  # type: ignore[call-arg]
             wp, state[0], state[1], state[2], state[3], 0, held, steps, goal, *field, -1.0, grid, gpose,
             so_pos, so_r + margin, so_r.shape[0], traj[: steps + 1], ao_r + margin, ao_r.shape[0], 0.0, 0.0, 0.0,
             0.0, out,

@@ -110,7 +110,9 @@ def check_against_eval(
 
     spec = make_node_policy(policy, env_config_for(test_set))[1]
     method, ckpt = (spec, None) if not spec.startswith("checkpoint ") else ("mf-ppo", spec[11:])
-    ref = evaluate(method, test_set, episodes, start, checkpoint=ckpt, shield=shield or None)
+    # batch 1, as the node acts: a learned network's float32 actions differ in their last bits between batch
+    # sizes (other kernels), and an episode can amplify that (README, Reproducibility)
+    ref = evaluate(method, test_set, episodes, start, checkpoint=ckpt, num_envs=1, shield=shield or None)
     want = [(e["index"], e["outcome"], e["steps"]) for e in ref["episodes"]]
     got = [(e["index"], e["outcome"], e["steps"]) for e in report["episodes"]]
     return want, got

@@ -224,3 +224,30 @@ def test_float64_policy_follows_float32_and_gives_the_same_rollouts_with_narrowe
         assert rep["precision"] == "float64"
         runs.append([(e["outcome"], e["steps"], e["path_length"]) for e in rep["episodes"]])
     assert runs[0] == runs[1]
+
+
+def test_a_learned_method_alone_is_its_shipped_policy_or_refused() -> None:
+    """eval --method mf-ppo without --checkpoint is the shipped MF-PPO (never an untrained network)."""
+    from marineformer.errors import CheckpointError
+
+    alone = evaluate("mf-ppo", "test-2", episodes=4, num_envs=4)
+    shipped = evaluate("mf-ppo", "test-2", episodes=4, num_envs=4, checkpoint="models/mf-ppo")
+    assert alone["checkpoint"] == "models/mf-ppo"
+    key = [(e["outcome"], e["steps"]) for e in alone["episodes"]]
+    assert key == [(e["outcome"], e["steps"]) for e in shipped["episodes"]]
+    with pytest.raises(CheckpointError, match="'mlp-ppo' has no shipped policy"):
+        evaluate("mlp-ppo", "test-2", episodes=1)
+
+
+def test_node_policy_specs_resolve_or_are_refused() -> None:
+    from marineformer.bag_eval import make_node_policy
+    from marineformer.errors import CheckpointError, ConfigError
+
+    cfg = env_config_for("test-2")
+    assert make_node_policy("mf-ppo", cfg)[1] == "checkpoint models/mf-ppo"
+    assert make_node_policy("default", cfg)[1] == make_node_policy("", cfg)[1]
+    assert make_node_policy("mpc", cfg)[1] == "mpc"
+    with pytest.raises(CheckpointError, match="no policy directory at '/nonexistent'"):
+        make_node_policy("/nonexistent", cfg)
+    with pytest.raises(ConfigError, match="unknown method 'bogus'"):
+        make_node_policy("bogus", cfg)

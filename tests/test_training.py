@@ -71,7 +71,9 @@ def test_tiny_end_to_end_then_load_and_act(trained_run: Path) -> None:
     batch = make_policy("mf-ppo", env.cfg, 1, trained_run)
     policy.reset()
     np.testing.assert_allclose(batch.act(obs), policy.act({k: v[0] for k, v in obs.items()})[None], atol=1e-6)
-    untrained = make_policy("ppo-gru", env.cfg, 2, None)
+    from marineformer.nn.methods import untrained_policy
+
+    untrained = untrained_policy("gru", env.cfg, 2)
     two = {k: np.repeat(v, 2, 0) for k, v in obs.items()}
     assert untrained.act(two).shape == (2, 2)
 

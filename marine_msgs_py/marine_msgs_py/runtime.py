@@ -9,17 +9,25 @@
   signal handler invalidates the context before the executor stops, so a timer that
   publishes at that moment raises "publisher's context is invalid") → the node's
   ``close()`` if it has one, ``destroy_node()`` and ``rclpy.try_shutdown()``.
+  A node that cannot start (a bad parameter, a missing or wrong checkpoint, an existing
+  output) ends with one line on stderr, ``<executable>: <what to fix>``, and exit status 2:
+  no traceback.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from collections.abc import Callable
 from typing import Any
 
 from marine_msgs_py import topics
 
-__all__ = ["SPIN_PERIOD_S", "msg_class", "run_node"]
+__all__ = ["SPIN_PERIOD_S", "START_FAILED", "msg_class", "run_node"]
+
+START_FAILED = 2
+"""Exit status of a node that could not start (its one-line reason is on stderr)."""
 
 SPIN_PERIOD_S = 0.1
 """Longest wait of the default spin: how late a node notices that a signal shut its context down."""
@@ -37,12 +45,19 @@ def run_node(
 ) -> None:
     """Create the node with ``make_node()`` and run ``work(node)`` (default: spin until shutdown)."""
     import rclpy
+    from rclpy.exceptions import NameValidationException, ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
     node = None
     try:
-        node = make_node()
+        try:
+            node = make_node()
+        except (ValueError, OSError, ParameterException, NameValidationException) as exc:
+            # bad input at start-up (the core's errors are ValueErrors): one line that says what to fix
+            prog = os.path.basename(sys.argv[0]) or "node"
+            print(f"{prog}: {type(exc).__name__}: {exc}".replace("\n", " "), file=sys.stderr)
+            raise SystemExit(START_FAILED) from None
         if work is None:
             executor = SingleThreadedExecutor()
             executor.add_node(node)

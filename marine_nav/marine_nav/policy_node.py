@@ -19,8 +19,15 @@ obstacle is near and replaces it when the held action collides in its model
 (:class:`marineformer.baselines.mpc.ShieldedPolicy`); /diagnostics then carries
 a "shield" status: how many steps it checked and replaced, and its latency.
 
-Parameters: model ("" = the shipped MF-PPO under models/ if present, else apf; a
-checkpoint directory; or a method name such as apf, orca, mpc, mf-ppo), shield
+Input staleness is judged on a steady wall clock whatever ``use_sim_time`` says (a
+stopped simulator freezes /clock), and everything the node publishes is stamped on
+the sensors' clock: a command with its step's stamp, safe commands and diagnostics
+with the last step's stamp plus the steady time since it arrived.
+
+Parameters: model ("" or "default" = the shipped MF-PPO under models/ if present,
+else apf; a checkpoint directory; or a method name: apf, orca, mpc, or a learned one
+such as mf-ppo, which stands for its shipped policy and is refused if it has none;
+after start-up the parameter reads what the node resolved it to), shield
 ("" = none, or mpc), test_set (the
 env config whose sensor layout and limits to use; a checkpoint brings its own),
 namespace, lock_step (reliable sensor QoS), control_rate (Hz), stale_periods,
@@ -39,7 +46,9 @@ from marine_msgs_py.errors import CodecError
 from marine_msgs_py.observation import SensorLayout, StepAssembler, StepData, build_observation
 from marine_msgs_py.runtime import msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from marine_msgs_py import codecs, qos, topics
 from marineformer.bag_eval import command_from_action, make_node_policy
@@ -63,7 +72,6 @@ class PolicyNode(Node):
         self.declare_parameter("stale_periods", 2.0)
         self.declare_parameter("diagnostics_period", 1.0)
         self.declare_parameter("threads", 1)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         p = self.get_parameter
         for name in ("control_rate", "stale_periods", "diagnostics_period"):
             if not float(p(name).value) > 0:
@@ -80,12 +88,18 @@ class PolicyNode(Node):
             from marineformer.evaluation import SHIELDS
 
             if shield not in SHIELDS:
-                raise ValueError(f"shield must be one of {[s for s in SHIELDS if s]} or empty, got {shield!r}")
+                raise ValueError(
+                    f"shield must be one of {[s for s in SHIELDS if s]} or empty, got {shield!r}"
+                )
             from marineformer.baselines.mpc import ShieldedPolicy
 
             self.shield = ShieldedPolicy(self.policy, self.cfg, 1)
             self.policy = self.shield
             self.policy_name += f" + shield {shield}"
+        # the parameter reads what the node runs: the checkpoint or method the model resolved to
+        resolved = self.policy_name.removeprefix("checkpoint ").split(" + shield")[0]
+        self.set_parameters([Parameter("model", Parameter.Type.STRING, resolved)])
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.shield_ms: deque[float] = deque(maxlen=2000)  # the shield's time per step
         self._shield_s = 0.0  # the shield's seconds this episode at the last step
         self.layout = SensorLayout.from_config(self.cfg)
@@ -112,22 +126,35 @@ class PolicyNode(Node):
             self.create_subscription(msg_class(name), topics.topic(name, ns), self._input_cb(name), sq)
 
         self.first_rx: dict[int, float] = {}  # stamp -> perf_counter of its first message
+        self.last_stamp_ns: int | None = None  # the stamp (the sensors' clock) of the last acted step
         self.last_step_wall = 0.0  # monotonic time of the last acted step (0: none yet)
         self.last_speed = 0.0
         self.safe_mode = False
         self.rejected = 0
         self.last_rejection = ""
+        self.last_rejection_wall = 0.0
         self.steps = 0
         self.episodes = 0
         self.lat_ms: deque[float] = deque(maxlen=2000)
         self.inf_ms: deque[float] = deque(maxlen=2000)
-        self.create_timer(self.period, self._on_control_timer)
-        self.create_timer(float(p("diagnostics_period").value), self._publish_diagnostics)
+        # the watchdog and the diagnostics run on a steady wall clock whatever use_sim_time says: with
+        # simulated time a stopped simulator freezes /clock, and timers on it would never fire again
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.period, self._on_control_timer, clock=self.steady)
+        self.create_timer(float(p("diagnostics_period").value), self._publish_diagnostics, clock=self.steady)
         self.get_logger().info(f"policy_node: {self.policy_name}, {1 / self.period:.2f} Hz, namespace {ns}")
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
         for prm in params:
-            if prm.name in ("model", "shield", "test_set", "namespace", "lock_step", "control_rate", "threads"):
+            if prm.name in (
+                "model",
+                "shield",
+                "test_set",
+                "namespace",
+                "lock_step",
+                "control_rate",
+                "threads",
+            ):
                 return SetParametersResult(successful=False, reason=f"{prm.name} is fixed at start-up")
             if prm.name in ("stale_periods", "diagnostics_period") and not float(prm.value) > 0:
                 return SetParametersResult(successful=False, reason=f"{prm.name} must be > 0")
@@ -160,6 +187,7 @@ class PolicyNode(Node):
     def _reject(self, name: str, reason: str) -> None:
         self.rejected += 1
         self.last_rejection = f"{name}: {reason}"
+        self.last_rejection_wall = time.monotonic()
         self.get_logger().warn(f"rejected {name} message: {reason}", throttle_duration_sec=1.0)
         self._publish_status(
             [
@@ -209,6 +237,7 @@ class PolicyNode(Node):
             del self.first_rx[s]
         self.last_speed = speed
         self.last_step_wall = time.monotonic()
+        self.last_stamp_ns = step.stamp_ns
         self.steps += 1
         if self.safe_mode:
             self.safe_mode = False
@@ -223,8 +252,7 @@ class PolicyNode(Node):
             return
         w = self.cfg.world
         self.last_speed = max(self.last_speed - w.max_delta_v, 0.0)
-        stamp = self.get_clock().now().nanoseconds
-        self.pub_cmd.publish(codecs.encode_cmd(stamp, self.last_speed, 0.0, w.dt))
+        self.pub_cmd.publish(codecs.encode_cmd(self._now_ns(), self.last_speed, 0.0, w.dt))
         if not self.safe_mode:
             self.safe_mode = True
             self.get_logger().warn(
@@ -248,8 +276,16 @@ class PolicyNode(Node):
             {"age_s": f"{age:.3f}", "stale_after_s": f"{self.stale_after:.3f}", "safe_mode": self.safe_mode},
         )
 
+    def _now_ns(self) -> int:
+        """Now on the sensors' clock, which stamps every step and command: the last step's stamp plus the
+        steady time since it arrived (simulated time in lock-step, frozen /clock or not); before any
+        step, the node's clock."""
+        if self.last_stamp_ns is None:
+            return int(self.get_clock().now().nanoseconds)
+        return self.last_stamp_ns + int(1e9 * (time.monotonic() - self.last_step_wall))
+
     def _publish_status(self, statuses: list[codecs.DiagStatus]) -> None:
-        self.pub_diag.publish(codecs.encode_diagnostics(self.get_clock().now().nanoseconds, statuses))
+        self.pub_diag.publish(codecs.encode_diagnostics(self._now_ns(), statuses))
 
     def _publish_diagnostics(self) -> None:
         age = time.monotonic() - self.last_step_wall if self.last_step_wall else float("inf")
@@ -270,8 +306,10 @@ class PolicyNode(Node):
                 "episodes": self.episodes,
             },
         )
+        # ERROR only while the last rejection is newer than the last step acted on: the count stays
+        bad = self.rejected > 0 and self.last_rejection_wall >= self.last_step_wall
         inp = self._status(
-            _ERROR if self.rejected and self.last_rejection else _OK,
+            _ERROR if bad else _OK,
             "input",
             f"{self.rejected} messages rejected" + (f"; last {self.last_rejection}" if self.rejected else ""),
             {"rejected_total": self.rejected},

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from marineformer.config import EnvConfig, env_config_for
-from marineformer.errors import MarineFormerError
+from marineformer.errors import CheckpointError, MarineFormerError
 
 __all__ = [
     "BagError",
@@ -75,14 +75,20 @@ def default_model_dir() -> Path | None:
 
 
 def make_node_policy(spec: str | None, cfg: EnvConfig) -> tuple[Any, str, EnvConfig]:
-    """The batch-of-one policy for ``spec``: a checkpoint directory, a method name, or ""
-    for the shipped MF-PPO (``models/``) when present, else APF. Returns (policy, label, env config)."""
-    from marineformer.policies import make_policy
+    """The batch-of-one policy for ``spec``: a checkpoint directory, a method name (a learned one
+    stands for its shipped policy, refused if it has none), or "" / "default" for the shipped MF-PPO
+    (``models/``) when present, else APF. Returns (policy, label naming what it resolved to, env config).
+
+    A path that does not exist is refused (CheckpointError), an unknown method too (ConfigError)."""
+    from marineformer.nn.methods import SHIPPED, shipped_checkpoint
+    from marineformer.policies import available_methods, make_policy
 
     spec = (spec or "").strip()
-    if not spec:
+    if spec in ("", "default"):
         found = default_model_dir()
         spec = str(found) if found is not None else "apf"
+    elif spec in SHIPPED:
+        spec = str(shipped_checkpoint(spec))
     path = Path(spec).expanduser()
     if path.exists():
         from marineformer.policy import load_batch_policy, read_checkpoint
@@ -90,7 +96,14 @@ def make_node_policy(spec: str | None, cfg: EnvConfig) -> tuple[Any, str, EnvCon
         ckpt_cfg = read_checkpoint(path).env_cfg
         # the checkpoint's sensors and limits, the requested test set's obstacles
         env_cfg = ckpt_cfg.replace(obstacles=cfg.obstacles).validate()
-        return load_batch_policy(path, 1, env_cfg), f"checkpoint {path}", env_cfg
+        shown = path.resolve()
+        shown = shown.relative_to(Path.cwd()) if shown.is_relative_to(Path.cwd()) else shown
+        return load_batch_policy(path, 1, env_cfg), f"checkpoint {shown}", env_cfg
+    if "/" in spec or spec.startswith((".", "~")):
+        raise CheckpointError(
+            f"no policy directory at {spec!r}: give an existing checkpoint directory, 'default', or a method "
+            f"({', '.join(available_methods())})"
+        )
     return make_policy(spec, cfg, 1), spec, cfg
 
 
@@ -527,6 +540,10 @@ def format_episodes(rows: list[dict[str, Any]]) -> str:
 def _cmd_bag_eval(args: argparse.Namespace) -> int:
     report = evaluate_bag(args.bag, policy=args.policy)
     s = report["summary"]
+    if report["errors"] and not report["episodes"]:  # nothing to summarise: only what is wrong
+        for err in report["errors"]:
+            print(f"marineformer bag-eval: error: {err}", file=sys.stderr)
+        return 1
     print(format_episodes(report["episodes"]))
     pl = "-" if s["path_length"] is None else f"{s['path_length']:.2f} m"
     print(

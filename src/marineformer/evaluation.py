@@ -271,6 +271,10 @@ def evaluate(
     if shield not in SHIELDS:
         raise ConfigError(f"--shield {shield!r} is invalid: allowed {', '.join(s for s in SHIELDS if s)}")
     n_slots = min(num_envs, episodes)
+    from marineformer.nn.methods import SHIPPED, shipped_checkpoint
+
+    if checkpoint is None and method in SHIPPED:  # a learned method alone: its shipped policy, or refused
+        checkpoint = _display_path(shipped_checkpoint(method))
     policy: BatchPolicy = make_policy(method, cfg, n_slots, checkpoint)
     if isinstance(policy, MarineBatchPolicy):
         policy.set_precision(precision)
@@ -292,6 +296,12 @@ def evaluate(
         "wall_seconds": wall,
         "episodes": results,
     }
+
+
+def _display_path(path: Path) -> Path:
+    """``path`` relative to the working directory when it lies below it (reports name no machine paths)."""
+    path = path.resolve()
+    return path.relative_to(Path.cwd()) if path.is_relative_to(Path.cwd()) else path
 
 
 def _fmt(x: float | None, spec: str) -> str:
@@ -362,7 +372,12 @@ def register_cli(sub: Any) -> None:
     p.add_argument("--test-set", required=True, choices=list(EVAL_SETS))
     p.add_argument("--episodes", type=int, default=TEST_SET_SIZE)
     p.add_argument("--start", type=int, default=0)
-    p.add_argument("--checkpoint", default=None, help="policy directory for learned methods")
+    p.add_argument(
+        "--checkpoint",
+        default=None,
+        help="policy directory for learned methods (default: the method's shipped policy under models/, "
+        "if it has one)",
+    )
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--out", default=None, help="write the JSON report here")
     p.add_argument(

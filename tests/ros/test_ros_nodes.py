@@ -183,6 +183,25 @@ def test_truncated_bag_gives_error_and_complete_episodes(lockstep_run, tmp_path:
     assert main([str(foreign)]) == 2
 
 
+def test_a_foreign_bag_gets_its_error_and_no_empty_summary(tmp_path: Path, capsys) -> None:
+    """A valid MCAP bag of another project: the error alone, not "0 complete episodes: SR 0.0 %" first."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from marineformer.bag_eval import main
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    bag = tmp_path / "chatter"
+    with Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/chatter", "std_msgs/msg/String", typestore=ts)
+        msg = ts.types["std_msgs/msg/String"](data="hello")
+        w.write(conn, 1, ts.serialize_cdr(msg, "std_msgs/msg/String"))
+    assert main([str(bag)]) == 1
+    out, err = capsys.readouterr()
+    assert "complete episodes" not in out + err and "SR" not in out
+    assert "no MarineFormer episode topic" in err
+
+
 def _wait_topic(node, executor, pred, timeout: float) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -260,6 +279,19 @@ def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
             pubs[name].publish(msg)
         assert _wait_topic(node, ex, lambda: any(codecs.stamp_to_ns(c.header.stamp) == 5 for c in cmds), 10.0)
         speed = next(c for c in cmds if codecs.stamp_to_ns(c.header.stamp) == 5).twist.linear.x
+        # valid input again: the periodic "input" status returns to OK, the count of rejections stays
+        n_diag = len(diags)
+
+        def input_ok() -> bool:
+            return any(
+                st.name == "policy_node: input"
+                and st.level == b"\x00"
+                and {kv.key: kv.value for kv in st.values}.get("rejected_total") == "2"
+                for d in diags[n_diag:]
+                for st in d.status
+            )
+
+        assert _wait_topic(node, ex, input_ok, 5.0)
         # then silence: safe commands (no turning, slowing down) and a WARN diagnostic
         n0 = len(cmds)
 
@@ -296,6 +328,75 @@ def test_policy_node_shield_reports_its_activity_in_diagnostics(
         got = shield_status()
         assert got is not None and got["replaced_steps"] in ("0", "1") and float(got["shield_p99_ms"]) >= 0
         assert any("+ shield mpc" in st.message for d in diags for st in d.status)
+
+
+def test_policy_node_goes_safe_with_sim_time_when_the_clock_stops(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """use_sim_time:=true and no /clock after one step: the watchdog still fires (a steady clock), and
+    the safe commands and diagnostics carry the sensors' clock, like every command."""
+    from marine_msgs_py import codecs
+
+    params = {"model": "apf", "lock_step": True, "use_sim_time": True, "diagnostics_period": 0.5}
+    with _policy_probe(ros_install, ros_env, tmp_path, params) as (node, ex, cmds, diags, pubs, proc):
+        stamp = 7_000_000_000  # 7 s of simulated time
+        for name, msg in _sensor_msgs(stamp).items():
+            pubs[name].publish(msg)
+        assert _wait_topic(
+            node, ex, lambda: any(codecs.stamp_to_ns(c.header.stamp) == stamp for c in cmds), 10.0
+        )
+        n0 = len(cmds)
+        assert _wait_topic(node, ex, lambda: len(cmds) >= n0 + 3, 10.0), "no safe command on a frozen /clock"
+        safe = [codecs.stamp_to_ns(c.header.stamp) for c in cmds[n0:]]
+        assert all(stamp < t < stamp + 60_000_000_000 for t in safe), (
+            safe
+        )  # the sensors' clock, not wall time
+        assert safe == sorted(safe)
+        assert _wait_topic(node, ex, lambda: len(diags) > 0, 5.0)
+        d_stamps = [codecs.stamp_to_ns(d.header.stamp) for d in diags]
+        assert all(t < stamp + 60_000_000_000 for t in d_stamps), d_stamps
+        assert proc.poll() is None
+
+
+def test_policy_node_model_reports_what_it_resolved(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """model:=mf-ppo is the shipped MF-PPO (never an untrained network), and the parameter says so."""
+    from rcl_interfaces.srv import GetParameters
+
+    with _policy_probe(ros_install, ros_env, tmp_path, {"model": "mf-ppo", "lock_step": True}) as (
+        node, ex, *_,
+    ):  # fmt: skip
+        cli = node.create_client(GetParameters, "/policy_node/get_parameters")
+        assert cli.wait_for_service(timeout_sec=10.0)
+        fut = cli.call_async(GetParameters.Request(names=["model"]))
+        assert _wait_topic(node, ex, fut.done, 10.0)
+        assert fut.result().values[0].string_value == "models/mf-ppo"
+
+
+@pytest.mark.parametrize(
+    ("pkg", "exe", "params", "says"),
+    [
+        ("marine_nav", "policy_node", {"model": "/nonexistent"}, "no policy directory"),
+        ("marine_nav", "policy_node", {"model": "mlp-ppo"}, "no shipped policy"),
+        ("marine_nav", "policy_node", {"control_rate": -1.0}, "control_rate must be > 0"),
+        ("marine_nav", "policy_node", {"test_set": "bogus"}, "unknown test set"),
+        ("marine_nav", "recorder_node", {"output": str(rh.REPO / "bags" / "demo")}, "exists already"),
+        ("marine_nav", "trainer_node", {"mode": "bogus"}, "mode must be"),
+        ("marine_sim", "sim_node", {"test_set": "bogus"}, "test_set must be one of"),
+    ],
+)
+def test_a_node_with_bad_start_up_parameters_ends_with_one_line(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path, pkg: str, exe: str, params: dict, says: str
+) -> None:
+    cmd = [str(ros_install / pkg / "lib" / pkg / exe), "--ros-args"]
+    for k, v in params.items():
+        cmd += ["-p", f"{k}:={v}"]
+    out = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in (out.stdout + out.stderr).splitlines() if ln.strip()]
+    assert out.returncode == 2, out
+    assert len(lines) == 1 and lines[0].startswith(f"{exe}: ") and says in lines[0], lines
+    assert "Traceback" not in out.stderr
 
 
 def _sensor_msgs(stamp: int) -> dict:

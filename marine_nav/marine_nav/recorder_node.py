@@ -7,7 +7,14 @@ default) with ``rosbags``: ``Writer(path, version=9, storage_plugin=MCAP)`` and 
 time (ns). SIGINT or SIGTERM closes the bag (MCAP summary and metadata.yaml), so
 it is readable by rosbags, ``ros2 bag`` and mcap tools.
 
-Parameters: output (bag directory, must not exist; default bags/rec-<time>),
+Crash safety: every ``flush_period`` seconds (default 0.5) the pending MCAP chunk is
+closed, written and fsynced, so a recorder killed outright (SIGKILL, power loss)
+loses at most the last ``flush_period`` of messages; ``marineformer bag-eval`` and
+the replay read every complete chunk of such an unclosed file and say how much was
+unreadable. (rosbags' writer alone keeps up to 1 MiB in memory and closes a chunk
+only when it is full: a killed recorder left an empty file.)
+
+Parameters: output (bag directory, must not exist; default bags/rec-<time>), flush_period (s),
 namespace, lock_step (reliable sensor subscriptions, as the lock-step simulator
 publishes; otherwise best effort), diagnostics (also record /diagnostics),
 markers (also record <ns>/markers).
@@ -15,12 +22,14 @@ markers (also record <ns>/markers).
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from marine_msgs_py.runtime import msg_class, run_node
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -46,7 +55,11 @@ class RecorderNode(Node):
         self.declare_parameter("lock_step", False)
         self.declare_parameter("diagnostics", True)
         self.declare_parameter("markers", True)
+        self.declare_parameter("flush_period", 0.5)
         p = self.get_parameter
+        self.flush_period = float(p("flush_period").value)
+        if not self.flush_period > 0:
+            raise ValueError(f"flush_period must be > 0 s, got {self.flush_period}")
         out = str(p("output").value) or f"bags/rec-{time.strftime('%Y%m%d-%H%M%S')}"
         self.path = Path(out)
         if self.path.exists():
@@ -60,6 +73,7 @@ class RecorderNode(Node):
         self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         self.count = 0
+        self._last_flush = time.monotonic()
         sensor_rx = qos.sensor_qos(bool(p("lock_step").value))
         rel = {topics.topic(n, ns) for n in (topics.GOAL, topics.EPISODE)}
         sensors = {topics.topic(n, ns) for n in topics.SENSOR_TOPICS}
@@ -67,14 +81,28 @@ class RecorderNode(Node):
             conn = self.writer.add_connection(name, msgtype, typestore=self.typestore)
             profile = _LATCHED_RX if name in rel else sensor_rx if name in sensors else qos.CMD_QOS
             self.create_subscription(msg_class(msgtype), name, self._writer_cb(conn), profile, raw=True)
+        # also when nothing arrives: what is pending reaches the disk within a period (a steady clock,
+        # as a frozen /clock must not stop it)
+        self.create_timer(self.flush_period, self.flush, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"recording {len(wanted)} topics to {self.path}")
 
     def _writer_cb(self, conn: Any):  # noqa: ANN202
         def cb(raw: bytes) -> None:
             self.writer.write(conn, time.time_ns(), raw)
             self.count += 1
+            if time.monotonic() - self._last_flush >= self.flush_period:
+                self.flush()
 
         return cb
+
+    def flush(self) -> None:
+        """Close the pending MCAP chunk and put it on disk (rosbags' McapWriter, rosbags pinned)."""
+        storage = getattr(self.writer, "storage", None) if self.writer is not None else None
+        if storage is not None and storage.chunk.bio.tell():
+            storage.close_chunk()
+            storage.bio.flush()
+            os.fsync(storage.bio.fileno())
+        self._last_flush = time.monotonic()
 
     def close(self) -> None:
         if self.writer is not None:

@@ -218,8 +218,9 @@ def _scan_mcap(file: Path, out: BagContents, typestore: Any) -> None:
                 if top:
                     out.truncated = True
                     out.errors.append(
-                        f"{file} is truncated at byte {pos} of {len(data)} (an incomplete record); "
-                        "read the complete records before it"
+                        f"{file} is truncated at byte {pos} of {len(data)} (an incomplete record): "
+                        f"read the complete records before it, {len(data) - pos:,} bytes "
+                        f"({100 * (len(data) - pos) / len(data):.1f} %) unreadable"
                     )
                 return
             body = memoryview(buf)[body_start : body_start + length]

@@ -446,3 +446,45 @@ def test_recorder_closes_bag_on_sigterm(ros_install: Path, ros_env: dict[str, st
     with Reader(bag) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts["/usv/odom"] > 5 and counts["/clock"] > 5 and counts["/usv/markers"] >= 1
+
+
+def test_recorder_killed_outright_loses_at_most_a_second(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """SIGKILL the recorder (no close, no metadata.yaml): bag-eval still recovers every episode that
+    ended more than a second before the kill, as marineformer eval plays them."""
+    import os
+    import signal
+
+    from marineformer.bag_eval import evaluate_bag
+    from marineformer.evaluation import evaluate
+
+    bag = tmp_path / "killed"
+    rec = rh.start_node(
+        ros_install, "marine_nav", "recorder_node", ros_env, {"output": bag, "lock_step": True},
+        log=tmp_path / "rec.log",
+    )  # fmt: skip
+    pol = rh.start_node(
+        ros_install, "marine_nav", "policy_node", ros_env, {"model": "apf", "lock_step": True},
+        log=tmp_path / "policy.log",
+    )  # fmt: skip
+    sim_params = {
+        "episode_count": 4, "lock_step": True, "wait_for_subscribers": 2, "shutdown_when_done": True,
+        "step_timeout": 2.0,
+    }  # fmt: skip
+    sim = rh.start_node(ros_install, "marine_sim", "sim_node", ros_env, sim_params, log=tmp_path / "sim.log")
+    try:
+        assert sim.wait(180) == 0, (tmp_path / "sim.log").read_text()[-2000:]
+        time.sleep(1.5)  # every episode ended more than a second ago
+        os.killpg(rec.pid, signal.SIGKILL)
+        rec.wait(10)
+    finally:
+        rh.stop(pol)
+        if rec.poll() is None:
+            rh.stop(rec)
+    assert not (bag / "metadata.yaml").exists()  # it really was not closed
+    report = evaluate_bag(bag)
+    assert report["errors"] and "metadata.yaml" in report["errors"][0]
+    ref = evaluate("apf", "test-2", episodes=4, start=0, num_envs=1)
+    want = [(e["index"], e["outcome"], e["steps"]) for e in ref["episodes"]]
+    assert [(e["index"], e["outcome"], e["steps"]) for e in report["episodes"]] == want

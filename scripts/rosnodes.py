@@ -61,7 +61,9 @@ def start(
     env: dict[str, str],
     install: Path | None,
     log: Path | None = None,
+    namespace: str = "",
 ) -> subprocess.Popen:
+    """Start a node in its own process group (``namespace``: its ``-r __ns:=…``; "" for the default)."""
     if install is not None and (install / pkg / "lib" / pkg / exe).exists():
         cmd = [str(install / pkg / "lib" / pkg / exe)]
     else:
@@ -73,6 +75,8 @@ def start(
         if v == "":
             continue  # rcl cannot parse an empty override: the node's default ("") applies
         cmd += ["-p", f"{k}:={v}"]
+    if namespace:
+        cmd += ["-r", f"__ns:={namespace}"]
     out = open(log, "wb") if log is not None else subprocess.DEVNULL
     return subprocess.Popen(
         cmd, env=env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True

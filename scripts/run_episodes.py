@@ -40,9 +40,10 @@ def run(
     timeout: float = 600.0,
     step_timeout: float = 2.0,
     shield: str = "",
+    namespace: str = "",
 ) -> dict:
     """Run the episodes, record ``bag``; returns the bag evaluation report (``shield``: the policy
-    node's ``shield`` parameter, "" for none)."""
+    node's ``shield`` parameter, "" for none; ``namespace``: every node's ``-r __ns:=…``, "" for /usv)."""
     install = install if install is not None else rosnodes.default_install()
     env = rosnodes.node_env(install, rosnodes.domain_id())
     logs.mkdir(parents=True, exist_ok=True)
@@ -56,6 +57,7 @@ def run(
             env,
             install,
             logs / "recorder.log",
+            namespace=namespace,
         )
         procs.append(rec)
         pol = rosnodes.start(
@@ -65,6 +67,7 @@ def run(
             env,
             install,
             logs / "policy.log",
+            namespace=namespace,
         )
         procs.append(pol)
         sim = rosnodes.start(
@@ -82,6 +85,7 @@ def run(
             env,
             install,
             logs / "sim.log",
+            namespace=namespace,
         )
         procs.append(sim)
         t0 = time.monotonic()
@@ -181,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--install", type=Path, default=None, help="colcon install tree (default ./install)")
     ap.add_argument("--timeout", type=float, default=600.0)
     ap.add_argument("--shield", default="", help="the policy node's safety shield: mpc (default: none)")
+    ap.add_argument("--namespace", default="", help="every node's namespace (-r __ns:=…; default /usv)")
     ap.add_argument("--check", action="store_true", help="also run marineformer eval and compare outcomes")
     args = ap.parse_args(argv)
     bag = args.bag or rosnodes.REPO / "bags" / f"run-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -194,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         args.install,
         args.timeout,
         shield=args.shield,
+        namespace=args.namespace,
     )
     print(format_episodes(report["episodes"]))
     s = report["summary"]
@@ -208,7 +214,9 @@ def main(argv: list[str] | None = None) -> int:
     for err in report["errors"]:
         print(f"error: {err}", file=sys.stderr)
     if args.check:
-        want, got = check_against_eval(report, args.test_set, args.start, args.episodes, args.policy, args.shield)
+        want, got = check_against_eval(
+            report, args.test_set, args.start, args.episodes, args.policy, args.shield
+        )
         print("marineformer eval agrees" if want == got else f"MISMATCH: eval {want} vs ROS {got}")
         return 0 if want == got else 1
     return 1 if report["errors"] else 0

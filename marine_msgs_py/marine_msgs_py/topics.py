@@ -1,7 +1,9 @@
 """Topic names, frames and message types of the MarineFormer interface (SPEC §9).
 
-All USV topics live under a namespace (default ``/usv``); ``/clock`` and
-``/diagnostics`` are global. Frames follow REP-103/105: ``map`` is the world
+All USV topics live under the node's namespace (default ``/usv``; ``-r __ns:=/boat2``
+or ``ROS_NAMESPACE=/boat2`` moves every topic of every node, so several boats share
+a domain); the nodes use the relative names below. ``/clock`` and ``/diagnostics``
+are global. Frames follow REP-103/105: ``map`` is the world
 frame of the core (x east, y north, z up), ``base_link`` the USV frame (x along
 the steering heading θ, y to its left).
 
@@ -34,6 +36,7 @@ __all__ = [
     "MSG_TYPES",
     "topic",
     "recorded_topics",
+    "node_namespace",
 ]
 
 DEFAULT_NAMESPACE = "/usv"
@@ -71,6 +74,15 @@ MSG_TYPES: dict[str, str] = {
     CLOCK: "rosgraph_msgs/msg/Clock",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
+
+
+def node_namespace() -> str:
+    """The namespace a node is created in unless ``-r __ns:=…`` says otherwise: ``ROS_NAMESPACE`` if set,
+    else :data:`DEFAULT_NAMESPACE`."""
+    import os
+
+    ns = os.environ.get("ROS_NAMESPACE", "").strip()
+    return ns if ns else DEFAULT_NAMESPACE
 
 
 def topic(name: str, namespace: str = DEFAULT_NAMESPACE) -> str:

@@ -30,7 +30,7 @@ such as mf-ppo, which stands for its shipped policy and is refused if it has non
 after start-up the parameter reads what the node resolved it to), shield
 ("" = none, or mpc), test_set (the
 env config whose sensor layout and limits to use; a checkpoint brings its own),
-namespace, lock_step (reliable sensor QoS), control_rate (Hz), stale_periods,
+lock_step (reliable sensor QoS), control_rate (Hz), stale_periods,
 diagnostics_period (s), threads (torch threads, default 1).
 """
 
@@ -61,12 +61,12 @@ _OK, _WARN, _ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 
 class PolicyNode(Node):
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault("namespace", topics.node_namespace())
         super().__init__("policy_node", **kwargs)
         world = WorldConfig()
         self.declare_parameter("model", "")
         self.declare_parameter("shield", "")
         self.declare_parameter("test_set", "test-2")
-        self.declare_parameter("namespace", topics.DEFAULT_NAMESPACE)
         self.declare_parameter("lock_step", False)
         self.declare_parameter("control_rate", 1.0 / world.dt)
         self.declare_parameter("stale_periods", 2.0)
@@ -106,24 +106,22 @@ class PolicyNode(Node):
         self.asm = StepAssembler(self.layout)
         self.period = 1.0 / float(p("control_rate").value)
         self.stale_after = float(p("stale_periods").value) * self.period
-        ns = str(p("namespace").value)
+        ns = self.get_namespace()
         lock = bool(p("lock_step").value)
 
-        self.pub_cmd = self.create_publisher(msg_class(topics.CMD), topics.topic(topics.CMD, ns), qos.CMD_QOS)
+        self.pub_cmd = self.create_publisher(msg_class(topics.CMD), topics.CMD, qos.CMD_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
         # the episode subscription first: when it and a sensor are ready together, it runs first
-        self.create_subscription(
-            msg_class(topics.EPISODE), topics.topic(topics.EPISODE, ns), self._on_episode, qos.LATCHED_QOS
-        )
+        self.create_subscription(msg_class(topics.EPISODE), topics.EPISODE, self._on_episode, qos.LATCHED_QOS)
         self.create_subscription(
             msg_class(topics.GOAL),
-            topics.topic(topics.GOAL, ns),
+            topics.GOAL,
             lambda m: self._on_input(topics.GOAL, m),
             qos.LATCHED_QOS,
         )
         sq = qos.sensor_qos(lock)
         for name in topics.SENSOR_TOPICS:
-            self.create_subscription(msg_class(name), topics.topic(name, ns), self._input_cb(name), sq)
+            self.create_subscription(msg_class(name), name, self._input_cb(name), sq)
 
         self.first_rx: dict[int, float] = {}  # stamp -> perf_counter of its first message
         self.last_stamp_ns: int | None = None  # the stamp (the sensors' clock) of the last acted step
@@ -150,7 +148,6 @@ class PolicyNode(Node):
                 "model",
                 "shield",
                 "test_set",
-                "namespace",
                 "lock_step",
                 "control_rate",
                 "threads",

@@ -15,7 +15,7 @@ unreadable. (rosbags' writer alone keeps up to 1 MiB in memory and closes a chun
 only when it is full: a killed recorder left an empty file.)
 
 Parameters: output (bag directory, must not exist; default bags/rec-<time>), flush_period (s),
-namespace, lock_step (reliable sensor subscriptions, as the lock-step simulator
+lock_step (reliable sensor subscriptions, as the lock-step simulator
 publishes; otherwise best effort), diagnostics (also record /diagnostics),
 markers (also record <ns>/markers).
 """
@@ -49,9 +49,9 @@ _LATCHED_RX = QoSProfile(
 
 class RecorderNode(Node):
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault("namespace", topics.node_namespace())
         super().__init__("recorder_node", **kwargs)
         self.declare_parameter("output", "")
-        self.declare_parameter("namespace", topics.DEFAULT_NAMESPACE)
         self.declare_parameter("lock_step", False)
         self.declare_parameter("diagnostics", True)
         self.declare_parameter("markers", True)
@@ -65,7 +65,7 @@ class RecorderNode(Node):
         if self.path.exists():
             raise FileExistsError(f"bag {self.path} exists already: choose another -p output:=…")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        ns = str(p("namespace").value)
+        ns = self.get_namespace()  # record this namespace's topics (and the global ones)
         wanted = topics.recorded_topics(ns, diagnostics=bool(p("diagnostics").value))
         if not bool(p("markers").value):
             wanted.pop(topics.topic(topics.MARKERS, ns))

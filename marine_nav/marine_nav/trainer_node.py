@@ -12,7 +12,7 @@ checkpoint (safetensors + JSON) that ``policy_node -p model:=…`` and
 ``marineformer.load_policy`` load.
 
 Parameters: mode (sim | bags), out, arch (marineformer | gru | mlp), test_set,
-steps, num_envs, seed, bags, epochs, namespace. The node exits when training ends.
+steps, num_envs, seed, bags, epochs. The node exits when training ends.
 """
 
 from __future__ import annotations
@@ -73,6 +73,7 @@ class _ProgressEnv:
 
 class TrainerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault("namespace", topics.node_namespace())
         super().__init__("trainer_node", **kwargs)
         self.declare_parameter("mode", "sim")
         self.declare_parameter("out", "runs/ros-train")
@@ -83,12 +84,10 @@ class TrainerNode(Node):
         self.declare_parameter("seed", 0)
         self.declare_parameter("bags", "")
         self.declare_parameter("epochs", 20)
-        self.declare_parameter("namespace", topics.DEFAULT_NAMESPACE)
         mode = str(self.get_parameter("mode").value)
         if mode not in ("sim", "bags"):
             raise ValueError(f"mode must be 'sim' or 'bags', got {mode!r}")
-        ns = str(self.get_parameter("namespace").value)
-        self.pub = self.create_publisher(String, topics.topic("training", ns), qos.LATCHED_QOS)
+        self.pub = self.create_publisher(String, "training", qos.LATCHED_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
         self.result: Path | None = None
 

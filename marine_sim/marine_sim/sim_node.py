@@ -15,7 +15,7 @@ Modes
 
 Parameters (defaults from ``marineformer.config``): test_set, seed (-1 = the fixed
 test-set episodes, >= 0 = training-distribution scenes from that seed),
-episode_start, episode_count (0 = all), rate, lock_step, namespace, step_timeout,
+episode_start, episode_count (0 = all), rate, lock_step, step_timeout,
 wait_for_subscribers (lock-step: sensor subscribers to wait for before the first
 step), marker_period (steps; 0 = no markers), shutdown_when_done.
 """
@@ -47,6 +47,7 @@ _T0_NS = 1_000_000_000  # first simulated stamp (t = 1 s; t = 0 reads as "unset"
 
 class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault("namespace", topics.node_namespace())
         super().__init__("sim_node", **kwargs)
         world = WorldConfig()
         self.declare_parameter("test_set", "test-2")
@@ -55,7 +56,6 @@ class SimNode(Node):
         self.declare_parameter("episode_count", 1)
         self.declare_parameter("rate", 1.0 / world.dt)
         self.declare_parameter("lock_step", False)
-        self.declare_parameter("namespace", topics.DEFAULT_NAMESPACE)
         self.declare_parameter("step_timeout", 1.0)
         self.declare_parameter("wait_for_subscribers", 0)
         self.declare_parameter("marker_period", 4)
@@ -82,25 +82,13 @@ class SimNode(Node):
             seed=int(p("seed").value),
             cfg=self.cfg,
         )
-        ns = str(p("namespace").value)
         sq = qos.sensor_qos(self.lock_step)
-        self.pub = {
-            name: self.create_publisher(msg_class(name), topics.topic(name, ns), sq)
-            for name in topics.SENSOR_TOPICS
-        }
-        self.pub_goal = self.create_publisher(
-            msg_class(topics.GOAL), topics.topic(topics.GOAL, ns), qos.LATCHED_QOS
-        )
-        self.pub_episode = self.create_publisher(
-            msg_class(topics.EPISODE), topics.topic(topics.EPISODE, ns), qos.LATCHED_QOS
-        )
-        self.pub_markers = self.create_publisher(
-            msg_class(topics.MARKERS), topics.topic(topics.MARKERS, ns), qos.MARKER_QOS
-        )
+        self.pub = {name: self.create_publisher(msg_class(name), name, sq) for name in topics.SENSOR_TOPICS}
+        self.pub_goal = self.create_publisher(msg_class(topics.GOAL), topics.GOAL, qos.LATCHED_QOS)
+        self.pub_episode = self.create_publisher(msg_class(topics.EPISODE), topics.EPISODE, qos.LATCHED_QOS)
+        self.pub_markers = self.create_publisher(msg_class(topics.MARKERS), topics.MARKERS, qos.MARKER_QOS)
         self.pub_clock = self.create_publisher(msg_class(topics.CLOCK), topics.CLOCK, qos.CLOCK_QOS)
-        self.sub_cmd = self.create_subscription(
-            msg_class(topics.CMD), topics.topic(topics.CMD, ns), self._on_cmd, qos.CMD_QOS
-        )
+        self.sub_cmd = self.create_subscription(msg_class(topics.CMD), topics.CMD, self._on_cmd, qos.CMD_QOS)
 
         self.stamp_ns = _T0_NS
         self.waiting_ns: int | None = None  # lock-step: the stamp whose command we wait for
@@ -139,7 +127,7 @@ class SimNode(Node):
         return ""
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
-        fixed = {"test_set", "seed", "episode_start", "episode_count", "lock_step", "namespace", "rate"}
+        fixed = {"test_set", "seed", "episode_start", "episode_count", "lock_step", "rate"}
         for prm in params:
             if prm.name in fixed:
                 return SetParametersResult(successful=False, reason=f"{prm.name} is fixed at start-up")
@@ -287,8 +275,6 @@ class SimNode(Node):
         else:
             action = np.zeros(2, np.float32)
         self._advance(action)
-
-
 
 
 def _spin_until_done(node: SimNode) -> None:

@@ -272,3 +272,12 @@ def test_markers_round_trip_scene_usv_obstacles_and_flow() -> None:
         c, s = math.cos(st["usv_theta"]), math.sin(st["usv_theta"])
         usv_axes = np.stack([c * world[:, 0] + s * world[:, 1], -s * world[:, 0] + c * world[:, 1]], 1)
         np.testing.assert_allclose(usv_axes.reshape(obs["cf"].shape), obs["cf"], atol=1e-5)
+
+
+def test_node_namespace_follows_ros_namespace(monkeypatch) -> None:
+    from marine_msgs_py import topics
+
+    monkeypatch.delenv("ROS_NAMESPACE", raising=False)
+    assert topics.node_namespace() == "/usv"
+    monkeypatch.setenv("ROS_NAMESPACE", "/boat2")
+    assert topics.node_namespace() == "/boat2"

@@ -367,7 +367,7 @@ def test_policy_node_model_reports_what_it_resolved(
     with _policy_probe(ros_install, ros_env, tmp_path, {"model": "mf-ppo", "lock_step": True}) as (
         node, ex, *_,
     ):  # fmt: skip
-        cli = node.create_client(GetParameters, "/policy_node/get_parameters")
+        cli = node.create_client(GetParameters, "/usv/policy_node/get_parameters")
         assert cli.wait_for_service(timeout_sec=10.0)
         fut = cli.call_async(GetParameters.Request(names=["model"]))
         assert _wait_topic(node, ex, fut.done, 10.0)
@@ -488,3 +488,36 @@ def test_recorder_killed_outright_loses_at_most_a_second(
     ref = evaluate("apf", "test-2", episodes=4, start=0, num_envs=1)
     want = [(e["index"], e["outcome"], e["steps"]) for e in ref["episodes"]]
     assert [(e["index"], e["outcome"], e["steps"]) for e in report["episodes"]] == want
+
+
+def test_two_boats_in_one_domain_under_two_namespaces(
+    ros_install: Path, domain_id: int, tmp_path: Path
+) -> None:
+    """-r __ns:=/boat1 and /boat2 move every topic of every node: two lock-step runs side by side in one
+    ROS domain, each reproducing marineformer eval, each bag holding its own boat's topics only."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import run_episodes
+    from rosbags.rosbag2 import Reader
+
+    rh.node_env(ros_install, domain_id)
+    runs = {"/boat1": 0, "/boat2": 2}
+
+    def one(ns: str) -> dict:
+        out = tmp_path / ns.strip("/")
+        return run_episodes.run(
+            "test-2", runs[ns], 2, "apf", out / "bag", out / "logs", install=ros_install, timeout=180.0,
+            namespace=ns,
+        )  # fmt: skip
+
+    with ThreadPoolExecutor(2) as pool:
+        reports = dict(zip(runs, pool.map(one, runs), strict=True))
+    for ns, start in runs.items():
+        rep = reports[ns]
+        assert rep["errors"] == [] and rep["namespace"] == ns
+        want, got = run_episodes.check_against_eval(rep, "test-2", start, 2, "apf")
+        assert got == want and len(got) == 2
+        with Reader(tmp_path / ns.strip("/") / "bag") as reader:
+            names = {c.topic for c in reader.connections}
+        assert f"{ns}/odom" in names and f"{ns}/cmd" in names
+        assert all(n.startswith(ns + "/") or n in ("/clock", "/diagnostics") for n in names), names

@@ -24,7 +24,7 @@ from typing import Any
 
 from marine_msgs_py import topics
 
-__all__ = ["SPIN_PERIOD_S", "START_FAILED", "msg_class", "run_node"]
+__all__ = ["SPIN_PERIOD_S", "START_FAILED", "declare", "msg_class", "run_node"]
 
 START_FAILED = 2
 """Exit status of a node that could not start (its one-line reason is on stderr)."""
@@ -38,6 +38,31 @@ def msg_class(name: str) -> type:
     type_name = topics.MSG_TYPES.get(name, name)
     pkg, _, cls = type_name.split("/")
     return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+
+
+def declare(
+    node: Any,
+    name: str,
+    default: Any,
+    description: str,
+    *,
+    read_only: bool = True,
+    low: float | None = None,
+    high: float | None = None,
+) -> Any:
+    """Declare a parameter with its ``ParameterDescriptor`` (what ``ros2 param describe`` shows: the
+    description, ``read_only`` for start-up-only ones, a range for numbers); returns its value."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    d = ParameterDescriptor(description=description, read_only=read_only)
+    if low is not None and high is not None:
+        if isinstance(default, float):
+            d.floating_point_range = [
+                FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)
+            ]
+        elif isinstance(default, int) and not isinstance(default, bool):
+            d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+    return node.declare_parameter(name, default, d).value
 
 
 def run_node(

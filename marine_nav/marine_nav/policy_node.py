@@ -44,7 +44,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from marine_msgs_py.errors import CodecError
 from marine_msgs_py.observation import SensorLayout, StepAssembler, StepData, build_observation
-from marine_msgs_py.runtime import msg_class, run_node
+from marine_msgs_py.runtime import declare, msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -64,14 +64,34 @@ class PolicyNode(Node):
         kwargs.setdefault("namespace", topics.node_namespace())
         super().__init__("policy_node", **kwargs)
         world = WorldConfig()
-        self.declare_parameter("model", "")
-        self.declare_parameter("shield", "")
-        self.declare_parameter("test_set", "test-2")
-        self.declare_parameter("lock_step", False)
-        self.declare_parameter("control_rate", 1.0 / world.dt)
-        self.declare_parameter("stale_periods", 2.0)
-        self.declare_parameter("diagnostics_period", 1.0)
-        self.declare_parameter("threads", 1)
+        # model is refused after start-up by _on_set_parameters, not read_only: it is set once to what it resolved to
+        declare(self, "model", "", "'' or 'default' (the shipped MF-PPO), a checkpoint directory, or a method "
+                "(apf, orca, mpc; a learned one such as mf-ppo is its shipped policy); after start-up: what it "
+                "resolved to. Start-up only", read_only=False)  # fmt: skip
+        declare(
+            self,
+            "shield",
+            "",
+            "'' (none) or mpc: the sensor-only MPC checks the model's action near obstacles",
+        )
+        declare(
+            self, "test_set", "test-2", "the env config (sensor layout, limits) when the model brings none"
+        )
+        declare(
+            self, "lock_step", False, "reliable sensor subscriptions, as the lock-step simulator publishes"
+        )
+        declare(
+            self,
+            "control_rate",
+            1.0 / world.dt,
+            "Hz of the watchdog (the control rate)",
+            low=0.1,
+            high=1000.0,
+        )
+        declare(self, "stale_periods", 2.0, "control periods without a complete step before the safe command",
+                read_only=False, low=0.5, high=1000.0)  # fmt: skip
+        declare(self, "diagnostics_period", 1.0, "s between /diagnostics reports", low=0.01, high=3600.0)
+        declare(self, "threads", 1, "torch threads of a learned model", low=1, high=256)
         p = self.get_parameter
         for name in ("control_rate", "stale_periods", "diagnostics_period"):
             if not float(p(name).value) > 0:

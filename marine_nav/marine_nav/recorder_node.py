@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from marine_msgs_py.runtime import msg_class, run_node
+from marine_msgs_py.runtime import declare, msg_class, run_node
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -51,11 +51,20 @@ class RecorderNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault("namespace", topics.node_namespace())
         super().__init__("recorder_node", **kwargs)
-        self.declare_parameter("output", "")
-        self.declare_parameter("lock_step", False)
-        self.declare_parameter("diagnostics", True)
-        self.declare_parameter("markers", True)
-        self.declare_parameter("flush_period", 0.5)
+        declare(self, "output", "", "bag directory to create (must not exist); '' = bags/rec-<time>")
+        declare(
+            self, "lock_step", False, "reliable sensor subscriptions, as the lock-step simulator publishes"
+        )
+        declare(self, "diagnostics", True, "also record /diagnostics")
+        declare(self, "markers", True, "also record <ns>/markers")
+        declare(
+            self,
+            "flush_period",
+            0.5,
+            "s between chunk flushes: what a killed recorder can lose",
+            low=0.01,
+            high=60.0,
+        )
         p = self.get_parameter
         self.flush_period = float(p("flush_period").value)
         if not self.flush_period > 0:

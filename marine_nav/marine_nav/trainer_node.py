@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from marine_msgs_py.runtime import run_node
+from marine_msgs_py.runtime import declare, run_node
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -75,15 +75,17 @@ class TrainerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         kwargs.setdefault("namespace", topics.node_namespace())
         super().__init__("trainer_node", **kwargs)
-        self.declare_parameter("mode", "sim")
-        self.declare_parameter("out", "runs/ros-train")
-        self.declare_parameter("arch", "marineformer")
-        self.declare_parameter("test_set", "test-2")
-        self.declare_parameter("steps", 100_000)
-        self.declare_parameter("num_envs", 16)
-        self.declare_parameter("seed", 0)
-        self.declare_parameter("bags", "")
-        self.declare_parameter("epochs", 20)
+        declare(
+            self, "mode", "sim", "sim: PPO with the simulator in the loop; bags: behaviour cloning from bags"
+        )
+        declare(self, "out", "runs/ros-train", "run directory")
+        declare(self, "arch", "marineformer", "network: marineformer, gru or mlp")
+        declare(self, "test_set", "test-2", "the training distribution's env config")
+        declare(self, "steps", 100_000, "env steps (mode sim)", low=1, high=10**12)
+        declare(self, "num_envs", 16, "parallel envs (mode sim)", low=1, high=4096)
+        declare(self, "seed", 0, "training seed", low=0, high=2**31 - 1)
+        declare(self, "bags", "", "comma-separated bag directories (mode bags)")
+        declare(self, "epochs", 20, "passes over the bags (mode bags)", low=1, high=100_000)
         mode = str(self.get_parameter("mode").value)
         if mode not in ("sim", "bags"):
             raise ValueError(f"mode must be 'sim' or 'bags', got {mode!r}")

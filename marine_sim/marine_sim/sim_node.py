@@ -29,7 +29,7 @@ import numpy as np
 import rclpy
 from marine_msgs_py.errors import CodecError
 from marine_msgs_py.markers import dynamic_markers, scene_markers
-from marine_msgs_py.runtime import SPIN_PERIOD_S, msg_class, run_node
+from marine_msgs_py.runtime import SPIN_PERIOD_S, declare, msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
@@ -50,16 +50,29 @@ class SimNode(Node):
         kwargs.setdefault("namespace", topics.node_namespace())
         super().__init__("sim_node", **kwargs)
         world = WorldConfig()
-        self.declare_parameter("test_set", "test-2")
-        self.declare_parameter("seed", -1)
-        self.declare_parameter("episode_start", 0)
-        self.declare_parameter("episode_count", 1)
-        self.declare_parameter("rate", 1.0 / world.dt)
-        self.declare_parameter("lock_step", False)
-        self.declare_parameter("step_timeout", 1.0)
-        self.declare_parameter("wait_for_subscribers", 0)
-        self.declare_parameter("marker_period", 4)
-        self.declare_parameter("shutdown_when_done", False)
+        declare(
+            self, "test_set", "test-2", "the set of fixed episodes (test-1, test-2, val-1, val-2, density-*)"
+        )
+        declare(self, "seed", -1, "-1: the set's fixed episodes; >= 0: training-distribution scenes of that seed",
+                low=-1, high=2**31 - 1)  # fmt: skip
+        declare(self, "episode_start", 0, "first episode of the set", low=0, high=10**9)
+        declare(self, "episode_count", 1, "episodes to run (0 = all)", low=0, high=10**9)
+        declare(self, "rate", 1.0 / world.dt, "Hz of a free-running simulator", low=0.01, high=10_000.0)
+        declare(self, "lock_step", False, "step only when the policy's command for the last step has arrived")
+        declare(self, "step_timeout", 1.0, "s a lock-step waits for a command before a zero change",
+                read_only=False, low=0.001, high=3600.0)  # fmt: skip
+        declare(self, "wait_for_subscribers", 0, "lock-step: sensor subscribers to wait for before the first step",
+                read_only=False, low=0, high=1000)  # fmt: skip
+        declare(
+            self,
+            "marker_period",
+            4,
+            "steps between scene markers (0 = none)",
+            read_only=False,
+            low=0,
+            high=10**6,
+        )
+        declare(self, "shutdown_when_done", False, "exit after the last episode")
         bad = self._validate(self._parameters)
         if bad:
             raise ValueError(bad)

@@ -372,6 +372,23 @@ def test_policy_node_model_reports_what_it_resolved(
         fut = cli.call_async(GetParameters.Request(names=["model"]))
         assert _wait_topic(node, ex, fut.done, 10.0)
         assert fut.result().values[0].string_value == "models/mf-ppo"
+        # what `ros2 param describe` shows: a description for each, read-only start-up ones, ranges
+        from rcl_interfaces.srv import DescribeParameters, ListParameters
+
+        lst = node.create_client(ListParameters, "/usv/policy_node/list_parameters")
+        desc = node.create_client(DescribeParameters, "/usv/policy_node/describe_parameters")
+        assert lst.wait_for_service(timeout_sec=10.0) and desc.wait_for_service(timeout_sec=10.0)
+        fut = lst.call_async(ListParameters.Request())
+        assert _wait_topic(node, ex, fut.done, 10.0)
+        names = [n for n in fut.result().result.names if n != "use_sim_time"]
+        fut = desc.call_async(DescribeParameters.Request(names=names))
+        assert _wait_topic(node, ex, fut.done, 10.0)
+        got = {d.name: d for d in fut.result().descriptors}
+        assert {"model", "shield", "test_set", "control_rate", "stale_periods", "threads"} <= set(got)
+        assert all(d.description for d in got.values()), [n for n, d in got.items() if not d.description]
+        assert got["test_set"].read_only and got["control_rate"].read_only and not got["stale_periods"].read_only
+        assert got["control_rate"].floating_point_range[0].from_value > 0
+        assert got["threads"].integer_range[0].from_value == 1
 
 
 @pytest.mark.parametrize(
@@ -379,7 +396,7 @@ def test_policy_node_model_reports_what_it_resolved(
     [
         ("marine_nav", "policy_node", {"model": "/nonexistent"}, "no policy directory"),
         ("marine_nav", "policy_node", {"model": "mlp-ppo"}, "no shipped policy"),
-        ("marine_nav", "policy_node", {"control_rate": -1.0}, "control_rate must be > 0"),
+        ("marine_nav", "policy_node", {"control_rate": -1.0}, "control_rate out of range"),
         ("marine_nav", "policy_node", {"test_set": "bogus"}, "unknown test set"),
         ("marine_nav", "recorder_node", {"output": str(rh.REPO / "bags" / "demo")}, "exists already"),
         ("marine_nav", "trainer_node", {"mode": "bogus"}, "mode must be"),

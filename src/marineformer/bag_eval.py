@@ -576,24 +576,28 @@ def _cmd_bag_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def register_cli(sub: Any) -> None:
-    p = sub.add_parser("bag-eval", help="per-episode outcomes and SR / PL from a recorded MCAP bag")
+def _bag_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", type=Path, help="rosbag2 directory or .mcap file (marine_nav recorder_node)")
     p.add_argument(
         "--policy", default=None, help="replay the bag open-loop through this checkpoint or method"
     )
     p.add_argument("--out", default=None, help="write the JSON report here")
+
+
+def register_cli(sub: Any) -> None:
+    p = sub.add_parser("bag-eval", help="per-episode outcomes and SR / PL from a recorded MCAP bag")
+    _bag_eval_arguments(p)
     p.set_defaults(func=_cmd_bag_eval)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry point (``ros2 run marine_nav bag_eval BAG``)."""
     parser = argparse.ArgumentParser(
-        prog="bag_eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="bag_eval",
+        description="per-episode outcomes and SR / PL from a recorded MCAP bag (marineformer bag-eval)",
     )
-    sub = parser.add_subparsers(dest="command")
-    register_cli(sub)
-    args = parser.parse_args(["bag-eval", *(sys.argv[1:] if argv is None else argv)])
+    _bag_eval_arguments(parser)
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
         return _cmd_bag_eval(args)
     except MarineFormerError as exc:

@@ -386,7 +386,9 @@ def test_policy_node_model_reports_what_it_resolved(
         got = {d.name: d for d in fut.result().descriptors}
         assert {"model", "shield", "test_set", "control_rate", "stale_periods", "threads"} <= set(got)
         assert all(d.description for d in got.values()), [n for n, d in got.items() if not d.description]
-        assert got["test_set"].read_only and got["control_rate"].read_only and not got["stale_periods"].read_only
+        assert (
+            got["test_set"].read_only and got["control_rate"].read_only and not got["stale_periods"].read_only
+        )
         assert got["control_rate"].floating_point_range[0].from_value > 0
         assert got["threads"].integer_range[0].from_value == 1
 
@@ -538,3 +540,62 @@ def test_two_boats_in_one_domain_under_two_namespaces(
             names = {c.topic for c in reader.connections}
         assert f"{ns}/odom" in names and f"{ns}/cmd" in names
         assert all(n.startswith(ns + "/") or n in ("/clock", "/diagnostics") for n in names), names
+
+
+@pytest.mark.parametrize(
+    ("pkg", "exe"),
+    [("marine_nav", "policy_node"), ("marine_nav", "recorder_node"), ("marine_sim", "sim_node")],
+)
+def test_shipped_params_files_start_their_nodes(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path, pkg: str, exe: str
+) -> None:
+    """--ros-args --params-file <pkg>/config/<exe>.yaml (as installed) is accepted and its values applied."""
+    import rclpy
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.executors import SingleThreadedExecutor
+
+    yaml = ros_install / pkg / "share" / pkg / "config" / f"{exe}.yaml"
+    assert yaml.is_file()
+    params = (
+        {"output": tmp_path / "bag"}
+        if exe == "recorder_node"
+        else {"model": "apf"}
+        if exe == "policy_node"
+        else {}
+    )
+    proc = rh.start_node(
+        ros_install,
+        pkg,
+        exe,
+        ros_env,
+        params,
+        log=tmp_path / "node.log",
+        args=["--ros-args", "--params-file", str(yaml)],
+    )
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node("probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        cli = node.create_client(GetParameters, f"/usv/{exe}/get_parameters")
+        assert cli.wait_for_service(timeout_sec=60.0), (tmp_path / "node.log").read_text()[-2000:]
+        name = {"policy_node": "stale_periods", "recorder_node": "flush_period", "sim_node": "episode_count"}[
+            exe
+        ]
+        fut = cli.call_async(GetParameters.Request(names=[name]))
+        assert _wait_topic(node, ex, fut.done, 10.0)
+        v = fut.result().values[0]
+        want = {"policy_node": 2.0, "recorder_node": 0.5, "sim_node": 5}[exe]
+        assert (v.double_value if isinstance(want, float) else v.integer_value) == want
+        assert proc.poll() is None
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        rh.stop(proc)
+
+
+def test_bag_eval_help_names_itself(ros_install: Path, ros_env: dict[str, str]) -> None:
+    exe = ros_install / "marine_nav" / "lib" / "marine_nav" / "bag_eval"
+    out = subprocess.run([str(exe), "--help"], env=ros_env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.startswith("usage: bag_eval [-h]"), out.stdout[:200]

@@ -1,0 +1,13 @@
+# ros2 run marine_nav policy_node --ros-args --params-file install/marine_nav/share/marine_nav/config/policy_node.yaml
+# (the source tree's marine_nav/config/policy_node.yaml works as well). "/**/policy_node" matches the node in
+# any namespace (/usv by default, or -r __ns:=/boat2).
+/**/policy_node:
+  ros__parameters:
+    model: default          # '' / default: the shipped MF-PPO; a checkpoint directory; or apf, orca, mpc, mf-dagger, ...
+    shield: ""              # "" or mpc
+    test_set: test-2        # env config when the model brings none
+    lock_step: false        # true with a lock-step simulator (reliable sensor QoS)
+    control_rate: 4.0       # Hz (dt = 0.25 s)
+    stale_periods: 2.0      # control periods without input before the safe command
+    diagnostics_period: 1.0 # s
+    threads: 1              # torch threads

@@ -418,6 +418,38 @@ def test_a_node_with_bad_start_up_parameters_ends_with_one_line(
     assert "Traceback" not in out.stderr
 
 
+def test_policy_node_answers_a_restarted_simulator(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """A simulator restarted mid-run starts its clock afresh: after its episode start the policy answers
+    steps stamped below the last one it acted on (it used to skip them as stale)."""
+    from marine_msgs_py.topics import topic
+
+    from marine_msgs_py import codecs, qos
+
+    with _policy_probe(ros_install, ros_env, tmp_path, {"model": "apf", "lock_step": True}) as (
+        node, ex, cmds, _, pubs, _,
+    ):  # fmt: skip
+        ep = node.create_publisher(
+            type(codecs.encode_episode({"event": "start"})), topic("episode"), qos.LATCHED_QOS
+        )
+
+        def answered(stamp: int) -> bool:
+            return any(codecs.stamp_to_ns(c.header.stamp) == stamp for c in cmds)
+
+        late = 90_000_000_000
+        ep.publish(codecs.encode_episode({"event": "start", "episode": 3, "stamp_ns": late}))
+        for name, msg in _sensor_msgs(late).items():
+            pubs[name].publish(msg)
+        assert _wait_topic(node, ex, lambda: answered(late), 10.0)
+        early = 1_000_000_000  # the restarted simulator's first step
+        ep.publish(codecs.encode_episode({"event": "start", "episode": 4, "stamp_ns": early}))
+        _wait_topic(node, ex, lambda: False, 0.5)  # the event first, as a simulator publishes it
+        for name, msg in _sensor_msgs(early).items():
+            pubs[name].publish(msg)
+        assert _wait_topic(node, ex, lambda: answered(early), 10.0)
+
+
 def _sensor_msgs(stamp: int) -> dict:
     from marine_msgs_py import codecs
 

@@ -275,6 +275,12 @@ def bench_md() -> str:
             "- **ROS latency** (`python bench/ros_latency.py --out results/bench-ros.json`): "
             + _ros_line(json.loads(p.read_text()))
         )
+    p = RESULTS / "bench-ros-soak.json"
+    if p.exists():
+        out.append(
+            "- **ROS soak** (`python bench/ros_soak.py --out results/bench-ros-soak.json`): "
+            + _soak_line(json.loads(p.read_text()))
+        )
     for name, flags in (("mpc", "--model mpc"), ("shield", "--model models/mf-dagger5 --shield mpc")):
         p = RESULTS / f"bench-ros-{name}.json"
         if p.exists():
@@ -302,8 +308,26 @@ def _ros_line(b: dict, targets: bool = True) -> str:
         + f"; inference alone at batch 1, one thread: {inf}"
         + (f" (target p99 ≤ {b['targets']['inference_p99_ms']:g} ms)" if targets else "")
         + "; "
-        f"lock-step loop {b['loop_steps_per_second']:,.0f} steps/s."
-        + _decision_text(b)
+        f"lock-step loop {b['loop_steps_per_second']:,.0f} steps/s." + _decision_text(b)
+    )
+
+
+def _soak_line(b: dict) -> str:
+    """bench/ros_soak.py: crashes, missed commands, memory growth, latency drift, recorded episodes."""
+    rss = "; ".join(
+        f"{k} {v['start_mb']:.0f} → {v['end_mb']:.0f} MB ({100 * v['growth']:+.1f} %)"
+        for k, v in b["rss"].items()
+    )
+    a, z = b["latency_start"], b["latency_end"]
+    return (
+        f"{b['steps']:,} free-running steps at {b['rate_hz']:g} Hz with the {b['policy']} policy, "
+        f"{b['malformed_messages']:,} malformed messages on every input topic ({100 * b['malformed_share']:.1f} % of the "
+        f"sensor traffic) and {b['simulator_restarts']} simulator restarts: **{sum(b['crashes'].values())} crashes** "
+        f"(target 0); {b['commands_missed']} of {b['steps_counted']:,} steps without a command; RSS {rss} "
+        f"(target < 10 %); step → command p50 / p99 {a['p50_ms']:.1f} / {a['p99_ms']:.1f} ms over the first "
+        f"{a['n']:,} steps, {z['p50_ms']:.1f} / {z['p99_ms']:.1f} ms over the last {z['n']:,} (seen from the injecting "
+        f"process); the bag holds {b['bag_complete_episodes']} complete episodes, the simulators ended "
+        f"{b['episodes_ended_by_simulators']}."
     )
 
 

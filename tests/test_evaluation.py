@@ -251,3 +251,59 @@ def test_node_policy_specs_resolve_or_are_refused() -> None:
         make_node_policy("/nonexistent", cfg)
     with pytest.raises(ConfigError, match="unknown method 'bogus'"):
         make_node_policy("bogus", cfg)
+
+
+def test_outputs_are_checked_before_the_work_starts(tmp_path, capsys) -> None:
+    """eval refuses a directory or an unwritable --out before it runs (it used to die after finishing)."""
+    assert (
+        main(["eval", "--method", "apf", "--test-set", "val-1", "--episodes", "1", "--out", str(tmp_path)])
+        == 2
+    )
+    assert "is a directory" in capsys.readouterr().err
+    blocked = tmp_path / "file"
+    blocked.write_text("x")
+    assert (
+        main(
+            [
+                "eval",
+                "--method",
+                "apf",
+                "--test-set",
+                "val-1",
+                "--episodes",
+                "1",
+                "--out",
+                str(blocked / "r.json"),
+            ]
+        )
+        == 2
+    )
+    assert "not a writable directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["train", "distill"])
+def test_a_new_run_refuses_an_existing_run_directory(tmp_path, capsys, command: str) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "latest.json").write_text("{}")
+    assert main([command, "--out", str(run)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert sorted(p.name for p in run.iterdir()) == ["latest.json"]  # nothing overwritten or pruned
+
+
+def test_version() -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+
+
+def test_compare_warns_when_the_reports_differ_in_how_they_were_made(tmp_path, capsys) -> None:
+    a = evaluate("apf", "val-1", episodes=2)
+    b = evaluate("apf", "val-1", episodes=2, shield="mpc")
+    for name, rep in (("a", a), ("b", b)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(rep))
+    assert main(["compare", str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 0
+    err = capsys.readouterr().err
+    assert "differ in shield" in err and "precision" not in err
+    assert main(["compare", str(tmp_path / "a.json"), str(tmp_path / "a.json")]) == 0
+    assert "warning" not in capsys.readouterr().err

@@ -23,7 +23,18 @@ _COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="marineformer", description=__doc__)
+    from importlib.metadata import PackageNotFoundError, version
+
+    parser = argparse.ArgumentParser(
+        prog="marineformer",
+        description="Learned USV navigation in strong currents: evaluate, train and compare policies "
+        "(marineformer COMMAND --help for each command).",
+    )
+    try:
+        ver = version("marineformer")
+    except PackageNotFoundError:  # a source tree on sys.path, not installed
+        ver = "unknown (not installed)"
+    parser.add_argument("--version", action="version", version=f"marineformer {ver}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in _COMMAND_MODULES:
         try:

@@ -807,6 +807,11 @@ def _run(args: argparse.Namespace) -> int:
     else:
         if args.out is None:
             raise ConfigError("give --out DIR (or --resume DIR)")
+        new = Path(args.out)
+        if new.exists() and (not new.is_dir() or any(new.iterdir())):
+            raise ConfigError(
+                f"--out {new} exists and is not empty: continue that run with --resume {new}, or choose another --out"
+            )
         if (args.data_from is None) != (args.data_rounds is None):
             raise ConfigError("--data-from RUN and --data-rounds N go together: give both or neither")
         if args.data_from is not None:

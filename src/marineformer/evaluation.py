@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -42,6 +44,7 @@ __all__ = [
     "mcnemar_exact_p",
     "paired_comparison",
     "format_table",
+    "check_output_file",
     "register_cli",
 ]
 
@@ -323,7 +326,25 @@ def format_table(reports: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def check_output_file(out: str | Path | None, option: str = "--out") -> None:
+    """Refuse an output path before the work starts: a directory, or a place that cannot be written."""
+    if out is None:
+        return
+    path = Path(out)
+    if path.is_dir():
+        raise ConfigError(f"{option} {path} is a directory: give a file name (e.g. {path / 'report.json'})")
+    parent = path.parent if str(path.parent) else Path(".")
+    probe = parent
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise ConfigError(f"{option} {path}: {probe} is not a writable directory; choose another path")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ConfigError(f"{option} {path} is not writable; choose another path")
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
+    check_output_file(args.out)  # before the episodes, so that no finished evaluation is lost
     report = evaluate(
         args.method, args.test_set, args.episodes, args.start, args.checkpoint, args.num_envs, args.precision,
         args.shield,
@@ -344,9 +365,26 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def comparison_warnings(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """What differs between two reports besides the policy: their precision, shield or machine."""
+    out = []
+    for key, what in (("precision", "arithmetic (--precision)"), ("shield", "shield (--shield)")):
+        if a.get(key, None) != b.get(key, None):
+            out.append(f"the reports differ in {what}: A {a.get(key)!r}, B {b.get(key)!r}")
+    if (
+        a.get("checkpoint") is not None
+        and a.get("checkpoint") == b.get("checkpoint")
+        and a["method"] == b["method"]
+    ):
+        out.append(f"both reports are of the same policy ({a['checkpoint']})")
+    return out
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     a, b = _load_report(args.a), _load_report(args.b)
     c = paired_comparison(a, b)
+    for w in comparison_warnings(a, b):
+        print(f"marineformer compare: warning: {w}", file=sys.stderr)
     print(
         f"{c['test_set']}, {c['episodes']} paired episodes: A {c['success_rate_a'] * 100:.1f} %, "
         f"B {c['success_rate_b'] * 100:.1f} %\n"

@@ -345,6 +345,10 @@ def _run(args: argparse.Namespace) -> int:
     out = args.out or args.resume
     if out is None:
         raise ConfigError("give --out DIR (or --resume DIR to continue a run in place)")
+    if args.resume is None and Path(out).exists() and (not Path(out).is_dir() or any(Path(out).iterdir())):
+        raise ConfigError(
+            f"--out {out} exists and is not empty: continue that run with --resume {out}, or choose another --out"
+        )
     if args.steps < 1 or (args.num_envs is not None and args.num_envs < 1) or args.checkpoint_every < 1:
         raise ConfigError("--steps, --num-envs and --checkpoint-every must be >= 1")
     if args.threads > 0:

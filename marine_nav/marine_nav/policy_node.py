@@ -102,6 +102,7 @@ class PolicyNode(Node):
         torch.set_num_threads(max(1, int(p("threads").value)))
         cfg = env_config_for(str(p("test_set").value))
         self.policy, self.policy_name, self.cfg = make_node_policy(str(p("model").value), cfg)
+        resolved = self.policy_name.removeprefix("checkpoint ")  # the checkpoint directory or the method
         shield = str(p("shield").value).strip()
         self.shield: Any = None
         if shield:
@@ -117,12 +118,12 @@ class PolicyNode(Node):
             self.policy = self.shield
             self.policy_name += f" + shield {shield}"
         # the parameter reads what the node runs: the checkpoint or method the model resolved to
-        resolved = self.policy_name.removeprefix("checkpoint ").split(" + shield")[0]
         self.set_parameters([Parameter("model", Parameter.Type.STRING, resolved)])
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.shield_ms: deque[float] = deque(maxlen=2000)  # the shield's time per step
         self._shield_s = 0.0  # the shield's seconds this episode at the last step
         self.layout = SensorLayout.from_config(self.cfg)
+        _warm_up(self.policy, self.cfg)
         self.asm = StepAssembler(self.layout)
         self.period = 1.0 / float(p("control_rate").value)
         self.stale_after = float(p("stale_periods").value) * self.period
@@ -359,6 +360,26 @@ class PolicyNode(Node):
                 )
             )
         self._publish_status(statuses)
+
+
+def _warm_up(policy: Any, cfg: Any) -> None:
+    """Act once on a made-up observation (an obstacle 1 m ahead), then forget it: the planner's kernels
+    are compiled (numba, on a machine whose cache is cold: seconds) and torch's first call is made before
+    the node takes its first real step, where a lock-step simulator would not wait for them."""
+    from marineformer.spaces import obs_shapes
+
+    obs = {k: np.zeros((1, *s), np.float32) for k, s in obs_shapes(cfg).items()}
+    obs["ego"][0, 4] = 10.0  # a goal 10 m ahead
+    obs["ego"][0, 7] = 1.0  # heading east
+    obs["so"][0, :, 0] = cfg.sensors.sonar_range
+    obs["ao"][0, 0, 0] = 1.0
+    obs["ao"][0, 0, -1] = 0.3
+    obs["ao_mask"][0, 0] = 1.0
+    policy.act(obs)
+    shield_mpc = getattr(policy, "mpc", None)  # a shield plans only when it acts: make it plan once too
+    if shield_mpc is not None:
+        shield_mpc.plan(obs, 0)
+    policy.reset(np.ones(1, bool))
 
 
 def main(args: list[str] | None = None) -> None:

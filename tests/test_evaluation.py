@@ -307,3 +307,20 @@ def test_compare_warns_when_the_reports_differ_in_how_they_were_made(tmp_path, c
     assert "differ in shield" in err and "precision" not in err
     assert main(["compare", str(tmp_path / "a.json"), str(tmp_path / "a.json")]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_act_on_a_malformed_observation_names_the_field() -> None:
+    from marineformer import load_policy
+    from marineformer.errors import ObservationError
+
+    policy = load_policy("models/mf-ppo")
+    env = MarineNavEnv(test_set="val-2")
+    obs, _ = env.reset(seed=1)
+    policy.reset()
+    assert policy.act(obs).shape == (2,)
+    with pytest.raises(ObservationError, match=r"observation\['ego'\] has shape \(1, 3\), expected \(1, 9\)"):
+        policy.act({**obs, "ego": np.zeros(3, np.float32)})
+    with pytest.raises(ObservationError, match="lacks 'cf'"):
+        policy.act({k: v for k, v in obs.items() if k != "cf"})
+    with pytest.raises(ObservationError, match=r"observation\['so'\] holds NaN"):
+        policy.act({**obs, "so": np.full_like(obs["so"], np.nan)})

@@ -8,6 +8,7 @@ __all__ = [
     "SceneGenerationError",
     "ActionError",
     "CheckpointError",
+    "ObservationError",
 ]
 
 
@@ -29,3 +30,7 @@ class ActionError(MarineFormerError, ValueError):
 
 class CheckpointError(MarineFormerError, ValueError):
     """A checkpoint is missing, malformed, or does not match the expected config/shapes."""
+
+
+class ObservationError(MarineFormerError, ValueError):
+    """An observation lacks a key, has the wrong shape or holds NaN/inf; the message names the field."""

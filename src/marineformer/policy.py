@@ -30,7 +30,7 @@ from safetensors.torch import load_file
 from marineformer.algos.common.buffers import obs_to_tensor
 from marineformer.algos.common.distributions import scale_action
 from marineformer.config import EnvConfig
-from marineformer.errors import CheckpointError, ConfigError
+from marineformer.errors import CheckpointError, ConfigError, ObservationError
 from marineformer.nn.marineformer import ActorCritic, NetworkConfig, build_actor_critic
 from marineformer.spaces import OBS_KEYS, action_space, obs_shapes
 
@@ -200,8 +200,25 @@ class MarineBatchPolicy:
         mask = np.ones(self.num_envs, bool) if env_mask is None else np.asarray(env_mask, bool)
         self._starts = self._starts | torch.as_tensor(mask)
 
+    def check_observation(self, obs: dict[str, np.ndarray]) -> None:
+        """ObservationError naming the field when ``obs`` is not a batch of this env's observations."""
+        for key, shape in obs_shapes(self.env_cfg).items():
+            if key not in obs:
+                raise ObservationError(
+                    f"observation lacks {key!r}: give the keys {', '.join(obs_shapes(self.env_cfg))}"
+                )
+            got = np.shape(obs[key])
+            if tuple(got) != (self.num_envs, *shape):
+                raise ObservationError(
+                    f"observation[{key!r}] has shape {tuple(got)}, expected {(self.num_envs, *shape)} "
+                    f"({self.num_envs} envs of {shape}; marineformer.spaces)"
+                )
+            if not np.isfinite(obs[key]).all():
+                raise ObservationError(f"observation[{key!r}] holds NaN or inf")
+
     @torch.inference_mode()
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        self.check_observation(obs)
         o = obs_to_tensor(obs)
         assert isinstance(o, dict)
         if self.dtype != torch.float32:  # the float32 observation, computed in float64 from here on

@@ -212,43 +212,55 @@ def _wait_topic(node, executor, pred, timeout: float) -> bool:
 
 
 @contextmanager
-def _policy_probe(
-    ros_install: Path, ros_env: dict[str, str], tmp_path: Path, params: dict, wait: float = 20.0
-):
-    """A policy_node with ``params`` and a probe node: yields (probe, executor, cmds, diags, sensor
-    publishers) once the node subscribes to every sensor topic, with a goal published."""
+def _probe(ros_env: dict[str, str]):
+    """A probe node in its own context on the nodes' domain: yields (node, executor)."""
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import TwistStamped
-    from marine_msgs_py.topics import topic
     from rclpy.executors import SingleThreadedExecutor
 
-    from marine_msgs_py import codecs, qos
-
-    proc = rh.start_node(
-        ros_install, "marine_nav", "policy_node", ros_env, params, log=tmp_path / "policy.log"
-    )
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
     node = rclpy.create_node("probe", context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     try:
-        cmds: list = []
-        diags: list = []
-        node.create_subscription(TwistStamped, topic("cmd"), cmds.append, qos.CMD_QOS)
-        node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, qos.DIAGNOSTICS_QOS)
-        pubs = {
-            name: node.create_publisher(type(msg), topic(name), qos.LOCKSTEP_SENSOR_QOS)
-            for name, msg in _sensor_msgs(1).items()
-        }
-        goal_pub = node.create_publisher(type(codecs.encode_goal(0, [0, 0])), topic("goal"), qos.LATCHED_QOS)
-        assert _wait_topic(node, ex, lambda: all(p.get_subscription_count() for p in pubs.values()), wait)
-        goal_pub.publish(codecs.encode_goal(0, [10.0, 5.0]))
-        yield node, ex, cmds, diags, pubs, proc
+        yield node, ex
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+@contextmanager
+def _policy_probe(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path, params: dict, wait: float = 20.0
+):
+    """A policy_node with ``params`` and a probe node: yields (probe, executor, cmds, diags, sensor
+    publishers, the node's process) once the node subscribes to every sensor topic, with a goal published."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TwistStamped
+    from marine_msgs_py.topics import topic
+
+    from marine_msgs_py import codecs, qos
+
+    proc = rh.start_node(
+        ros_install, "marine_nav", "policy_node", ros_env, params, log=tmp_path / "policy.log"
+    )
+    try:
+        with _probe(ros_env) as (node, ex):
+            cmds: list = []
+            diags: list = []
+            node.create_subscription(TwistStamped, topic("cmd"), cmds.append, qos.CMD_QOS)
+            node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, qos.DIAGNOSTICS_QOS)
+            pubs = {
+                name: node.create_publisher(type(msg), topic(name), qos.LOCKSTEP_SENSOR_QOS)
+                for name, msg in _sensor_msgs(1).items()
+            }
+            goal_pub = node.create_publisher(
+                type(codecs.encode_goal(0, [0, 0])), topic("goal"), qos.LATCHED_QOS
+            )
+            assert _wait_topic(node, ex, lambda: all(p.get_subscription_count() for p in pubs.values()), wait)
+            goal_pub.publish(codecs.encode_goal(0, [10.0, 5.0]))
+            yield node, ex, cmds, diags, pubs, proc
+    finally:
         assert rh.stop(proc) in (0, -2, 130), (tmp_path / "policy.log").read_text()[-2000:]
 
 
@@ -582,9 +594,7 @@ def test_shipped_params_files_start_their_nodes(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path, pkg: str, exe: str
 ) -> None:
     """--ros-args --params-file <pkg>/config/<exe>.yaml (as installed) is accepted and its values applied."""
-    import rclpy
     from rcl_interfaces.srv import GetParameters
-    from rclpy.executors import SingleThreadedExecutor
 
     yaml = ros_install / pkg / "share" / pkg / "config" / f"{exe}.yaml"
     assert yaml.is_file()
@@ -596,34 +606,21 @@ def test_shipped_params_files_start_their_nodes(
         else {}
     )
     proc = rh.start_node(
-        ros_install,
-        pkg,
-        exe,
-        ros_env,
-        params,
-        log=tmp_path / "node.log",
+        ros_install, pkg, exe, ros_env, params, log=tmp_path / "node.log",
         args=["--ros-args", "--params-file", str(yaml)],
-    )
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
-    node = rclpy.create_node("probe", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    )  # fmt: skip
+    name = {"policy_node": "stale_periods", "recorder_node": "flush_period", "sim_node": "episode_count"}[exe]
+    want = {"policy_node": 2.0, "recorder_node": 0.5, "sim_node": 5}[exe]
     try:
-        cli = node.create_client(GetParameters, f"/usv/{exe}/get_parameters")
-        assert cli.wait_for_service(timeout_sec=60.0), (tmp_path / "node.log").read_text()[-2000:]
-        name = {"policy_node": "stale_periods", "recorder_node": "flush_period", "sim_node": "episode_count"}[
-            exe
-        ]
-        fut = cli.call_async(GetParameters.Request(names=[name]))
-        assert _wait_topic(node, ex, fut.done, 10.0)
-        v = fut.result().values[0]
-        want = {"policy_node": 2.0, "recorder_node": 0.5, "sim_node": 5}[exe]
-        assert (v.double_value if isinstance(want, float) else v.integer_value) == want
-        assert proc.poll() is None
+        with _probe(ros_env) as (node, ex):
+            cli = node.create_client(GetParameters, f"/usv/{exe}/get_parameters")
+            assert cli.wait_for_service(timeout_sec=60.0), (tmp_path / "node.log").read_text()[-2000:]
+            fut = cli.call_async(GetParameters.Request(names=[name]))
+            assert _wait_topic(node, ex, fut.done, 10.0)
+            v = fut.result().values[0]
+            assert (v.double_value if isinstance(want, float) else v.integer_value) == want
+            assert proc.poll() is None
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
         rh.stop(proc)
 
 

@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     from marineformer.config import env_config_for
 
     report["policy"] = make_node_policy(args.policy, env_config_for(args.test_set))[1]
+    report["bag"] = str(bag.relative_to(rosnodes.REPO))  # the report names no path of this machine
     (bags / f"{args.name}.json").write_text(json.dumps(report, indent=1))
     png = run_episodes.plot_bag(bag, bags / f"{args.name}.png")
     print(

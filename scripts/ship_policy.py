@@ -1,6 +1,6 @@
 """Ship a trained policy under models/: weights + config, its evaluation, its training curve.
 
-    python scripts/ship_policy.py --run /work/runs/mf-ppo --name mf-ppo
+    python scripts/ship_policy.py --run runs/mf-ppo --name mf-ppo
     python scripts/ship_policy.py --name mf-ppo --reference-only
 
 Copies the run's latest checkpoint's ``config.json`` and ``model.safetensors`` (not

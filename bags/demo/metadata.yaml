@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 1271545156
+    nanoseconds: 1205920638
   files:
   - duration:
-      nanoseconds: 1271545156
+      nanoseconds: 1205920638
     message_count: 1777
     path: demo.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797158848241890643
+      nanoseconds_since_epoch: 1797600839947688259
   message_count: 1777
   relative_file_paths:
   - demo.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797158848241890643
+    nanoseconds_since_epoch: 1797600839947688259
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 243

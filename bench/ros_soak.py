@@ -203,10 +203,6 @@ def main(argv: list[str] | None = None) -> int:
     counted = [k for k in stamps[:-1] if k >= first[k[0]]]
     missed = [k for k in counted if k not in cmd_rx]
     warmup = {i: sum(1 for k in stamps if k[0] == i and k < first[i]) for i in range(len(sims))}
-    if os.environ.get("SOAK_DEBUG"):
-        print(
-            "missed", [(k[0], (k[1] - first[k[0]][1]) // 250_000_000) for k in missed][:80], file=sys.stderr
-        )
     lat = [cmd_rx[s] - odom_rx[s] for s in stamps if s in cmd_rx]
     report = evaluate_bag(bag)
     result = {

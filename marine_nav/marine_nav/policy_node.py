@@ -121,7 +121,6 @@ class PolicyNode(Node):
         self.set_parameters([Parameter("model", Parameter.Type.STRING, resolved)])
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.shield_ms: deque[float] = deque(maxlen=2000)  # the shield's time per step
-        self._shield_s = 0.0  # the shield's seconds this episode at the last step
         self.layout = SensorLayout.from_config(self.cfg)
         _warm_up(self.policy, self.cfg)
         self.asm = StepAssembler(self.layout)
@@ -230,7 +229,6 @@ class PolicyNode(Node):
             start = int(event.get("stamp_ns", 0))
             self.asm.last_complete_ns = min(self.asm.last_complete_ns, start - 1)
             self.policy.reset(np.ones(1, bool))
-            self._shield_s = 0.0
             self.episodes += 1
 
     # -- acting ----------------------------------------------------------------------
@@ -244,8 +242,7 @@ class PolicyNode(Node):
             return
         t1 = time.perf_counter()
         if self.shield is not None:
-            self.shield_ms.append(1e3 * float(self.shield.seconds[0] - self._shield_s))
-            self._shield_s = float(self.shield.seconds[0])
+            self.shield_ms.append(1e3 * float(self.shield.last_seconds[0]))
         if not np.isfinite(action).all():
             self._reject("policy", f"non-finite action {action.tolist()}")
             return

@@ -96,9 +96,9 @@ def make_node_policy(spec: str | None, cfg: EnvConfig) -> tuple[Any, str, EnvCon
         ckpt_cfg = read_checkpoint(path).env_cfg
         # the checkpoint's sensors and limits, the requested test set's obstacles
         env_cfg = ckpt_cfg.replace(obstacles=cfg.obstacles).validate()
-        shown = path.resolve()
-        shown = shown.relative_to(Path.cwd()) if shown.is_relative_to(Path.cwd()) else shown
-        return load_batch_policy(path, 1, env_cfg), f"checkpoint {shown}", env_cfg
+        from marineformer.evaluation import display_path
+
+        return load_batch_policy(path, 1, env_cfg), f"checkpoint {display_path(path)}", env_cfg
     if "/" in spec or spec.startswith((".", "~")):
         raise CheckpointError(
             f"no policy directory at {spec!r}: give an existing checkpoint directory, 'default', or a method "

@@ -45,6 +45,7 @@ __all__ = [
     "paired_comparison",
     "format_table",
     "check_output_file",
+    "display_path",
     "register_cli",
 ]
 
@@ -277,7 +278,7 @@ def evaluate(
     from marineformer.nn.methods import SHIPPED, shipped_checkpoint
 
     if checkpoint is None and method in SHIPPED:  # a learned method alone: its shipped policy, or refused
-        checkpoint = _display_path(shipped_checkpoint(method))
+        checkpoint = display_path(shipped_checkpoint(method))
     policy: BatchPolicy = make_policy(method, cfg, n_slots, checkpoint)
     if isinstance(policy, MarineBatchPolicy):
         policy.set_precision(precision)
@@ -301,7 +302,7 @@ def evaluate(
     }
 
 
-def _display_path(path: Path) -> Path:
+def display_path(path: Path) -> Path:
     """``path`` relative to the working directory when it lies below it (reports name no machine paths)."""
     path = path.resolve()
     return path.relative_to(Path.cwd()) if path.is_relative_to(Path.cwd()) else path

@@ -168,8 +168,7 @@ class MPCPolicy:
         self.num_envs = num_envs
         self.p = params or MPCParams()
         self.wp = world_params(cfg)
-        a = beam_angles(cfg)
-        self._beam = a
+        self._beam = beam_angles(cfg)
         self._noise = np.asarray(self.p.noise, np.float64)
         E, B, M = num_envs, cfg.sensors.n_beams, self.p.sonar_memory + 1
         self._mem_pts = np.zeros((E, M, B, 2))  # sonar disc centres (odometry frame), a ring of steps
@@ -181,7 +180,6 @@ class MPCPolicy:
         G, ext = cfg.sensors.flow_grid, cfg.sensors.flow_extent
         cells = (np.arange(G) + 0.5) * ext / G - 0.5 * ext
         self._cells = np.stack(np.meshgrid(cells, cells, indexing="ij"), axis=-1).reshape(-1, 2)  # USV frame
-        self.fitted = 0  # plans whose current came from the fitted singularity ("fit")
 
     def reset(self, env_mask: np.ndarray) -> None:
         m = np.asarray(env_mask, np.bool_)
@@ -234,16 +232,16 @@ class MPCPolicy:
             if ratio < self.p.fit_tolerance and np.isfinite([*uni, *z0, gam, lam]).all():
                 field = (uni, z0[None], np.array([gam]), z0[None], np.array([lam]))
                 grid = NO_GRID
-                self.fitted += 1
         return state, np.array(ego[4:6]), field, grid, gpose, so_pos, so_r, traj, ao_r
 
     def _seed_of(self, i: int) -> int:
         return (int(self.p.seed) * 1_000_003 + int(self._t[i])) % (2**32)
 
-    def plan(self, obs: dict[str, np.ndarray], i: int) -> np.ndarray:
-        """The MPC's action (2,) for env ``i`` (after :meth:`remember` of this step)."""
+    def plan(self, obs: dict[str, np.ndarray], i: int, model: tuple[Any, ...] | None = None) -> np.ndarray:
+        """The MPC's action (2,) for env ``i`` (after :meth:`remember` of this step; ``model``: this
+        step's :meth:`model` of it when already built)."""
         p, wp = self.p, self.wp
-        state, goal, field, grid, gpose, so_pos, so_r, traj, ao_r = self.model(obs, i)
+        state, goal, field, grid, gpose, so_pos, so_r, traj, ao_r = model or self.model(obs, i)
         plan = self._plans[i]
         plan[1:] = 0.0  # planned afresh each step; row 0 (the action last taken) feeds the smoothness cost
         _seed(self._seed_of(i))
@@ -255,12 +253,18 @@ class MPCPolicy:
         return self._labels[i].copy()
 
     def collides(
-        self, obs: dict[str, np.ndarray], i: int, action: np.ndarray, steps: int, margin: float = 0.0
+        self,
+        obs: dict[str, np.ndarray],
+        i: int,
+        action: np.ndarray,
+        steps: int,
+        margin: float = 0.0,
+        model: tuple[Any, ...] | None = None,
     ) -> bool:
         """Whether holding ``action`` for ``steps`` steps collides in env ``i``'s model, every obstacle
         grown by ``margin`` (m)."""
         wp = self.wp
-        state, goal, field, grid, gpose, so_pos, so_r, traj, ao_r = self.model(obs, i)
+        state, goal, field, grid, gpose, so_pos, so_r, traj, ao_r = model or self.model(obs, i)
         held = np.tile(np.asarray(action, np.float64), (steps, 1))
         out = np.empty((steps, 2))
         cost = _rollout(  # type: ignore[call-arg]
@@ -304,6 +308,7 @@ class ShieldedPolicy:
         self.near = np.zeros(num_envs, np.int64)
         self.replaced = np.zeros(num_envs, np.int64)
         self.seconds = np.zeros(num_envs)
+        self.last_seconds = np.zeros(num_envs)  # the shield's time on each env's last step
         self.last_replaced = np.zeros(num_envs, np.bool_)
 
     def reset(self, env_mask: np.ndarray) -> None:
@@ -331,11 +336,13 @@ class ShieldedPolicy:
             t0 = time.perf_counter()
             if near[i]:
                 self.near[i] += 1
-                if self.mpc.collides(obs, i, actions[i], self.p.shield_horizon, self.p.shield_margin):
-                    actions[i] = self.mpc.plan(obs, i)
+                model = self.mpc.model(obs, i)  # once for the check and the plan
+                if self.mpc.collides(obs, i, actions[i], self.p.shield_horizon, self.p.shield_margin, model):
+                    actions[i] = self.mpc.plan(obs, i, model)
                     self.last_replaced[i] = True
                     self.replaced[i] += 1
             self.mpc.applied(i, actions[i])
-            self.seconds[i] += time.perf_counter() - t0
+            self.last_seconds[i] = time.perf_counter() - t0
+            self.seconds[i] += self.last_seconds[i]
         self.mpc.step_done()
         return actions

@@ -1,7 +1,7 @@
 """Regenerate the README's results tables from evaluation runs and benchmark JSON.
 
     python scripts/make_tables.py            # evaluate (500 episodes per set) and update README.md
-    python scripts/make_tables.py --no-eval  # only re-render README.md from results/*.json
+    python scripts/make_tables.py --no-eval  # only re-render README.md (and docs/models.md) from results/*.json
 
 Table I rows: APF, ORCA and the sensor-only MPC always; MF-PPO, PPO+GRU and MF-DAgger
 (MarineFormer distilled from the privileged planner, not a row of the paper) when their
@@ -374,7 +374,7 @@ def policies_md() -> str:
 def _replace(text: str, tag: str, body: str) -> str:
     pat = re.compile(rf"(<!-- {tag}:start -->\n).*?(\n<!-- {tag}:end -->)", re.S)
     if not pat.search(text):
-        raise SystemExit(f"README.md lacks the <!-- {tag}:start --> / <!-- {tag}:end --> markers")
+        raise SystemExit(f"the document lacks the <!-- {tag}:start --> / <!-- {tag}:end --> markers")
     return pat.sub(lambda m: m.group(1) + body + m.group(2), text)
 
 
@@ -390,8 +390,9 @@ def main() -> None:
     text = _replace(text, "outcomes", outcomes_md())
     text = _replace(text, "validation", validation_md())
     text = _replace(text, "bench", bench_md())
-    text = _replace(text, "policies", policies_md())
     readme.write_text(text)
+    models = ROOT / "docs" / "models.md"  # the shipped policies' list: model details, not the README's
+    models.write_text(_replace(models.read_text(), "policies", policies_md()))
     print(table_md())
     print(outcomes_md())
     print(validation_md())

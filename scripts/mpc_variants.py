@@ -1,0 +1,63 @@
+#!/usr/bin/env python3
+"""The MPC and shield variants of docs/experiments.md (2026-12-18), on validation episodes.
+
+    python scripts/mpc_variants.py --set val-2 --episodes 100 flow_model=grid
+    python scripts/mpc_variants.py --set val-2 --episodes 100 sonar_radius=0.6
+    python scripts/mpc_variants.py --set val-1 --episodes 500 --shield models/mf-dagger5 shield_margin=0.3
+    python scripts/mpc_variants.py --set val-2 --episodes 500 --shield models/mf-dagger5 --handover
+
+Each ``key=value`` overrides a field of ``MPCParams`` (values as Python literals). Without
+``--shield`` the MPC drives; with it the checkpoint drives under the MPC shield (``--handover``:
+the MPC takes every step with an obstacle near, the check aside). Prints the summary that
+``marineformer eval`` reports (episodes 0 .. N-1, 64 at a time). For validation sets only: the
+test sets are evaluated once per shipped setting, with ``marineformer eval``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+
+from marineformer.baselines.mpc import MPCParams, MPCPolicy, ShieldedPolicy
+from marineformer.config import VALIDATION_SETS, env_config_for
+from marineformer.evaluation import run_episodes, summarise
+from marineformer.policy import load_batch_policy
+from marineformer.scenes import fixed_scene
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--set", default="val-2", choices=list(VALIDATION_SETS))
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--shield", default=None, help="a checkpoint to drive under the MPC shield")
+    ap.add_argument("--handover", action="store_true", help="with --shield: the MPC drives whenever near")
+    ap.add_argument("overrides", nargs="*", help="MPCParams fields, key=value")
+    args = ap.parse_args(argv)
+    if args.handover and args.shield is None:
+        ap.error("--handover needs --shield CHECKPOINT")
+    kw = {}
+    for item in args.overrides:
+        key, _, value = item.partition("=")
+        try:
+            kw[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            kw[key] = value  # a bare word: a string such as grid
+    params = MPCParams(**kw)
+    cfg = env_config_for(args.set)
+    scenes = [fixed_scene(args.set, k, cfg) for k in range(args.episodes)]
+    n = min(64, args.episodes)
+    if args.shield is None:
+        policy = MPCPolicy(cfg, n, params)
+    else:
+        policy = ShieldedPolicy(load_batch_policy(args.shield, n, cfg), cfg, n, params)
+        if args.handover:
+            policy.mpc.collides = lambda *a, **k: True  # type: ignore[method-assign]
+    summary = summarise(run_episodes(policy, cfg, scenes, num_envs=64))
+    print(json.dumps({"set": args.set, "episodes": args.episodes, "shield": args.shield, "handover": args.handover,
+                      "overrides": kw, "summary": summary}))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -5,10 +5,12 @@
     python scripts/mpc_variants.py --set val-2 --episodes 100 sonar_radius=0.6
     python scripts/mpc_variants.py --set val-1 --episodes 500 --shield models/mf-dagger5 shield_margin=0.3
     python scripts/mpc_variants.py --set val-2 --episodes 500 --shield models/mf-dagger5 --handover
+    python scripts/mpc_variants.py --set val-2 --episodes 100 --privileged
 
 Each ``key=value`` overrides a field of ``MPCParams`` (values as Python literals). Without
 ``--shield`` the MPC drives; with it the checkpoint drives under the MPC shield (``--handover``:
-the MPC takes every step with an obstacle near, the check aside). Prints the summary that
+the MPC takes every step with an obstacle near, the check aside); ``--privileged`` plays the
+sensor-level privileged planner of ``scripts/failure_analysis.py`` section 4 instead. Prints the summary that
 ``marineformer eval`` reports (episodes 0 .. N-1, 64 at a time). For validation sets only: the
 test sets are evaluated once per shipped setting, with ``marineformer eval``.
 """
@@ -32,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--shield", default=None, help="a checkpoint to drive under the MPC shield")
     ap.add_argument("--handover", action="store_true", help="with --shield: the MPC drives whenever near")
+    ap.add_argument("--privileged", action="store_true", help="the sensor-level privileged planner instead")
     ap.add_argument("overrides", nargs="*", help="MPCParams fields, key=value")
     args = ap.parse_args(argv)
     if args.handover and args.shield is None:
@@ -47,6 +50,15 @@ def main(argv: list[str] | None = None) -> int:
     cfg = env_config_for(args.set)
     scenes = [fixed_scene(args.set, k, cfg) for k in range(args.episodes)]
     n = min(64, args.episodes)
+    if args.privileged:
+        from failure_analysis import _SENSOR_LEVEL  # this folder's script (sys.path[0])
+
+        from marineformer.oracle import OracleConfig, OraclePlanner
+
+        planner = OraclePlanner(cfg, OracleConfig(**_SENSOR_LEVEL))
+        summary = summarise([planner.run(sc, k) for k, sc in enumerate(scenes)])
+        print(json.dumps({"set": args.set, "episodes": args.episodes, "privileged": True, "summary": summary}))
+        return 0
     if args.shield is None:
         policy = MPCPolicy(cfg, n, params)
     else:

@@ -171,12 +171,13 @@ def main(argv: list[str] | None = None) -> int:
         rosnodes.stop(proc)
     policy, label, cfg = make_node_policy(args.model, core.cfg)
     from marineformer.baselines.mpc import MPCPolicy, ShieldedPolicy
+    from marineformer.evaluation import with_shield
 
     decision = {"mpc": inference_latency(MPCPolicy(cfg, 1), observations)}
     if not isinstance(policy, MPCPolicy):
         decision[f"{label} + shield mpc"] = inference_latency(ShieldedPolicy(policy, cfg, 1), observations)
     if args.shield:
-        policy = ShieldedPolicy(policy, cfg, 1)
+        policy = with_shield(policy, args.shield, cfg, 1)
         label += f" + shield {args.shield}"
     from marineformer.evaluation import cpu_name
 

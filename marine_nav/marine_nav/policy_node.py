@@ -53,6 +53,7 @@ from rclpy.parameter import Parameter
 from marine_msgs_py import codecs, qos, topics
 from marineformer.bag_eval import command_from_action, make_node_policy
 from marineformer.config import WorldConfig, env_config_for
+from marineformer.evaluation import with_shield
 
 __all__ = ["PolicyNode", "main"]
 
@@ -104,18 +105,9 @@ class PolicyNode(Node):
         self.policy, self.policy_name, self.cfg = make_node_policy(str(p("model").value), cfg)
         resolved = self.policy_name.removeprefix("checkpoint ")  # the checkpoint directory or the method
         shield = str(p("shield").value).strip()
-        self.shield: Any = None
+        self.policy = with_shield(self.policy, shield, self.cfg, 1)
+        self.shield: Any = self.policy if shield else None  # the ShieldedPolicy, for its diagnostics
         if shield:
-            from marineformer.evaluation import SHIELDS
-
-            if shield not in SHIELDS:
-                raise ValueError(
-                    f"shield must be one of {[s for s in SHIELDS if s]} or empty, got {shield!r}"
-                )
-            from marineformer.baselines.mpc import ShieldedPolicy
-
-            self.shield = ShieldedPolicy(self.policy, self.cfg, 1)
-            self.policy = self.shield
             self.policy_name += f" + shield {shield}"
         # the parameter reads what the node runs: the checkpoint or method the model resolved to
         self.set_parameters([Parameter("model", Parameter.Type.STRING, resolved)])

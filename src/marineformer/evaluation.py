@@ -36,6 +36,7 @@ from marineformer.world import HIT_NAMES, OUTCOME_NAMES
 
 __all__ = [
     "SHIELDS",
+    "with_shield",
     "cpu_name",
     "evaluate",
     "run_episodes",
@@ -50,6 +51,20 @@ __all__ = [
 ]
 
 SHIELDS = (None, "mpc")  # what ``evaluate(shield=...)`` / ``marineformer eval --shield`` take
+
+
+def with_shield(policy: BatchPolicy, shield: str | None, cfg: EnvConfig, num_envs: int) -> BatchPolicy:
+    """``policy`` under the named shield (None or "" for none); ConfigError for an unknown one."""
+    if not shield:
+        return policy
+    if shield not in SHIELDS:
+        raise ConfigError(
+            f"shield {shield!r} is invalid (--shield, or shield:= for the node): allowed "
+            f"{', '.join(s for s in SHIELDS if s)}"
+        )
+    from marineformer.baselines.mpc import ShieldedPolicy
+
+    return ShieldedPolicy(policy, cfg, num_envs)
 
 
 def cpu_name() -> str:
@@ -272,8 +287,6 @@ def evaluate(
 
     if precision not in PRECISIONS:
         raise ConfigError(f"--precision {precision!r} is invalid: allowed {', '.join(PRECISIONS)}")
-    if shield not in SHIELDS:
-        raise ConfigError(f"--shield {shield!r} is invalid: allowed {', '.join(s for s in SHIELDS if s)}")
     n_slots = min(num_envs, episodes)
     from marineformer.nn.methods import SHIPPED, shipped_checkpoint
 
@@ -282,10 +295,7 @@ def evaluate(
     policy: BatchPolicy = make_policy(method, cfg, n_slots, checkpoint)
     if isinstance(policy, MarineBatchPolicy):
         policy.set_precision(precision)
-    if shield == "mpc":
-        from marineformer.baselines.mpc import ShieldedPolicy
-
-        policy = ShieldedPolicy(policy, cfg, n_slots)
+    policy = with_shield(policy, shield, cfg, n_slots)
     t0 = time.perf_counter()
     results = run_episodes(policy, cfg, scenes, num_envs=num_envs, indices=idx)
     wall = time.perf_counter() - t0

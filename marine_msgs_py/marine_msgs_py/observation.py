@@ -218,6 +218,11 @@ class StepAssembler:
         self.last_complete_ns = stamp
         return self.step(stamp)
 
+    def episode_start(self, stamp_ns: int) -> None:
+        """An episode starts at ``stamp_ns``: steps from there on are new even if their stamps lie below
+        the last step handed out (a restarted simulator starts its clock afresh)."""
+        self.last_complete_ns = min(self.last_complete_ns, stamp_ns - 1)
+
     def clear(self) -> None:
         """Forget the sensor messages (not the goal): used at episode start."""
         self.latest.clear()

@@ -216,10 +216,7 @@ class PolicyNode(Node):
             self._reject(topics.EPISODE, str(exc))
             return
         if event.get("event") == "start":
-            # a restarted simulator starts its clock afresh: steps from this start on count as new even
-            # when their stamps are below the last step acted on (which would otherwise be skipped as stale)
-            start = int(event.get("stamp_ns", 0))
-            self.asm.last_complete_ns = min(self.asm.last_complete_ns, start - 1)
+            self.asm.episode_start(int(event.get("stamp_ns", 0)))  # a restarted simulator's clock too
             self.policy.reset(np.ones(1, bool))
             self.episodes += 1
 

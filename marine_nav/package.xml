@@ -4,7 +4,7 @@
   <name>marine_nav</name>
   <version>0.1.0</version>
   <description>
-    MarineFormer navigation nodes: policy_node (learned or classical policy on the SPEC §9
+    MarineFormer navigation nodes: policy_node (learned or classical policy on the docs/spec.md §9
     topics), trainer_node (simulator in the loop or offline from MCAP bags), recorder_node
     (rosbag2-compatible MCAP) and bag_eval (per-episode metrics from a bag).
   </description>

@@ -5,7 +5,7 @@
   <version>0.1.0</version>
   <description>
     MarineFormer simulator node: runs the core's MarineNav env (potential-flow current,
-    static and ORCA obstacles) and publishes the SPEC §9 topics and /clock, free-running
+    static and ORCA obstacles) and publishes the docs/spec.md §9 topics and /clock, free-running
     or in lock-step with the policy's commands.
   </description>
   <maintainer email="marineformer@example.com">MarineFormer maintainers</maintainer>

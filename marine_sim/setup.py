@@ -19,7 +19,7 @@ setup(
     zip_safe=True,
     maintainer="MarineFormer maintainers",
     maintainer_email="marineformer@example.com",
-    description="MarineFormer simulator node publishing the SPEC §9 topics",
+    description="MarineFormer simulator node publishing the docs/spec.md §9 topics",
     license="MIT",
     entry_points={"console_scripts": [f"sim_node = {package_name}.sim_node:main"]},
 )

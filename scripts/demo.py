@@ -44,8 +44,8 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(bag)
     logs = Path("/tmp") / f"marineformer-demo-logs-{args.name}"
     report = run_episodes.run(args.test_set, args.start, args.episodes, args.policy, bag, logs)
-    from marineformer.bag_eval import make_node_policy
     from marineformer.config import env_config_for
+    from marineformer.deployment import make_node_policy
 
     report["policy"] = make_node_policy(args.policy, env_config_for(args.test_set))[1]
     report["bag"] = str(bag.relative_to(rosnodes.REPO))  # the report names no path of this machine

@@ -5,7 +5,7 @@
 1. *Exposure*: a USV that stays put at its start (action Δv = −0.1 every step, so
    it never moves under its own power) on the fixed test scenes, once with the
    scene's current and once with the current switched off: how often an
-   above-water obstacle, which ignores the USV (SPEC §4), or the current alone
+   above-water obstacle, which ignores the USV (docs/spec.md §4), or the current alone
    brings about a collision within the 110 s.
 2. *Current*: APF and every shipped policy on test-2 scenes with the spec's flow,
    with the vortex/source strengths the authors' code effectively uses
@@ -14,7 +14,7 @@
    the spec's flow only, so the other rows are out of distribution for them.
 3. *Ceiling*: the privileged planner of :mod:`marineformer.oracle` (it knows the
    obstacles' future, the whole current and every static obstacle) on both test
-   sets: how much of each set SPEC's kinematics allow a controller to solve; once
+   sets: how much of each set the kinematics of docs/spec.md §2 allow a controller to solve; once
    planning around every dynamic obstacle, once only around those within the
    tracker's 5 m at each step.
 4. *Information*: the same planner told less and less, down to about what the

@@ -27,7 +27,8 @@ from marineformer.evaluation import evaluate
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 
-# (label, method, checkpoint dir or None, paper SR-1, PL-1, SR-2, PL-2[, shield]) — paper Table I (SPEC §8)
+# (label, method, checkpoint dir or None, paper SR-1, PL-1, SR-2, PL-2[, shield]) — paper Table I
+# (docs/spec.md §8)
 ROWS = [
     ("APF", "apf", None, 62, 201.84, 60, 195.23),
     ("ORCA", "orca", None, 7, 112.46, 5, 105.57),
@@ -132,7 +133,7 @@ def table_md() -> str:
     lines.append("")
     lines.append(
         f"{n} episodes per set, deterministic actions; SR with its 95 % Wilson interval, PL (m) over "
-        "successful episodes. Test-1 = 10 dynamic / 5 static obstacles, test-2 = 25 / 10 (SPEC §7)."
+        "successful episodes. Test-1 = 10 dynamic / 5 static obstacles, test-2 = 25 / 10 (docs/spec.md §7)."
     )
     return "\n".join(lines)
 

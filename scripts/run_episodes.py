@@ -108,8 +108,8 @@ def check_against_eval(
     report: dict, test_set: str, start: int, episodes: int, policy: str, shield: str = ""
 ) -> tuple[list[tuple[int, str, int]], list[tuple[int, str, int]]]:
     """(index, outcome, steps) of ``marineformer eval`` on the same episodes and of the bag ``report``."""
-    from marineformer.bag_eval import make_node_policy
     from marineformer.config import env_config_for
+    from marineformer.deployment import make_node_policy
     from marineformer.evaluation import evaluate
 
     spec = make_node_policy(policy, env_config_for(test_set))[1]

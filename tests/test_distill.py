@@ -796,3 +796,137 @@ def test_newest_share_draws_that_share_of_windows_from_the_newest_round_and_is_k
     assert DistillConfig.from_dict({}).newest_share == 0.0  # runs written before the option
     conf = _resumed_with(tmp_path, "--newest-share", "0.5", round_labels=60)
     assert conf["distill"]["newest_share"] == 0.5 and conf["round"] == 2
+
+
+@pytest.fixture
+def default_sigint():
+    """Python's own SIGINT handler (a shell may have started the tests with SIGINT ignored)."""
+    import signal
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def test_ctrl_c_during_a_collection_exits_130_with_one_line_and_the_run_resumes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from marineformer.cli import main
+
+    run = tmp_path / "run"
+    # round 0 is short; round 1 would collect for minutes: the Ctrl-C comes during its collection
+    cmd = [sys.executable, "-m", "marineformer", "distill", "--out", str(run), "--first-labels", "40"]
+    cmd += ["--round-labels", "100000", "--num-envs", "2", "--rounds", "2", "--grad-steps", "2"]
+    cmd += ["--batch", "4", "--window", "4", "--threads", "1"]
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as a terminal starts it
+    )
+    try:
+        t0 = time.monotonic()
+        while not (run / "latest.json").is_file():  # the first checkpoint: round 0's end
+            assert proc.poll() is None and time.monotonic() - t0 < 300, "no checkpoint appeared"
+            time.sleep(0.05)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    assert "Traceback" not in err
+    assert "round 1: labelled steps (the student drives)" in err  # the bar of the collection
+    assert err.splitlines()[-1] == (
+        "marineformer distill: interrupted in round 1's collection, which cannot be saved midway (its labels "
+        f"so far are dropped and the resumed run collects them anew); saved {run}/checkpoints/round-0000; "
+        f"continue with marineformer distill --resume {run}"
+    )
+    assert json.loads((run / "latest.json").read_text())["checkpoint"] == "checkpoints/round-0000"
+    assert sorted(p.name for p in (run / "data").iterdir()) == ["round-0000.npz"]
+    # the run goes on from round 0's end (round 1 given fewer labels: a resumed run may change them)
+    assert main(["distill", "--resume", str(run), "--round-labels", "20", "--no-progress"]) == 0
+    conf = json.loads((run / "checkpoints" / "round-0001" / "config.json").read_text())
+    assert [h["labels"] for h in conf["history"]] == [40, 20]
+    assert conf["env_steps"] == 60  # the dropped labels count nowhere
+
+
+def test_ctrl_c_inside_a_fit_or_round_0s_collection_resumes_as_if_never_stopped(
+    cfg, tmp_path, monkeypatch, default_sigint
+):
+    import os
+    import signal
+
+    from marineformer.algos.distill import Stopped
+
+    run_cfg = dataclasses.replace(TINY, grad_steps=7, fit_checkpoint_steps=3)
+    whole = distill(tmp_path / "whole", cfg=run_cfg, seed=2, progress=False)
+
+    def ctrl_c_after(n_calls, cls, name):
+        original, calls = getattr(cls, name), []
+
+        def wrapper(*a, **k):
+            out = original(*a, **k)
+            calls.append(1)
+            if len(calls) == n_calls:
+                os.kill(os.getpid(), signal.SIGINT)
+            return out
+
+        monkeypatch.setattr(cls, name, wrapper)
+
+    def same_as_whole(d):
+        assert d.round == 2
+        for key in ("labels", "data", "grad_steps", "env_steps", "driver_success_rate", "loss"):
+            assert [h[key] for h in d.history] == pytest.approx([h[key] for h in whole.history]), key
+        a, b = whole.policy.state_dict(), d.policy.state_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a)  # the same weights, bit for bit
+
+    # inside round 1's fit, during its step 4 (0-based; round 0 took 7): saved after step 5
+    ctrl_c_after(7 + 5, torch.optim.Adam, "step")
+    run = tmp_path / "fit"
+    with pytest.raises(KeyboardInterrupt) as stopped:
+        distill(run, cfg=run_cfg, seed=2, progress=False)
+    assert isinstance(stopped.value, Stopped)
+    ckpt = run / "checkpoints" / "round-0001-step-0000005"  # between two checkpoints every 3 steps
+    assert stopped.value.detail == f"in round 1's fit at step 5 of 7; saved {ckpt}"
+    assert (
+        json.loads((run / "latest.json").read_text())["checkpoint"] == "checkpoints/round-0001-step-0000005"
+    )
+    assert json.loads((ckpt / "config.json").read_text())["fit_progress"]["loss_steps"] == 5
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # given back
+    monkeypatch.undo()
+    same_as_whole(distill(run, resume=True, progress=False))
+
+    # inside round 0's collection, before any checkpoint: the run's start is saved
+    ctrl_c_after(10, MarineNavVectorEnv, "step")
+    run = tmp_path / "collect"
+    with pytest.raises(KeyboardInterrupt) as stopped:
+        distill(run, cfg=run_cfg, seed=2, progress=False)
+    assert stopped.value.detail == (
+        "in round 0's collection, which cannot be saved midway (its labels so far are dropped and the "
+        f"resumed run collects them anew); saved {run / 'checkpoints' / 'start'}"
+    )
+    conf = json.loads((run / "checkpoints" / "start" / "config.json").read_text())
+    assert (conf["round"], conf["labels"], conf["env_steps"], conf["episodes_started"]) == (0, 0, 0, 0)
+    monkeypatch.undo()
+    same_as_whole(distill(run, resume=True, progress=False))
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["round-0000", "round-0001"]
+
+
+def test_distill_shows_a_bar_of_the_labelled_steps_unless_no_progress(tmp_path, capsys):
+    from marineformer.cli import main
+
+    args = ["distill", "--first-labels", "40", "--num-envs", "2", "--rounds", "1", "--grad-steps", "1"]
+    args += ["--batch", "4", "--window", "4"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert "round 0: labelled steps (the planner drives):   0%" in err and "/40 [" in err
+    assert main([*args, "--out", str(tmp_path / "b"), "--no-progress"]) == 0
+    out, err = capsys.readouterr()
+    assert "labelled steps" not in err and json.loads(out.splitlines()[-1])["labels"] == 40

@@ -145,6 +145,97 @@ def test_plot_episode_png(tmp_path):
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 
+def test_plot_episode_refuses_other_formats_before_the_episode_runs(tmp_path, capsys, monkeypatch):
+    from types import SimpleNamespace
+
+    from marineformer import plots
+
+    ran = []
+    rec = SimpleNamespace(outcome="success", path_length=1.0)
+    monkeypatch.setattr(plots, "record_episode", lambda *a, **k: ran.append(a) or rec)
+    monkeypatch.setattr(plots, "animate_episode", lambda rec, out: ran.append(out) or out)
+    base = ["plot-episode", "--method", "apf", "--test-set", "test-1", "--episode", "0", "--out"]
+    for out, hint in (("e.jpg", "e.png"), ("e", "e.png"), ("e.pdf", "e.png")):
+        assert main([*base, str(tmp_path / out)]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+        assert ".png or .gif" in err and f"--out {tmp_path / hint}" in err
+    assert main([*base, str(tmp_path / "e.png"), "--gif"]) == 2  # --gif writes an animation
+    assert f"give --out {tmp_path / 'e.gif'}" in capsys.readouterr().err
+    assert ran == []  # refused before any episode ran
+    assert main([*base, str(tmp_path / "e.GIF")]) == 0  # the suffix alone asks for the animation
+    assert ran[-1] == str(tmp_path / "e.GIF")
+
+
+def test_plot_episode_has_a_legend_entry_per_kind_of_thing_and_a_current_speed_colour_bar():
+    import matplotlib.pyplot as plt
+
+    from marineformer.plots import draw_episode, record_episode
+
+    rec = record_episode("apf", "test-1", 0)
+    st = rec.env.world_state()
+    assert len(st["so_pos"]) > 0 and rec.ao.shape[1] > 0  # the episode has both kinds of obstacle
+    fig = draw_episode(rec)
+    try:
+        main_ax, *others = fig.axes
+        labels = [t.get_text() for t in main_ax.get_legend().get_texts()]
+        tol = rec.env.cfg.world.goal_tolerance
+        assert sorted(labels) == sorted(
+            [
+                "start",
+                "goal",
+                f"goal tolerance ({tol:g} m)",
+                "static obstacle",
+                "dynamic obstacle track",
+                "dynamic obstacle (at the end)",
+                "USV path",
+            ]
+        )  # one entry each, however many obstacles were drawn
+        (bar,) = [a for a in others if a.get_label() == "<colorbar>"]
+        assert bar.get_ylabel() == "current speed (m/s)"
+        lo, hi = bar.get_ylim()
+        assert 0 <= lo < hi <= 4.0  # the streamlines' speeds, clipped at 4 m/s
+    finally:
+        plt.close(fig)
+
+
+def test_eval_table_aligns_long_names_and_explains_its_columns():
+    from marineformer.evaluation import format_table
+
+    eps = [
+        {"outcome": "success", "path_length": 12.5, "time": 30.0},
+        {"outcome": "collision", "path_length": 3.0, "time": 4.0, "hit": "static"},
+        {"outcome": "timeout", "path_length": 40.0, "time": 110.0},
+    ]
+    reports = [
+        {"method": m, "test_set": t, "summary": summarise(eps)}
+        for m, t in (("apf", "test-1"), ("mf-dagger", "density-25-10"), ("gru-dagger-shield", "val-2"))
+    ]
+    lines = format_table(reports).splitlines()
+    head, rule, rows, key = lines[0], lines[1], lines[2:5], " ".join(lines[5:])
+    assert len({len(x) for x in (head, rule, *rows)}) == 1  # every row as wide as the header
+    for col in ("set", "N", "SR 95% CI", "PL (m)", "T (s)"):
+        at = head.index(col)
+        if col == "set":  # left-aligned: each row's set name starts under the header's
+            assert [r[at:].split()[0] for r in rows] == ["test-1", "density-25-10", "val-2"]
+        else:  # right-aligned: each value ends under the header's end
+            end = at + len(col)
+            assert all(r[end - 1] != " " and (end == len(r) or r[end] == " ") for r in rows), col
+    assert rows[1].split()[:3] == ["mf-dagger", "density-25-10", "3"]
+    assert rows[0].split()[-2:] == ["12.50", "30.00"]  # PL and T of the one success only
+    for part in (
+        "N episodes",
+        "SR success rate",
+        "SR 95% CI its Wilson interval",
+        "coll collision rate",
+        "c-so hit a static and c-ao a dynamic obstacle",
+        "tout timeout rate",
+        "rates in % of N",
+        "PL (m) mean path length and T (s) mean time to goal, both over the successful episodes",
+    ):
+        assert part in key, part
+
+
 def _single_obstacle_obs(cfg, rel_x, heading=0.0):
     """A USV at the origin heading along +x, goal 15 m ahead, one dynamic obstacle rel_x ahead."""
     obs = {k: np.zeros((1, *s.shape), np.float32) for k, s in MarineNavEnv(cfg).observation_space.items()}
@@ -240,7 +331,7 @@ def test_a_learned_method_alone_is_its_shipped_policy_or_refused() -> None:
 
 
 def test_node_policy_specs_resolve_or_are_refused() -> None:
-    from marineformer.bag_eval import make_node_policy
+    from marineformer.deployment import make_node_policy
     from marineformer.errors import CheckpointError, ConfigError
 
     cfg = env_config_for("test-2")

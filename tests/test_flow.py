@@ -1,4 +1,4 @@
-"""Analytic oracles for the potential-flow field (SPEC §3)."""
+"""Analytic oracles for the potential-flow field (docs/spec.md §3)."""
 
 from __future__ import annotations
 

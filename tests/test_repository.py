@@ -23,3 +23,28 @@ def test_no_machine_paths_in_tracked_files() -> None:
             data = path.read_bytes()
             found += [f"{name}: {n.decode()}" for n in needles if n in data]
     assert not found, found
+
+
+def test_the_core_evaluates_a_bag_without_any_ros_package() -> None:
+    """Bag evaluation (and the message contract it decodes with) lives in the core: with every ROS
+    package's import blocked, a shipped bag is still evaluated and replayed."""
+    import subprocess
+    import sys
+
+    code = """
+import sys
+ROS = {"rclpy", "marine_msgs_py", "marine_nav", "marine_sim", "std_msgs", "nav_msgs", "geometry_msgs",
+       "sensor_msgs", "builtin_interfaces", "rosidl_runtime_py", "rcl_interfaces", "visualization_msgs"}
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ROS:
+            raise ImportError("blocked ROS import: " + name)
+sys.meta_path.insert(0, Block())
+from marineformer.bag_eval import evaluate_bag
+rep = evaluate_bag("bags/demo", policy="apf")
+print(rep["summary"]["episodes"], len(rep["replay"]["episodes"]))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    episodes, replayed = (int(x) for x in proc.stdout.split())
+    assert episodes == 3 and replayed == 3

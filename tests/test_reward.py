@@ -1,4 +1,4 @@
-"""One test per reward term on hand-built scenes (paper eq. 8–11, SPEC §6)."""
+"""One test per reward term on hand-built scenes (paper eq. 8–11, docs/spec.md §6)."""
 
 from __future__ import annotations
 

@@ -48,3 +48,58 @@ def test_sb3_ppo_trains_on_the_native_vector_env():
     assert model.num_timesteps >= 256
     action, _ = model.predict(venv.reset(), deterministic=True)
     assert action.shape == (4, 2)
+
+
+def _load_bench_train():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "train.py"
+    spec = importlib.util.spec_from_file_location("bench_train", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_bench_train_sac_branch_reports_positive_rates(tmp_path, monkeypatch):
+    """bench/train.py --algo sac on a tiny budget: both learners train, the JSON has every rate."""
+    import json
+    import sys
+
+    import torch
+
+    bench = _load_bench_train()
+    out = tmp_path / "bench-train-sac.json"
+    argv = ["train.py", "--algo", "sac", "--steps", "2048", "--num-envs", "16", "--threads", "1"]
+    argv += ["--learning-starts", "512", "--batch", "4", "--segment", "8", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    threads = torch.get_num_threads()
+    try:
+        bench.main()
+    finally:
+        torch.set_num_threads(threads)
+    result = json.loads(out.read_text())
+    assert {
+        "machine",
+        "env",
+        "algo",
+        "num_envs",
+        "offpolicy",
+        "env_random_sps",
+        "ours",
+        "sb3",
+        "ratio",
+    } <= set(result)
+    assert result["algo"] == "sac" and result["num_envs"] == 16
+    assert {"processor", "cpus", "torch", "torch_threads"} <= set(result["machine"])
+    assert result["sb3"]["settings"]["batch_size"] == 4 * 8
+    for learner in ("ours", "sb3"):
+        r = result[learner]
+        assert r["steps"] == 2048 and r["gradient_steps"] > 0
+        assert r["trained_samples"] == r["gradient_steps"] * 4 * 8
+        for key in bench.RATIO_KEYS:
+            assert r[key] > 0, (learner, key)
+    assert result["ours"]["num_parameters"] == result["sb3"]["num_parameters"]  # the same networks
+    for key in bench.RATIO_KEYS:
+        assert result["ratio"][key] > 0

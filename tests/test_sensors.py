@@ -1,4 +1,4 @@
-"""Sensors on hand-built scenes: sonar, tracker, flow grid (SPEC §5)."""
+"""Sensors on hand-built scenes: sonar, tracker, flow grid (docs/spec.md §5)."""
 
 from __future__ import annotations
 

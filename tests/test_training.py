@@ -214,3 +214,40 @@ def test_cli_ppo_options_are_checked(trained_run: Path, tmp_path: Path, capsys) 
     assert main(["train", "--out", str(tmp_path / "r"), "--steps", "10", "--node-heads", "3"]) == 2
     assert "node_heads=3 is invalid" in capsys.readouterr().err
     assert not (tmp_path / "r" / "checkpoints").exists()
+
+
+def test_ctrl_c_saves_a_checkpoint_and_resume_keeps_the_recorded_total(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "marineformer", "train", "--arch", "mlp", "--steps", "100000000",
+           "--num-envs", "4", "--rollout-steps", "16", "--checkpoint-every", "64", "--threads", "1",
+           "--no-progress", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None and not (out / "latest.json").exists():
+            time.sleep(0.2)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "interrupted: saved" in lines[0] and f"--resume {out}" in lines[0], err
+    cfg = latest_config(out)
+    assert cfg["steps"] == 100_000_000 and cfg["num_timesteps"] % 64 == 0 and cfg["num_timesteps"] > 0
+    # --resume without --steps keeps the recorded total: its linear lr schedule is unchanged
+    from marineformer.cli import main
+
+    ns = __import__("argparse").Namespace
+    from marineformer import training
+
+    seen: dict = {}
+    real = training.train
+    try:
+        training.train = lambda out, **kw: seen.update(kw) or ns(num_timesteps=0, n_updates=0)  # type: ignore[assignment]
+        assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    finally:
+        training.train = real  # type: ignore[assignment]
+    assert seen["steps"] == 100_000_000

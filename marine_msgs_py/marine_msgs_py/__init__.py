@@ -1,4 +1,4 @@
-"""MarineFormer message contract over standard ROS 2 Jazzy messages (SPEC §9).
+"""MarineFormer message contract over standard ROS 2 Jazzy messages (docs/spec.md §9).
 
 * :mod:`marine_msgs_py.topics` - topic names, frames and message type names.
 * :mod:`marine_msgs_py.qos` - the QoS profile of every topic (needs rclpy).

@@ -1,13 +1,7 @@
-"""Errors of the message contract."""
+"""``marine_msgs_py.errors`` is :mod:`marineformer.contract.errors` (the core owns the message contract)."""
 
-from __future__ import annotations
+import sys
 
-__all__ = ["CodecError"]
+from marineformer.contract import errors as _impl
 
-
-class CodecError(ValueError):
-    """A message does not follow the contract (NaN, wrong size, wrong PointCloud2 layout).
-
-    The message names the topic's field and what the contract expects, so the
-    policy node can report it in a diagnostic and drop the message.
-    """
+sys.modules[__name__] = _impl

@@ -1,4 +1,4 @@
-"""QoS profiles of the interface (SPEC §9, STYLE "ROS 2 Jazzy idioms").
+"""QoS profiles of the interface (docs/spec.md §9, STYLE "ROS 2 Jazzy idioms").
 
 * sensors: the sensor-data profile (best effort, keep last 5) when the simulator
   runs free; reliable keep-last (depth 200) when it runs in lock-step, where every

@@ -3,7 +3,7 @@
 # any namespace (/usv by default, or -r __ns:=/boat2).
 /**/policy_node:
   ros__parameters:
-    model: default          # '' / default: the shipped MF-PPO; a checkpoint directory; or apf, orca, mpc, mf-dagger, ...
+    model: default          # '' / default: the default shipped policy; a checkpoint directory; or apf, orca, mpc, mf-dagger, ...
     shield: ""              # "" or mpc
     test_set: test-2        # env config when the model brings none
     lock_step: false        # true with a lock-step simulator (reliable sensor QoS)

@@ -1,4 +1,4 @@
-"""``ros2 run marine_nav policy_node``: a MarineFormer (or classical) policy on the SPEC §9 topics.
+"""``ros2 run marine_nav policy_node``: a MarineFormer (or classical) policy on the docs/spec.md §9 topics.
 
 Collects the sensor messages of each control step (odom, water_speed, sonar,
 obstacles, flow with one stamp, plus the latest goal), rebuilds the core's
@@ -24,7 +24,8 @@ stopped simulator freezes /clock), and everything the node publishes is stamped 
 the sensors' clock: a command with its step's stamp, safe commands and diagnostics
 with the last step's stamp plus the steady time since it arrived.
 
-Parameters: model ("" or "default" = the shipped MF-PPO under models/ if present,
+Parameters: model ("" or "default" = the default shipped policy, models/<DEFAULT_POLICY> of
+marineformer.nn.methods (the best MarineFormer on the validation sets) if present,
 else apf; a checkpoint directory; or a method name: apf, orca, mpc, or a learned one
 such as mf-ppo, which stands for its shipped policy and is refused if it has none;
 after start-up the parameter reads what the node resolved it to), shield
@@ -51,8 +52,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from marine_msgs_py import codecs, qos, topics
-from marineformer.bag_eval import command_from_action, make_node_policy
 from marineformer.config import WorldConfig, env_config_for
+from marineformer.deployment import command_from_action, make_node_policy
 from marineformer.evaluation import with_shield
 
 __all__ = ["PolicyNode", "main"]
@@ -66,7 +67,7 @@ class PolicyNode(Node):
         super().__init__("policy_node", **kwargs)
         world = WorldConfig()
         # model is refused after start-up by _on_set_parameters, not read_only: it is set once to what it resolved to
-        declare(self, "model", "", "'' or 'default' (the shipped MF-PPO), a checkpoint directory, or a method "
+        declare(self, "model", "", "'' or 'default' (the default shipped policy), a checkpoint directory, or a method "
                 "(apf, orca, mpc; a learned one such as mf-ppo is its shipped policy); after start-up: what it "
                 "resolved to. Start-up only", read_only=False)  # fmt: skip
         declare(

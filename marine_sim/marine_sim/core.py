@@ -45,7 +45,7 @@ class StepPayload:
 class SimCore:
     """Episodes of the core env, stepped by commands.
 
-    ``seed < 0``: episodes ``start .. start+count-1`` of the fixed test set (SPEC §7).
+    ``seed < 0``: episodes ``start .. start+count-1`` of the fixed test set (docs/spec.md §7).
     ``seed >= 0``: scenes of the test set's distribution drawn from training seeds
     ``training_seed(seed, k)`` (disjoint from every test seed).
     ``count <= 0`` runs until the last test-set episode (or forever for training scenes).

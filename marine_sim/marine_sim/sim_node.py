@@ -1,4 +1,4 @@
-"""``ros2 run marine_sim sim_node``: the core simulator on the SPEC §9 topics.
+"""``ros2 run marine_sim sim_node``: the core simulator on the docs/spec.md §9 topics.
 
 Publishes, per control step and all with the step's simulated stamp: /clock,
 ``odom``, ``water_speed``, ``sonar``, ``obstacles``, ``flow``; per episode: ``goal``

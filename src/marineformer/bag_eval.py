@@ -1,12 +1,12 @@
 """Evaluate recorded MCAP bags: ``marineformer bag-eval BAG [--policy P] [--out FILE.json]``.
 
 ROS-free: bags are read with ``rosbags`` only (``Stores.ROS2_JAZZY``), messages
-decoded by the duck-typed codecs of ``marine_msgs_py`` (the message contract,
+decoded by the duck-typed codecs of :mod:`marineformer.contract` (the message contract,
 pure numpy). A bag is a rosbag2 directory (``metadata.yaml`` + ``*.mcap``) or a
 bare ``.mcap`` file, as written by ``marine_nav recorder_node``.
 
 * Per-episode outcomes (from the simulator's ``episode`` end events), path
-  length (reported, and re-measured from ``odom``), steps and the SPEC §7
+  length (reported, and re-measured from ``odom``), steps and the docs/spec.md §7
   summary (SR with its Wilson interval, collision / timeout rates, PL over the
   successes) of every *complete* episode (a start and an end event).
 * ``--policy P`` (a checkpoint directory or a method name) replays the recorded
@@ -16,10 +16,6 @@ bare ``.mcap`` file, as written by ``marine_nav recorder_node``.
   scanned record by record up to the damage; a bag without the MarineFormer
   topics is refused. Either way the error says what was wrong, and the complete
   episodes the bag holds are still evaluated.
-
-Also home of the small pieces the ROS nodes share with the offline tools:
-:func:`make_node_policy` (what ``-p model:=…`` means) and
-:func:`command_from_action` (the ``cmd`` encoding of an action).
 """
 
 from __future__ import annotations
@@ -36,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from marineformer.config import EnvConfig, env_config_for
-from marineformer.errors import CheckpointError, MarineFormerError
+from marineformer.deployment import command_from_action, make_node_policy
+from marineformer.errors import MarineFormerError
 
 __all__ = [
     "BagError",
@@ -46,9 +43,6 @@ __all__ = [
     "bag_episodes",
     "evaluate_bag",
     "episode_sequences",
-    "make_node_policy",
-    "command_from_action",
-    "default_model_dir",
     "register_cli",
 ]
 
@@ -59,75 +53,10 @@ class BagError(MarineFormerError, RuntimeError):
     """A bag is missing, truncated or not a MarineFormer recording; the message says which."""
 
 
-# ------------------------------------------------------------------ shared with the nodes
-
-
-def default_model_dir() -> Path | None:
-    """The shipped MF-PPO checkpoint under the repository's ``models/`` (None if absent)."""
-    models = Path(__file__).resolve().parents[2] / "models"
-    if not models.is_dir():
-        return None
-    cands = sorted(p.parent for p in models.glob("*/config.json"))
-    cands += sorted(p.parent for p in models.glob("*/latest.json"))
-    pref = [c for c in cands if "mf-ppo" in c.name or "marineformer" in c.name]
-    best = pref or cands
-    return best[0] if best else None
-
-
-def make_node_policy(spec: str | None, cfg: EnvConfig) -> tuple[Any, str, EnvConfig]:
-    """The batch-of-one policy for ``spec``: a checkpoint directory, a method name (a learned one
-    stands for its shipped policy, refused if it has none), or "" / "default" for the shipped MF-PPO
-    (``models/``) when present, else APF. Returns (policy, label naming what it resolved to, env config).
-
-    A path that does not exist is refused (CheckpointError), an unknown method too (ConfigError)."""
-    from marineformer.nn.methods import SHIPPED, shipped_checkpoint
-    from marineformer.policies import available_methods, make_policy
-
-    spec = (spec or "").strip()
-    if spec in ("", "default"):
-        found = default_model_dir()
-        spec = str(found) if found is not None else "apf"
-    elif spec in SHIPPED:
-        spec = str(shipped_checkpoint(spec))
-    path = Path(spec).expanduser()
-    if path.exists():
-        from marineformer.policy import load_batch_policy, read_checkpoint
-
-        ckpt_cfg = read_checkpoint(path).env_cfg
-        # the checkpoint's sensors and limits, the requested test set's obstacles
-        env_cfg = ckpt_cfg.replace(obstacles=cfg.obstacles).validate()
-        from marineformer.evaluation import display_path
-
-        return load_batch_policy(path, 1, env_cfg), f"checkpoint {display_path(path)}", env_cfg
-    if "/" in spec or spec.startswith((".", "~")):
-        raise CheckpointError(
-            f"no policy directory at {spec!r}: give an existing checkpoint directory, 'default', or a method "
-            f"({', '.join(available_methods())})"
-        )
-    return make_policy(spec, cfg, 1), spec, cfg
-
-
-def command_from_action(water_speed: float, action: np.ndarray, cfg: EnvConfig) -> tuple[float, float]:
-    """(commanded steering speed, Δθ) of an action: clip(v + Δv, 0, v_max) as the env computes it."""
-    w = cfg.world
-    dv = min(max(float(action[0]), -w.max_delta_v), w.max_delta_v)
-    dth = min(max(float(action[1]), -w.max_delta_theta), w.max_delta_theta)
-    return min(max(water_speed + dv, 0.0), w.max_steer_speed), dth
-
-
 def _contract() -> Any:
-    """The ``marine_msgs_py`` codecs: installed (colcon), else the repository's source tree."""
-    try:
-        import marine_msgs_py.observation as observation
-    except ModuleNotFoundError:
-        src = Path(__file__).resolve().parents[2] / "marine_msgs_py"
-        if not (src / "marine_msgs_py" / "codecs.py").is_file():
-            raise BagError(
-                "marine_msgs_py (the message codecs) is not importable: source install/setup.bash "
-                "after scripts/build_ros.sh, or add the repository's marine_msgs_py/ to PYTHONPATH"
-            ) from None
-        sys.path.append(str(src))
-        import marine_msgs_py.observation as observation
+    """The message contract's observation module (pure Python: no ROS package is imported)."""
+    from marineformer.contract import observation
+
     return observation
 
 

@@ -50,10 +50,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from marineformer.errors import MarineFormerError
+    from marineformer.errors import MarineFormerError, RunInterrupted
 
     try:
         return int(args.func(args) or 0)
+    except RunInterrupted as exc:
+        print(f"marineformer {args.command}: interrupted: {exc}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print(f"marineformer {args.command}: interrupted (nothing was saved)", file=sys.stderr)
+        return 130
     except MarineFormerError as exc:
         print(f"marineformer {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -1,6 +1,6 @@
 """Frozen configuration dataclasses: the single source of every default.
 
-Every value pinned by ``SPEC.md`` (world, flow, obstacles, sensors, reward, test
+Every value pinned by ``docs/spec.md`` (world, flow, obstacles, sensors, reward, test
 sets) is a default here. The scalar env, the vector env, the CLI and the ROS
 nodes' declared parameters all read these classes; no physics constant is a
 literal elsewhere. ``validate()`` on each class raises
@@ -49,7 +49,7 @@ def _check_range(name: str, lo_hi: tuple[float, float], lower: float = 0.0) -> N
 
 @dataclass(frozen=True)
 class WorldConfig:
-    """Arena, episode and USV kinematics (SPEC §1–2). Units: m, s, rad."""
+    """Arena, episode and USV kinematics (docs/spec.md §1–2). Units: m, s, rad."""
 
     arena_half: float = 20.0  # arena is [-arena_half, arena_half]^2
     dt: float = 0.25  # control step (s)
@@ -63,7 +63,7 @@ class WorldConfig:
     max_delta_theta: float = 0.1  # |Δθ| limit per step (rad)
     max_flow_at_endpoints: float = 1.5  # feasibility: |V_cf| at start and goal
     max_scene_tries: int = 200  # bounded resampling of flow / obstacles
-    substeps: int = 1  # position sub-steps per control step (1 = SPEC's Euler step)
+    substeps: int = 1  # position sub-steps per control step (1 = the Euler step of docs/spec.md §2)
 
     def validate(self) -> None:
         _check(self.arena_half > 0, "world.arena_half", "> 0", self.arena_half)
@@ -87,7 +87,7 @@ class WorldConfig:
 
 @dataclass(frozen=True)
 class FlowConfig:
-    """Potential-flow current (SPEC §3): uniform stream + Rankine vortices + sources/sinks."""
+    """Potential-flow current (docs/spec.md §3): uniform stream + Rankine vortices + sources/sinks."""
 
     uniform_speed: float = 1.0  # m/s
     attack_angle_range: tuple[float, float] = (0.0, math.pi / 4)
@@ -109,7 +109,7 @@ class FlowConfig:
 
 @dataclass(frozen=True)
 class OrcaConfig:
-    """RVO2 simulator parameters for the dynamic obstacles (SPEC §4)."""
+    """RVO2 simulator parameters for the dynamic obstacles (docs/spec.md §4)."""
 
     neighbor_dist: float = 10.0
     max_neighbors: int = 10
@@ -129,7 +129,7 @@ class OrcaConfig:
 
 @dataclass(frozen=True)
 class ObstacleConfig:
-    """Static submerged (so) and dynamic above-water (ao) obstacles (SPEC §4, §7)."""
+    """Static submerged (so) and dynamic above-water (ao) obstacles (docs/spec.md §4, §7)."""
 
     n_static: int = 10
     static_radius_range: tuple[float, float] = (0.2, 0.3)
@@ -174,7 +174,7 @@ class ObstacleConfig:
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """Sonar (sensor I), tracker (sensor II) and flow grid (SPEC §5)."""
+    """Sonar (sensor I), tracker (sensor II) and flow grid (docs/spec.md §5)."""
 
     n_beams: int = 11
     sonar_fov: float = math.pi  # beams evenly over [-fov/2, +fov/2] of heading
@@ -283,20 +283,20 @@ class EnvConfig:
         return build(cls, data, "").validate()
 
 
-# SPEC §7: the two fixed test sets (the "10/5" and "25/10" scenes).
+# docs/spec.md §7: the two fixed test sets (the "10/5" and "25/10" scenes).
 TEST_SETS: dict[str, ObstacleConfig] = {
     "test-1": ObstacleConfig(n_static=5, static_radius_range=(1.0, 1.5), max_dynamic=10),
     "test-2": ObstacleConfig(n_static=10, static_radius_range=(0.2, 0.3), max_dynamic=25),
 }
 
-# SPEC §7 density sweep (paper Fig. 3): ao limit / so count, test-2 radii.
+# docs/spec.md §7 density sweep (paper Fig. 3): ao limit / so count, test-2 radii.
 DENSITY_SWEEP: dict[str, ObstacleConfig] = {
     f"density-{ao}-{so}": ObstacleConfig(n_static=so, static_radius_range=(0.2, 0.3), max_dynamic=ao)
     for ao, so in ((5, 2), (10, 5), (15, 6), (20, 8), (25, 10))
 }
 
 
-# SPEC §7 validation sets: the test sets' distributions under their own names, so their episodes
+# docs/spec.md §7 validation sets: the test sets' distributions under their own names, so their episodes
 # (SeedSequence of ("val-1" | "val-2", k)) are other scenes. Every choice between runs, checkpoints or
 # settings is made on them (or on training seeds); a test set is evaluated once per shipped policy.
 VALIDATION_SETS: dict[str, ObstacleConfig] = {

@@ -20,7 +20,11 @@ student after round R (its data linked, its history and wall clock carried over)
 later settings given anew, e.g. a longer last fit. With ``--fit-checkpoint-steps N``
 a checkpoint ``checkpoints/round-0004-step-0002000`` (and a progress line) is also
 written every N gradient steps inside a fit, with the round's data: a killed run
-then resumes inside the fit and ends as if it had not been stopped. The student checkpoint
+then resumes inside the fit and ends as if it had not been stopped. Ctrl-C (SIGINT) stops at
+the next gradient step with such a checkpoint of the steps done, or, during a collection
+(which cannot be saved midway), keeps the checkpoint of the round's start (``checkpoints/start``
+before round 0) and drops the round's labels so far; either way ``--resume DIR`` continues the
+run (a second Ctrl-C stops at once, without saving). The student checkpoint
 loads like any trained policy (``marineformer eval --method mf-dagger --checkpoint
 DIR``) and ``marineformer train --init DIR`` fine-tunes it with PPO. See
 :mod:`marineformer.algos.distill` for the method and :mod:`marineformer.oracle`
@@ -30,13 +34,18 @@ for the teacher.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
 import os
 import shutil
+import signal
+import sys
+import threading
 import time
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +53,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from marineformer.algos.distill import FIT_PRECISIONS, LR_SCHEDULES, DistillConfig, Distiller
+from marineformer.algos.distill import FIT_PRECISIONS, LR_SCHEDULES, DistillConfig, Distiller, Stopped
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.nn.marineformer import (
@@ -165,9 +174,9 @@ def write_checkpoint(run_dir: Path, d: Distiller, meta: dict[str, Any], name: st
     os.replace(tmp, final)
     _atomic_json(run_dir / "latest.json", {"checkpoint": f"checkpoints/{name}"})
     # keep every finished round (a few MB each: any round can be evaluated or branched from);
-    # drop the checkpoints from inside a fit that this one supersedes
+    # drop the checkpoints from inside a fit (and of the start, see distill) that this one supersedes
     for q in root.iterdir():
-        if q.name.startswith("round-") and "-step-" in q.name and q != final:
+        if (q.name == "start" or q.name.startswith("round-") and "-step-" in q.name) and q != final:
             shutil.rmtree(q, ignore_errors=True)
     return final
 
@@ -270,8 +279,14 @@ def distill(
     progress: bool = True,
     data_from: Path | str | None = None,
     data_rounds: int = 0,
+    progress_bar: bool | None = None,
 ) -> Distiller:
     """Run (or ``resume``) a distillation in ``out``; see the module docstring.
+
+    ``progress``: a JSON line per round (and per checkpoint inside a fit) on stdout;
+    ``progress_bar`` (default: as ``progress``): a bar of each collection's labelled steps on stderr.
+    Called from the main thread, a first Ctrl-C stops at the round's next safe point with
+    :class:`marineformer.algos.distill.Stopped`, its ``detail`` naming what was saved.
 
     ``data_from`` / ``data_rounds`` (a new run): rounds 0..data_rounds-1 take the labelled steps of
     that run's rounds instead of collecting them. Only rounds that the planner or a fixed driver
@@ -309,6 +324,7 @@ def distill(
     env = MarineNavVectorEnv(env_cfg, cfg.num_envs, test_set=test_set, seed=seed)
     net = build_actor_critic(net_cfg, env_cfg, seed=seed)
     d = Distiller(net, env, env_cfg, cfg, seed=seed)
+    d.progress = progress if progress_bar is None else progress_bar
     wall = 0.0
     if resume:
         _restore(d, out)
@@ -343,12 +359,13 @@ def distill(
     t0 = time.perf_counter()
     last = [0.0, 0]  # fit time and step of the last checkpoint inside a fit (for its progress line)
     data_saved = [-1]  # the round whose data a checkpoint inside its fit has written
+    fit_saved: list[Path] = []  # the last checkpoint inside a fit
 
     def inside_fit(dd: Distiller) -> None:
         assert dd.fit_progress is not None
         part = dd.fit_progress
         meta["wall_clock_s"] = wall + time.perf_counter() - t0
-        save_inside_fit(out, dd, meta)
+        fit_saved[:] = [save_inside_fit(out, dd, meta)]
         data_saved[0] = dd.round
         if progress:
             fit_s, k = float(part["fit_s"]), int(part["step"])
@@ -363,31 +380,75 @@ def distill(
             )
             last[:] = [fit_s, k]
 
-    while d.round < cfg.rounds:
-        part = d.fit_progress
-        before = d.data.size if part is None else int(part["data_from"])
-        last[:] = [0.0, 0] if part is None else [float(part["fit_s"]), int(part["step"])]
-        reuse = None
-        if source is not None and d.round < data_rounds and part is None:
-            reuse = _reused_round(Path(data_from or ""), source, d.round, out)
-            wall += reuse[3]["collect_s"]  # the labels took that run this long to collect
-            data_saved[0] = d.round
-            if "episodes_started" not in reuse[3]:
-                # a run that did not record its episode count per round: later rounds take new episodes
-                d._episodes_started = max(d._episodes_started, int(source["episodes_started"]))
-        rec = d.run_round(on_fit_checkpoint=inside_fit, reuse=reuse)
-        meta["wall_clock_s"] = wall + time.perf_counter() - t0
-        saved = data_saved[0] == d.round - 1 or (part is not None and bool(part.get("data_saved")))
-        save_round(out, d, meta, before, data_saved=saved)
-        if progress:
-            print(
-                json.dumps(
-                    {k: round(v, 4) for k, v in rec.items()}
-                    | {"wall_clock_s": round(meta["wall_clock_s"], 1)}
-                ),
-                flush=True,
-            )
+    with _stop_on_sigint(d):
+        while d.round < cfg.rounds:
+            part = d.fit_progress
+            before = d.data.size if part is None else int(part["data_from"])
+            last[:] = [0.0, 0] if part is None else [float(part["fit_s"]), int(part["step"])]
+            reuse = None
+            if source is not None and d.round < data_rounds and part is None:
+                reuse = _reused_round(Path(data_from or ""), source, d.round, out)
+                wall += reuse[3]["collect_s"]  # the labels took that run this long to collect
+                data_saved[0] = d.round
+                if "episodes_started" not in reuse[3]:
+                    # a run that did not record its episode count per round: later rounds take new episodes
+                    d._episodes_started = max(d._episodes_started, int(source["episodes_started"]))
+            fit_saved.clear()
+            try:
+                rec = d.run_round(on_fit_checkpoint=inside_fit, reuse=reuse)
+            except Stopped as stop:
+                now = d.fit_progress
+                if now is not None and fit_saved:  # inside the fit: the steps done were just saved
+                    stop.detail = (
+                        f"in round {d.round}'s fit at step {now['step']} of {d.grad_steps_of(d.round)}; "
+                        f"saved {fit_saved[-1]}"
+                    )
+                else:  # inside the collection: the run as it was at the round's start
+                    if (out / "latest.json").is_file():
+                        kept = resolve_checkpoint(out)
+                    else:
+                        meta["wall_clock_s"] = wall
+                        kept = write_checkpoint(out, d, meta, "start")
+                    stop.detail = (
+                        f"in round {d.round}'s collection, which cannot be saved midway (its labels so far "
+                        f"are dropped and the resumed run collects them anew); saved {kept}"
+                    )
+                raise
+            meta["wall_clock_s"] = wall + time.perf_counter() - t0
+            saved = data_saved[0] == d.round - 1 or (part is not None and bool(part.get("data_saved")))
+            save_round(out, d, meta, before, data_saved=saved)
+            if progress:
+                print(
+                    json.dumps(
+                        {k: round(v, 4) for k, v in rec.items()}
+                        | {"wall_clock_s": round(meta["wall_clock_s"], 1)}
+                    ),
+                    flush=True,
+                )
     return d
+
+
+@contextlib.contextmanager
+def _stop_on_sigint(d: Distiller) -> Iterator[None]:
+    """Inside: a first Ctrl-C sets ``d.stop`` (the round stops at its next safe point), a second one
+    raises KeyboardInterrupt at once. Only in the main thread under Python's default SIGINT handler."""
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if d.stop:
+            raise KeyboardInterrupt
+        d.stop = True
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 # what decides the states and labels of a round (a run that reuses another's labels takes these)
@@ -727,6 +788,11 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         f"latest student drove through), the rest from all labels (default {dc.newest_share}: all from all)",
     )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no bar of the labelled steps while collecting (the JSON line of each round is still printed)",
+    )
     p.set_defaults(func=_run)
 
 
@@ -738,6 +804,29 @@ def _int_list(text: str) -> tuple[int, ...]:
 
 
 def _run(args: argparse.Namespace) -> int:
+    try:
+        return _run_distill(args)
+    except KeyboardInterrupt as exc:  # one line instead of a traceback (exit status 130, as for SIGINT)
+        run = args.resume if args.resume is not None else args.out
+        print(f"marineformer distill: {_interrupted(run, exc)}", file=sys.stderr)
+        return 130
+
+
+def _interrupted(run: Path | None, exc: KeyboardInterrupt) -> str:
+    """What a Ctrl-C left of the run in ``run`` and how to go on."""
+    go_on = f"continue with marineformer distill --resume {run}"
+    if isinstance(exc, Stopped) and exc.detail:
+        return f"interrupted {exc.detail}; {go_on}"
+    try:
+        kept = None if run is None else resolve_checkpoint(run)
+    except CheckpointError:
+        kept = None
+    if kept is None:
+        return "interrupted before its first checkpoint: nothing was saved; start the run again"
+    return f"interrupted at once: the work since {kept} was not saved; {go_on}"
+
+
+def _run_distill(args: argparse.Namespace) -> int:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     later = {
@@ -803,7 +892,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.branch is not None:
             out = Path(args.out)
             branch(args.branch, args.branch_round, out)
-        d = distill(out, resume=True, overrides=later)
+        d = distill(out, resume=True, overrides=later, progress_bar=not args.no_progress)
     else:
         if args.out is None:
             raise ConfigError("give --out DIR (or --resume DIR)")
@@ -873,6 +962,7 @@ def _run(args: argparse.Namespace) -> int:
             cfg=cfg,
             data_from=args.data_from,
             data_rounds=args.data_rounds or 0,
+            progress_bar=not args.no_progress,
             net_cfg=NetworkConfig(
                 arch=args.arch or "marineformer",
                 **node_options(args),

@@ -9,6 +9,7 @@ __all__ = [
     "ActionError",
     "CheckpointError",
     "ObservationError",
+    "RunInterrupted",
 ]
 
 
@@ -34,3 +35,7 @@ class CheckpointError(MarineFormerError, ValueError):
 
 class ObservationError(MarineFormerError, ValueError):
     """An observation lacks a key, has the wrong shape or holds NaN/inf; the message names the field."""
+
+
+class RunInterrupted(MarineFormerError):
+    """A run was stopped by Ctrl-C (SIGINT) after saving a checkpoint; the message says how to continue."""

@@ -1,11 +1,11 @@
-"""Evaluation on the fixed test sets (SPEC §7) and the ``marineformer eval`` CLI.
+"""Evaluation on the fixed test sets (docs/spec.md §7) and the ``marineformer eval`` CLI.
 
 Episodes ``start .. start+episodes-1`` of a test set run batched through the
 vector env: each slot takes the next episode as soon as its previous one ends.
 Outcomes do not depend on the batching because every slot is independent and
 every method acts deterministically.
 
-Metrics (SPEC §7): success, collision and timeout rates (summing to 1) with a
+Metrics (docs/spec.md §7): success, collision and timeout rates (summing to 1) with a
 95 % Wilson interval on the success rate; path length PL = mean over successful
 episodes of Σ‖p_{t+1} − p_t‖ (m); mean time to goal over successes (s). The
 collision rate is also split by what was hit (``c-so`` static, ``c-ao`` dynamic
@@ -45,6 +45,7 @@ __all__ = [
     "mcnemar_exact_p",
     "paired_comparison",
     "format_table",
+    "TABLE_KEY",
     "check_output_file",
     "display_path",
     "register_cli",
@@ -322,19 +323,30 @@ def _fmt(x: float | None, spec: str) -> str:
     return "-" if x is None else format(x, spec)
 
 
+# what format_table's columns hold (printed under the table)
+TABLE_KEY = (
+    "N episodes; SR success rate, SR 95% CI its Wilson interval; coll collision rate, of which c-so hit a",
+    "static and c-ao a dynamic obstacle; tout timeout rate (the step limit reached without goal or collision);",
+    "rates in % of N. PL (m) mean path length and T (s) mean time to goal, both over the successful episodes",
+)
+
+
 def format_table(reports: list[dict[str, Any]]) -> str:
-    head = f"{'method':<10} {'set':<7} {'N':>4} {'SR':>6} {'SR 95% CI':>15} {'coll':>6} {'c-so':>6} {'c-ao':>6} {'tout':>6} {'PL (m)':>8} {'T (s)':>7}"
+    """One row per report (method, set, outcome rates, path length, time to goal), then :data:`TABLE_KEY`."""
+    wm = max([10, *(len(str(r["method"])) for r in reports)])
+    ws = max([7, *(len(str(r["test_set"])) for r in reports)])
+    head = f"{'method':<{wm}} {'set':<{ws}} {'N':>4} {'SR':>6} {'SR 95% CI':>15} {'coll':>6} {'c-so':>6} {'c-ao':>6} {'tout':>6} {'PL (m)':>8} {'T (s)':>7}"
     lines = [head, "-" * len(head)]
     for r in reports:
         s = r["summary"]
         ci = f"[{s['success_ci95'][0] * 100:.1f}, {s['success_ci95'][1] * 100:.1f}]"
         lines.append(
-            f"{r['method']:<10} {r['test_set']:<7} {s['episodes']:>4} {s['success_rate'] * 100:>5.1f}% {ci:>15} "
+            f"{r['method']:<{wm}} {r['test_set']:<{ws}} {s['episodes']:>4} {s['success_rate'] * 100:>5.1f}% {ci:>15} "
             f"{s['collision_rate'] * 100:>5.1f}% {s.get('collision_static_rate', math.nan) * 100:>5.1f}% "
             f"{s.get('collision_dynamic_rate', math.nan) * 100:>5.1f}% {s['timeout_rate'] * 100:>5.1f}% "
             f"{_fmt(s['path_length'], '8.2f')} {_fmt(s['time_to_goal'], '7.2f')}"
         )
-    return "\n".join(lines)
+    return "\n".join([*lines, *TABLE_KEY])
 
 
 def check_output_file(out: str | Path | None, option: str = "--out") -> None:

@@ -1,4 +1,4 @@
-"""Analytic potential-flow current field (SPEC §3, paper §III-A and eq. 12).
+"""Analytic potential-flow current field (docs/spec.md §3, paper §III-A and eq. 12).
 
 V_cf(p) = V_uniform + Σ_vortices V_θ + Σ_sources V_r, with Rankine-style cores:
 outside the core radius ``c`` a vortex of circulation Γ induces the tangential

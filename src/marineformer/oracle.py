@@ -1,12 +1,12 @@
 """A privileged planner: what a controller that knows the future could reach.
 
-The dynamic obstacles ignore the USV (SPEC §4) and their in-episode randomness
+The dynamic obstacles ignore the USV (docs/spec.md §4) and their in-episode randomness
 is counter-based (:mod:`marineformer.world`), so a scene's obstacle
 trajectories do not depend on what the USV does. :func:`obstacle_trajectories`
 records them once; :class:`OraclePlanner` then plans with that exact future,
 the true current and the true static obstacles, i.e. with everything no sensor
 gives a real boat. It is *not* a method of the paper's table: it measures how
-much of a test set any policy under SPEC's kinematics (no reverse, |Δv| and
+much of a test set any policy under the kinematics of docs/spec.md §2 (no reverse, |Δv| and
 |Δθ| ≤ 0.1 per step) can solve at all, and where the learned policies stand
 against that.
 

@@ -1,6 +1,6 @@
 """ORCA with RVO2 semantics, numba-compiled and batched over environments.
 
-The dynamic above-water obstacles (SPEC §4) move with ORCA exactly as the RVO2
+The dynamic above-water obstacles (docs/spec.md §4) move with ORCA exactly as the RVO2
 library's ``Simulator::doStep`` would move them: every active agent gathers its
 ``max_neighbors`` nearest agents within ``neighbor_dist`` and every polygon edge
 it can see within ``time_horizon_obst * max_speed + radius``, builds one ORCA
@@ -965,7 +965,7 @@ def orca_single_agent(
     ``other_*`` (m, ...) are the observed agents, ``other_mask`` (m,) bool
     which of them exist. ``responsibility`` is the share of each agent-agent
     avoidance this vehicle takes: 0.5 is RVO2's reciprocal ORCA, 1.0 avoids
-    alone (for movers that ignore it, as the ao ignore the USV, SPEC §4).
+    alone (for movers that ignore it, as the ao ignore the USV, docs/spec.md §4).
     Polygon obstacles are always avoided fully; pass :func:`empty_obstacles`
     for none. Neighbour selection and the LPs are those of RVO2.
     """

@@ -277,5 +277,10 @@ def load_batch_policy(
 def load_policy(
     path: Path | str, env_cfg: EnvConfig | None = None, deterministic: bool = True
 ) -> LoadedPolicy:
-    """Single-env policy from a checkpoint (or run) directory; see :func:`load_batch_policy`."""
+    """Single-env policy from a checkpoint (or run) directory, or ``"default"`` for the default
+    shipped policy (:data:`marineformer.nn.methods.DEFAULT_POLICY`); see :func:`load_batch_policy`."""
+    if str(path) == "default":
+        from marineformer.nn.methods import DEFAULT_POLICY, MODELS_DIR
+
+        path = MODELS_DIR / DEFAULT_POLICY
     return LoadedPolicy(load_batch_policy(path, 1, env_cfg, deterministic=deterministic))

@@ -1,4 +1,4 @@
-"""The paper's reward (eq. 8–11, SPEC §6), numba-compiled per environment.
+"""The paper's reward (eq. 8–11, docs/spec.md §6), numba-compiled per environment.
 
 r_t = r_c on collision, r_g on reaching the goal, otherwise
 r_pot + r_ao + r_so + r_cf with

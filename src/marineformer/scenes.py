@@ -1,4 +1,4 @@
-"""Seeded scene generation and the fixed test sets (SPEC §1, §3, §4, §7).
+"""Seeded scene generation and the fixed test sets (docs/spec.md §1, §3, §4, §7).
 
 A :class:`Scene` holds everything random about one episode: start, heading and
 goal of the USV, the flow singularities, the static obstacles, the dynamic

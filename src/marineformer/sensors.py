@@ -1,4 +1,4 @@
-"""Sensors (SPEC §5): sonar (sensor I), obstacle tracker (sensor II), flow grid.
+"""Sensors (docs/spec.md §5): sonar (sensor I), obstacle tracker (sensor II), flow grid.
 
 All kernels work on one environment's arrays and are numba-compiled; the
 world kernel calls them per environment. Frames: the USV frame has its origin

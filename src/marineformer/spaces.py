@@ -82,9 +82,9 @@ def mirror(
     the left) reverse; Δθ changes sign. The world-frame ego vectors (position, velocity, goal,
     heading) are reflected. The kinematics, the sensors and the reward are the same under it, so a
     planner's action in a state mirrors to its action in the mirrored state. The mirrored scene
-    is one of the training distribution where that is symmetric in the line: SPEC's arena, start
-    circle and vortex and source signs are, the uniform stream's attack angle range [a, b] is in
-    the line at (a + b) / 2.
+    is one of the training distribution where that is symmetric in the line: the arena and start
+    circle (docs/spec.md §1) and the vortex and source signs (§3) are, the uniform stream's attack
+    angle range [a, b] is in the line at (a + b) / 2.
     """
     c, s = np.cos(2.0 * line_angle), np.sin(2.0 * line_angle)
     ego = obs["ego"].copy()

@@ -40,12 +40,19 @@ from safetensors.torch import load_file, save_file
 
 from marineformer.algos.ppo import PPO, PPOConfig, RolloutStats
 from marineformer.config import EnvConfig, env_config_for
-from marineformer.errors import CheckpointError, ConfigError
+from marineformer.errors import CheckpointError, ConfigError, RunInterrupted
 from marineformer.nn.marineformer import NetworkConfig, RunningNorm, add_node_options, node_options
 from marineformer.policy import CHECKPOINT_FORMAT, read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
 
-__all__ = ["register_cli", "train", "save_checkpoint", "load_training_state", "METHOD_OF_ARCH"]
+__all__ = [
+    "register_cli",
+    "train",
+    "save_checkpoint",
+    "write_checkpoint",
+    "load_training_state",
+    "METHOD_OF_ARCH",
+]
 
 METHOD_OF_ARCH = {"marineformer": "mf-ppo", "gru": "ppo-gru", "mlp": "mlp-ppo"}
 KEEP_CHECKPOINTS = 2
@@ -67,19 +74,50 @@ def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
     save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(path))
 
 
-def save_checkpoint(run_dir: Path, ppo: PPO, env_cfg: EnvConfig, meta: dict[str, Any]) -> Path:
-    """Write a checkpoint of ``ppo`` under ``run_dir/checkpoints`` atomically; return its directory."""
+def write_checkpoint(
+    run_dir: Path,
+    step: int,
+    config: dict[str, Any],
+    tensor_files: dict[str, dict[str, torch.Tensor]],
+    json_files: dict[str, Any],
+) -> Path:
+    """The checkpoint layer of every trainer: ``run_dir/checkpoints/step-N`` written atomically.
+
+    ``config.json`` (``format`` added), one safetensors file per ``tensor_files`` entry and one JSON
+    file per ``json_files`` entry go into a temporary directory, are fsynced, and the directory is
+    renamed into place; only then is ``latest.json`` replaced. Pruning: the newest
+    :data:`KEEP_CHECKPOINTS` ``step-*`` directories are kept.
+    """
     ckpt_root = run_dir / "checkpoints"
     ckpt_root.mkdir(parents=True, exist_ok=True)
-    name = f"step-{ppo.num_timesteps:012d}"
+    name = f"step-{step:012d}"
     final = ckpt_root / name
     tmp = ckpt_root / f".tmp-{name}-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
+    (tmp / "config.json").write_text(json.dumps({"format": CHECKPOINT_FORMAT, **config}, indent=2))
+    for fname, tensors in tensor_files.items():
+        _save_tensors(tmp / fname, tensors)
+    for fname, data in json_files.items():
+        (tmp / fname).write_text(json.dumps(data, indent=2))
+    for f in tmp.iterdir():  # flush to disk before the directory becomes visible
+        with open(f, "rb") as fh:
+            os.fsync(fh.fileno())
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    _atomic_write_text(run_dir / "latest.json", json.dumps({"checkpoint": f"checkpoints/{name}"}))
+    old = sorted(p for p in ckpt_root.iterdir() if p.name.startswith("step-") and p != final)
+    for p in old[: max(0, len(old) - (KEEP_CHECKPOINTS - 1))]:
+        shutil.rmtree(p, ignore_errors=True)
+    return final
+
+
+def save_checkpoint(run_dir: Path, ppo: PPO, env_cfg: EnvConfig, meta: dict[str, Any]) -> Path:
+    """Write a checkpoint of ``ppo`` under ``run_dir/checkpoints`` atomically; return its directory."""
     train_tensors, train_meta = ppo.train_state()
     config = {
-        "format": CHECKPOINT_FORMAT,
         "algo": "ppo",
         "method": METHOD_OF_ARCH[ppo.net_cfg.arch],
         "network": ppo.net_cfg.to_dict(),
@@ -92,29 +130,21 @@ def save_checkpoint(run_dir: Path, ppo: PPO, env_cfg: EnvConfig, meta: dict[str,
         "num_parameters": ppo.policy.num_parameters(),
         **meta,
     }
-    (tmp / "config.json").write_text(json.dumps(config, indent=2))
-    _save_tensors(tmp / "model.safetensors", ppo.policy.state_dict())
-    _save_tensors(
-        tmp / "optimizer.safetensors", {k: v for k, v in train_tensors.items() if not k.startswith("ret_rms")}
-    )
     norm = {k: v for k, v in train_tensors.items() if k.startswith("ret_rms")}
     for mod_name, mod in ppo.policy.named_modules():
         if isinstance(mod, RunningNorm):
             norm.update({f"obs.{mod_name}.{k}": v for k, v in mod.state_dict().items()})
-    _save_tensors(tmp / "normalizer.safetensors", norm)
-    (tmp / "train_state.json").write_text(json.dumps(train_meta, indent=2))
-    for f in tmp.iterdir():  # flush to disk before the directory becomes visible
-        with open(f, "rb") as fh:
-            os.fsync(fh.fileno())
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-    _atomic_write_text(run_dir / "latest.json", json.dumps({"checkpoint": f"checkpoints/{name}"}))
-    # keep the newest few
-    old = sorted(p for p in ckpt_root.iterdir() if p.name.startswith("step-") and p != final)
-    for p in old[: max(0, len(old) - (KEEP_CHECKPOINTS - 1))]:
-        shutil.rmtree(p, ignore_errors=True)
-    return final
+    return write_checkpoint(
+        run_dir,
+        ppo.num_timesteps,
+        config,
+        {
+            "model.safetensors": ppo.policy.state_dict(),
+            "optimizer.safetensors": {k: v for k, v in train_tensors.items() if not k.startswith("ret_rms")},
+            "normalizer.safetensors": norm,
+        },
+        {"train_state.json": train_meta},
+    )
 
 
 def load_training_state(ppo: PPO, ckpt_dir: Path) -> dict[str, Any]:
@@ -163,6 +193,8 @@ def train(
     env_factory: Callable[[EnvConfig, int, str, int], Any] | None = None,
     init: Path | str | None = None,
     init_log_std: float | None = None,
+    demo_episodes: int = 0,
+    recipe: dict[str, Any] | None = None,
 ) -> PPO:
     """Train with PPO until ``steps`` env steps (counting those of a resumed run).
 
@@ -181,6 +213,10 @@ def train(
     start_cfg: dict[str, Any] | None = None
     if resume is not None:
         start_cfg = read_checkpoint(resolve_checkpoint(resume)).config
+        if start_cfg.get("algo", "ppo") != "ppo":
+            raise CheckpointError(
+                f"{resume} holds a {start_cfg.get('algo')} run: resume it with `marineformer train --resume {resume}`"
+            )
         net_cfg = NetworkConfig.from_dict(start_cfg["network"])
         ppo_cfg = PPOConfig.from_dict(start_cfg["ppo"])
         env_cfg = EnvConfig.from_dict(start_cfg["env"])
@@ -215,9 +251,25 @@ def train(
 
         env_factory = MarineNavVectorEnv
     env = env_factory(env_cfg, num_envs, test_set, _env_seed(seed, start_steps))
-    ppo = PPO(env, ppo_cfg, net_cfg, env_cfg, seed=seed)
+    demos, demo_meta = None, None
+    if demo_episodes > 0 or (start_cfg is not None and start_cfg.get("demonstrations")):
+        from marineformer.demonstrations import collect_demonstrations, load_demos, save_demos
+
+        loaded = load_demos(out, env_cfg)
+        if loaded is None:
+            demos, demo_meta = collect_demonstrations(
+                env_cfg, test_set, demo_episodes, seed, progress=progress
+            )
+            save_demos(out, demos, demo_meta)
+        else:
+            demos, demo_meta = loaded
+    ppo = PPO(env, ppo_cfg, net_cfg, env_cfg, seed=seed, demos=demos)
     ppo.env_seed = _env_seed(seed, start_steps)
-    meta: dict[str, Any] = {"test_set": test_set, "seed": seed, "num_envs": num_envs}
+    meta: dict[str, Any] = {"test_set": test_set, "seed": seed, "num_envs": num_envs, "steps": steps}
+    if demo_meta is not None:
+        meta["demonstrations"] = demo_meta
+    if recipe is not None or (start_cfg is not None and "recipe" in start_cfg):
+        meta["recipe"] = recipe if recipe is not None else start_cfg["recipe"]  # type: ignore[index]
     if resume is not None:
         load_training_state(ppo, resolve_checkpoint(resume))
         if start_cfg is not None and "init" in start_cfg:
@@ -275,7 +327,14 @@ def train(
         return max_updates is None or updates_here < max_updates
 
     try:
-        ppo.learn(steps, callback=on_update)
+        try:
+            ppo.learn(steps, callback=on_update)
+        except KeyboardInterrupt:
+            bar.close()
+            saved = save_checkpoint(out, ppo, env_cfg, meta)
+            raise RunInterrupted(
+                f"saved {saved} at {ppo.num_timesteps} env steps; continue with marineformer train --resume {out}"
+            ) from None
         if ppo.num_timesteps != last_ckpt or not (out / "latest.json").exists():
             save_checkpoint(out, ppo, env_cfg, meta)
     finally:
@@ -298,21 +357,50 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--algo", choices=["ppo"], default="ppo")
+    p.add_argument(
+        "--algo",
+        choices=["ppo", "sac", "td3"],
+        default=None,
+        help="ppo (default), or the off-policy sac / td3 (marineformer.training_offpolicy)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="a recipe of configs/ (TOML): its [run] table and config tables; options given here override it",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="TABLE.KEY=VALUE",
+        help="override one recipe value, e.g. --set offpolicy.batch=64 (repeatable; sac / td3)",
+    )
     p.add_argument(
         "--arch",
         choices=sorted(METHOD_OF_ARCH),
         default=None,
         help="default marineformer (or the resumed run's)",
     )
-    p.add_argument("--test-set", default="test-2", help="scene distribution to train on (default test-2)")
-    p.add_argument("--steps", type=int, default=1_000_000, help="total env steps (incl. a resumed run's)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--test-set", default=None, help="scene distribution to train on (default test-2)")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="total env steps, incl. a resumed run's (default 1,000,000; a resumed run: its recorded total)",
+    )
+    p.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
     p.add_argument("--out", type=Path, help="run directory (default: the --resume directory)")
     p.add_argument("--resume", type=Path, help="continue from this run directory's latest checkpoint")
     p.add_argument("--num-envs", type=int, default=None, help="parallel envs (default 64 or the resumed)")
-    p.add_argument("--checkpoint-every", type=int, default=100_000, help="env steps between checkpoints")
-    p.add_argument("--rollout-steps", type=int, default=PPOConfig.n_steps, help="steps per env per update")
+    p.add_argument(
+        "--checkpoint-every", type=int, default=None, help="env steps between checkpoints (default 100,000)"
+    )
+    p.add_argument(
+        "--rollout-steps",
+        type=int,
+        default=None,
+        help=f"steps per env per update (default {PPOConfig.n_steps})",
+    )
     add_node_options(p)
     # PPO hyperparameters of a new run (a resumed run keeps its checkpoint's)
     p.add_argument(
@@ -336,12 +424,63 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--critic-warmup", type=int, default=None, help="first updates fit only the critic head (default 0)"
     )
+    p.add_argument(
+        "--demo-episodes",
+        type=int,
+        default=None,
+        help="episodes of the sensor-only MPC collected as demonstrations (PPO: for --bc-coef; default 0)",
+    )
+    p.add_argument(
+        "--bc-coef",
+        type=float,
+        default=None,
+        help=f"PPO: DAPG-style behaviour-cloning weight on the demonstrations (default {PPOConfig.bc_coef})",
+    )
+    p.add_argument(
+        "--bc-decay",
+        type=float,
+        default=None,
+        help=f"PPO: its decay per update (default {PPOConfig.bc_decay})",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
 
 
+def _resumed_algo(resume: Path | None) -> str | None:
+    if resume is None:
+        return None
+    return str(read_checkpoint(resolve_checkpoint(resume)).config.get("algo", "ppo"))
+
+
 def _run(args: argparse.Namespace) -> int:
+    resumed = _resumed_algo(args.resume)
+    if args.algo is not None and resumed is not None and args.algo != resumed:
+        raise ConfigError(f"--algo {args.algo} but the run in {args.resume} is a {resumed} run: drop --algo")
+    args.algo = args.algo or resumed
+    recipe: dict[str, Any] = {}
+    if args.config is not None or args.set:
+        from marineformer.recipes import apply_sets, load_recipe
+
+        recipe = apply_sets(load_recipe(args.config) if args.config is not None else {}, list(args.set))
+        args.algo = args.algo or recipe.get("run", {}).get("algo")
+    if (args.algo or "ppo") != "ppo":
+        from marineformer.training_offpolicy import run_cli
+
+        return run_cli(args)
+    if recipe:
+        _recipe_into_args(recipe, args)
+    if args.steps is None and args.resume is not None:  # the run's recorded total (and so its schedule)
+        recorded = read_checkpoint(resolve_checkpoint(args.resume)).config.get("steps")
+        if recorded is None:
+            raise ConfigError(
+                f"the run in {args.resume} records no total step count (an older run): give --steps N"
+            )
+        args.steps = int(recorded)
+    if args.steps is None:
+        args.steps = 1_000_000
+    args.test_set = args.test_set or "test-2"
+    args.checkpoint_every = args.checkpoint_every or 100_000
     out = args.out or args.resume
     if out is None:
         raise ConfigError("give --out DIR (or --resume DIR to continue a run in place)")
@@ -353,6 +492,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--steps, --num-envs and --checkpoint-every must be >= 1")
     if args.threads > 0:
         torch.set_num_threads(args.threads)
+    args.seed = 0 if args.seed is None else args.seed
     overrides = {
         k: v
         for k, v in (
@@ -371,11 +511,21 @@ def _run(args: argparse.Namespace) -> int:
         )
     if args.init_log_std is not None and args.init is None:
         raise ConfigError("--init-log-std needs --init")
-    ppo_cfg = PPOConfig(n_steps=args.rollout_steps, **overrides)
-    net_cfg = NetworkConfig(
-        arch=args.arch or "marineformer",
-        **node_options(args),
+    if args.rollout_steps is not None:
+        overrides["n_steps"] = args.rollout_steps
+    for key, value in (("bc_coef", args.bc_coef), ("bc_decay", args.bc_decay)):
+        if value is not None:
+            overrides[key] = value
+    from marineformer.recipes import build_dataclass
+
+    ppo_cfg = build_dataclass(PPOConfig, "ppo", {**recipe.get("ppo", {}), **overrides})
+    net_cfg = build_dataclass(
+        NetworkConfig,
+        "network",
+        {**recipe.get("network", {}), "arch": args.arch or "marineformer", **node_options(args)},
     )
+    if ppo_cfg.bc_coef > 0 and not args.demo_episodes and args.resume is None:
+        raise ConfigError("ppo.bc_coef > 0 clones demonstrations: give --demo-episodes N (run.demo_episodes)")
     ppo = train(
         out,
         arch=args.arch,
@@ -390,6 +540,34 @@ def _run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         init=args.init,
         init_log_std=args.init_log_std,
+        demo_episodes=args.demo_episodes or 0,
+        recipe={"file": str(args.config) if args.config else None, "set": list(args.set)} if recipe else None,
     )
     print(json.dumps({"out": str(out), "num_timesteps": ppo.num_timesteps, "n_updates": ppo.n_updates}))
     return 0
+
+
+PPO_RUN_KEYS = {
+    "algo", "arch", "test_set", "steps", "seed", "num_envs", "checkpoint_every", "init",
+    "init_log_std", "threads", "demo_episodes",
+}  # fmt: skip
+
+
+def _recipe_into_args(recipe: dict[str, Any], args: argparse.Namespace) -> None:
+    """A PPO recipe's [run] values where the command line gave none (options override the recipe)."""
+    unknown_tables = sorted(set(recipe) - {"run", "ppo", "network", "notes"})
+    if unknown_tables:
+        raise ConfigError(
+            f"recipe tables {unknown_tables} are unknown: use [run], [ppo], [network] (and [notes])"
+        )
+    run = recipe.get("run", {})
+    bad = sorted(set(run) - PPO_RUN_KEYS)
+    if bad:
+        raise ConfigError(f"[run] has unknown keys {bad}; known: {sorted(PPO_RUN_KEYS)}")
+    for key, value in run.items():
+        if key == "algo":
+            continue
+        if key in ("init",):
+            value = Path(value)
+        if getattr(args, key, None) in (None, 0):
+            setattr(args, key, value)

@@ -4,7 +4,7 @@
 float64 arrays and steps all of them in one compiled call. The scalar env and
 the vector env are both thin layers over it, so their physics cannot drift.
 
-One control step of an environment (dt = 0.25 s, SPEC §1–2, §4):
+One control step of an environment (dt = 0.25 s, docs/spec.md §1–2, §4):
 
 1. the action (Δv, Δθ) is clipped to its limits; v ← clip(v + Δv, 0, v_max),
    θ ← wrap(θ + Δθ);
@@ -169,7 +169,7 @@ def flow_from_grid(
     the nearest edge value beyond them.
 
     ``grid`` (G, G, 2) holds world-frame vectors at the cells of the USV-centred grid of side
-    ``extent`` (m) laid as the flow sensor lays them (SPEC §5: i along the heading, j to its left),
+    ``extent`` (m) laid as the flow sensor lays them (docs/spec.md §5: i along the heading, j to its left),
     taken where ``gpose`` = (x, y, cos θ, sin θ) was the USV's pose.
     """
     G = grid.shape[0]

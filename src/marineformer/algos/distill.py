@@ -48,6 +48,7 @@ __all__ = [
     "DistillConfig",
     "Dataset",
     "Distiller",
+    "Stopped",
     "cpu_bf16_units",
     "sample_windows",
 ]
@@ -77,6 +78,18 @@ def warn_slow_bf16(units: list[str] | None) -> None:
             RuntimeWarning,
             stacklevel=3,
         )
+
+
+class Stopped(KeyboardInterrupt):
+    """A Ctrl-C that :attr:`Distiller.stop` deferred, raised at the next safe point of a round.
+
+    :meth:`Distiller.collect` raises it between env steps, with the run's counters and data as at
+    the collection's start (a collection cannot be saved midway); :meth:`Distiller.fit` between
+    gradient steps, after ``on_checkpoint`` has saved the steps done. ``detail``: what was saved,
+    set by whoever saved the run (:func:`marineformer.distillation.distill`).
+    """
+
+    detail = ""
 
 
 @dataclass(frozen=True)
@@ -300,6 +313,9 @@ class Distiller:
         # (bench/distill.py's collect, 0.85x); it may pay where the planner's threads leave cores idle
         self.overlap = False
         self._labelling: ThreadPoolExecutor | None = None
+        # set (by a SIGINT handler) to stop at the next safe point of a round with :class:`Stopped`
+        self.stop = False
+        self.progress = False  # a tqdm bar of the labelled steps on stderr while collecting
 
     # ------------------------------------------------------------------ collection
     def _start(self, i: int) -> None:
@@ -322,10 +338,34 @@ class Distiller:
         """Run episodes until ``labels`` steps are labelled; complete episodes only (the last may be cut).
 
         ``driver``: a :class:`marineformer.policies.BatchPolicy` that drives instead of the student.
+        With :attr:`progress`, a bar of the labelled steps on stderr; once :attr:`stop` is set, the
+        next env step raises :class:`Stopped` with the data and counters as they were here.
         """
+        from tqdm import tqdm
+
+        self.policy.eval()
+        at_start = (self.data.size, self.env_steps, self._episodes_started)
+        who = "the planner" if oracle_drives else "the first driver" if driver is not None else "the student"
+        bar = tqdm(
+            total=labels,
+            desc=f"round {self.round}: labelled steps ({who} drives)",
+            unit="step",
+            leave=False,
+            disable=not self.progress,
+            dynamic_ncols=True,
+        )
+        try:
+            return self._collect(labels, oracle_drives, driver, bar)
+        except Stopped:
+            self.data.size, self.env_steps, self._episodes_started = at_start
+            raise
+        finally:
+            bar.close()
+
+    def _collect(self, labels: int, oracle_drives: bool, driver: Any, bar: Any) -> dict[str, float]:
+        """:meth:`collect`'s episodes, its progress on ``bar``."""
         env, E = self.env, self.env.num_envs
         bb, pol = self.policy.backbone, self.policy
-        pol.eval()
         obs, _ = env.reset(seed=int(self.rng.integers(2**31)))
         for slot in range(E):
             self._start(slot)
@@ -339,6 +379,8 @@ class Distiller:
         outcomes = {"success": 0, "collision": 0, "timeout": 0}
         done_all = False
         while not done_all:
+            if self.stop:
+                raise Stopped
             live = env.live.copy()
             # where the student or a driver acts, the planner labels the same states meanwhile, in a
             # thread (its numba code releases the GIL): neither reads what the other computes
@@ -373,6 +415,7 @@ class Distiller:
                 ep_obs[i].append({k: v[i] for k, v in obs.items()})
                 ep_lab[i].append(u_teacher[i].astype(np.float32))
             got += int(live.sum())
+            bar.update(min(got, labels) - bar.n)
             obs, _, term, trunc, info = env.step(act)
             self.env_steps += int(live.sum())
             done = (term | trunc) & live
@@ -454,6 +497,8 @@ class Distiller:
         With ``cfg.fit_checkpoint_steps`` = n > 0, the batches of steps [c n, (c+1) n) are drawn from
         (seed, round, c), and ``on_checkpoint(k, loss sum, steps)`` is called after every n-th step k
         (but the last) with the losses since ``start``: continuing from k gives the same steps.
+        Once :attr:`stop` is set, the next step calls ``on_checkpoint`` with the steps done so far
+        (any k: a resume skips the stretch's batches drawn before it) and raises :class:`Stopped`.
         """
         pol, bb = self.policy, self.policy.backbone
         pol.train()
@@ -465,7 +510,7 @@ class Distiller:
                 {k: torch.from_numpy(v[self.normalised : n]) for k, v in self.data.obs.items()}
             )
             self.normalised = n
-        losses = []
+        losses: list[float] = []
         lr0, lr1 = self.cfg.learning_rate, self.cfg.min_learning_rate
         every = self.cfg.fit_checkpoint_steps
         bf16 = self.cfg.fit_precision == "bf16"
@@ -475,6 +520,10 @@ class Distiller:
         binned = isinstance(head, BinnedActionHead)
         rng = None
         for k in range(start, grad_steps):
+            if self.stop:  # between two steps: save the ones done, then stop
+                if on_checkpoint is not None:
+                    on_checkpoint(k, float(np.sum(losses)), len(losses))
+                raise Stopped
             if every > 0 and (k == start or k % every == 0):
                 rng = np.random.default_rng([self.seed, self.round, k // every])
                 for _ in range(k % every):  # resumed inside a stretch: skip its batches so far

@@ -35,6 +35,7 @@ from marineformer.algos.common.buffers import (
     obs_to_tensor,
 )
 from marineformer.algos.common.distributions import DiagGaussian, scale_action
+from marineformer.algos.replay import SequenceReplay
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
 from marineformer.nn.marineformer import ActorCritic, NetworkConfig, build_actor_critic
@@ -68,6 +69,10 @@ class PPOConfig:
     target_kl: float | None = None  # stop the epochs early past this approx. KL
     adam_eps: float = 1e-5
     critic_warmup_updates: int = 0  # first updates fit only the critic head (fine-tuning an imitated actor)
+    bc_coef: float = 0.0  # DAPG-style weight of the behaviour-cloning loss on demonstrations at update 0
+    bc_decay: float = 0.99  # that weight is bc_coef * bc_decay ** update
+    bc_batch: int = 16  # demonstration segments per minibatch
+    bc_segment: int = 16  # trained steps per demonstration segment
 
     def validate(self) -> PPOConfig:
         checks = {
@@ -81,6 +86,10 @@ class PPOConfig:
             "max_grad_norm": self.max_grad_norm > 0,
             "reward_clip": self.reward_clip > 0,
             "critic_warmup_updates": self.critic_warmup_updates >= 0,
+            "bc_coef": self.bc_coef >= 0,
+            "bc_decay": 0 <= self.bc_decay <= 1,
+            "bc_batch": self.bc_batch >= 1,
+            "bc_segment": self.bc_segment >= 1,
         }
         for name, ok in checks.items():
             if not ok:
@@ -143,8 +152,11 @@ class PPO:
         env_cfg: EnvConfig | None = None,
         seed: int = 0,
         policy: ActorCritic | None = None,
+        demos: SequenceReplay | None = None,
     ) -> None:
         self.env = env
+        self.demos = demos  # demonstrations for the DAPG-style behaviour-cloning term (bc_coef > 0)
+        self.bc_rng = np.random.default_rng([seed, 2])
         self.cfg = (cfg or PPOConfig()).validate()
         self.net_cfg = (net_cfg or (policy.cfg if policy is not None else NetworkConfig())).validate()
         if self.net_cfg.action_bins:
@@ -320,6 +332,7 @@ class PPO:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         clip_fracs, pg_losses, v_losses, entropies, kls, grad_norms = [], [], [], [], [], []
+        bc_losses: list[float] = []
         stop = False
         for _epoch in range(cfg.n_epochs):
             batches = (
@@ -366,6 +379,12 @@ class PPO:
                 else:
                     loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * ent
 
+                bc_w = self.bc_weight()
+                if bc_w > 0 and self.n_updates >= cfg.critic_warmup_updates:
+                    bc = self.bc_loss()
+                    loss = loss + bc_w * bc
+                    bc_losses.append(float(bc.detach()))
+
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 grad_norms.append(float(nn.utils.clip_grad_norm_(pol.parameters(), cfg.max_grad_norm)))
@@ -402,7 +421,29 @@ class PPO:
             "explained_variance": float(1 - (y - v).var() / var_y) if var_y > 0 else math.nan,
             "learning_rate": lr,
             "std": float(pol.log_std.detach().exp().mean()),
+            "bc_loss": float(np.mean(bc_losses)) if bc_losses else math.nan,
+            "bc_weight": self.bc_weight(),
         }
+
+    def bc_weight(self) -> float:
+        """The behaviour-cloning weight of this update (0 without demonstrations)."""
+        if self.demos is None or self.cfg.bc_coef == 0:
+            return 0.0
+        return self.cfg.bc_coef * self.cfg.bc_decay ** max(0, self.n_updates - self.cfg.critic_warmup_updates)
+
+    def bc_loss(self) -> Tensor:
+        """Squared distance of the actor's clipped mean to the demonstrated action (pre-scaling units)
+        on demonstration segments, every row encoded once (DAPG's term, Rajeswaran et al. 2018, with
+        the Gaussian's mean in place of its log-likelihood, so the term does not shrink the std)."""
+        assert self.demos is not None
+        bb = self.policy.backbone
+        segs = self.demos.sample(self.cfg.bc_batch, bb.context_len, self.cfg.bc_segment, self.bc_rng)
+        obs = {k: torch.from_numpy(v) for k, v in segs.obs.items()}
+        feat = bb.sequence(obs, torch.from_numpy(segs.starts))
+        mean = self.policy.actor_mean(feat).clamp(-1.0, 1.0)
+        m = torch.from_numpy(segs.train).float()
+        err = (mean - torch.from_numpy(segs.actions)).square().sum(-1)
+        return (err * m).sum() / m.sum().clamp(min=1.0)
 
     def learn(
         self,

@@ -1,4 +1,4 @@
-"""Classical baselines (SPEC §8): APF, ORCA and the sensor-only MPC, acting on observations."""
+"""Classical baselines (docs/spec.md §8): APF, ORCA and the sensor-only MPC, acting on observations."""
 
 from __future__ import annotations
 

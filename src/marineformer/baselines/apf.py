@@ -1,4 +1,4 @@
-"""Artificial potential field (APF) controller (SPEC §8, Table I row "APF").
+"""Artificial potential field (APF) controller (docs/spec.md §8, Table I row "APF").
 
 Acts on the observation only, like every other method: the attractive force
 pulls toward the goal with unit magnitude ``k_att``; every obstacle within

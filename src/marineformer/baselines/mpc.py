@@ -1,4 +1,4 @@
-"""A sensor-only MPC (SPEC §8 row "MPC") and the safety shield built on it (row "… + shield").
+"""A sensor-only MPC (docs/spec.md §8 row "MPC") and the safety shield built on it (row "… + shield").
 
 :class:`MPCPolicy` plans from the observation alone, the same dict the learned
 policies get (:mod:`marineformer.spaces`), never from the simulator:
@@ -17,7 +17,7 @@ policies get (:mod:`marineformer.spaces`), never from the simulator:
   sink's or vortex's 1/r field beyond the grid; where that fit is poor, the
   grid itself, bilinear between its cell centres and its edge value beyond
   (:func:`marineformer.world.flow_from_grid`; ``flow_model="grid"`` always);
-- *the USV*: SPEC §2's kinematics, through the same ``usv_move`` the world
+- *the USV*: docs/spec.md §2's kinematics, through the same ``usv_move`` the world
   kernel steps with.
 
 Planning is the privileged planner's receding-horizon random shooting
@@ -137,10 +137,10 @@ def fit_singularity(
 ) -> tuple[np.ndarray, np.ndarray, float, float, float]:
     """Fit u - iv = U + c / (z - z0) to flow samples (N, 2) at world points (N, 2).
 
-    A uniform stream plus a point vortex and a source at one place z0 (c = (Λ - iΓ) / 2π, SPEC §3's
-    potential flow) satisfies (u - iv) z = z0 (u - iv) + U z + (c - U z0): linear in (z0, U, c - U z0),
-    solved by least squares. Returns (uniform (2,), z0 (2,), Γ, Λ, residual / the residual of the
-    best uniform stream alone).
+    A uniform stream plus a point vortex and a source at one place z0 (c = (Λ - iΓ) / 2π, the
+    potential flow of docs/spec.md §3) satisfies (u - iv) z = z0 (u - iv) + U z + (c - U z0):
+    linear in (z0, U, c - U z0), solved by least squares. Returns (uniform (2,), z0 (2,), Γ, Λ,
+    residual / the residual of the best uniform stream alone).
     """
     z = points[:, 0] + 1j * points[:, 1]
     f = flow[:, 0] - 1j * flow[:, 1]

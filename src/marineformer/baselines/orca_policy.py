@@ -1,4 +1,4 @@
-"""ORCA controller for the USV (SPEC §8, Table I row "ORCA").
+"""ORCA controller for the USV (docs/spec.md §8, Table I row "ORCA").
 
 The USV runs one ORCA step per control step against what it observes: the
 tracked dynamic obstacles (position and velocity, full responsibility, since

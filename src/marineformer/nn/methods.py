@@ -9,6 +9,8 @@ method        network arch    Table I row
 ``mf-dagger`` marineformer    (DAgger from the privileged planner, not in the paper)
 ``gru-dagger`` gru            (the same with the GRU core)
 ``mlp-dagger`` mlp            (the same with the MLP)
+``mf-sac``    marineformer    MF-SAC (``marineformer train --algo sac``)
+``mf-td3``    marineformer    MF-TD3 (``marineformer train --algo td3``)
 ============  ==============  ==================================================
 
 A method name only picks the network a checkpoint must hold; the ``*-dagger``
@@ -37,6 +39,7 @@ __all__ = [
     "UNTRAINED_SEED",
     "METHOD_ARCH",
     "SHIPPED",
+    "DEFAULT_POLICY",
     "MODELS_DIR",
     "make_learned_policy",
     "shipped_checkpoint",
@@ -47,6 +50,9 @@ MODELS_DIR = Path(__file__).resolve().parents[3] / "models"  # the repository's 
 # the shipped policy a learned method name stands for without a checkpoint (a directory of MODELS_DIR).
 # mf-dagger: the best MarineFormer student on the validation sets (README, "How policies ... are chosen")
 SHIPPED = {"mf-ppo": "mf-ppo", "ppo-gru": "ppo-gru", "mf-dagger": "mf-dagger5"}
+# the default policy (the demo, policy_node's model:=default, bag-eval --policy default,
+# load_policy("default")): the best MarineFormer on the validation sets
+DEFAULT_POLICY = "mf-dagger5"
 
 UNTRAINED_SEED = 0
 METHOD_ARCH = {
@@ -56,6 +62,8 @@ METHOD_ARCH = {
     "mf-dagger": "marineformer",
     "gru-dagger": "gru",
     "mlp-dagger": "mlp",
+    "mf-sac": "marineformer",
+    "mf-td3": "marineformer",
 }
 
 

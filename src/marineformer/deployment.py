@@ -1,0 +1,67 @@
+"""What the ROS nodes share with the offline tools (bag evaluation, the demo, the episode scripts).
+
+* :func:`make_node_policy`: what ``-p model:=…`` (and ``bag-eval --policy``) means: a checkpoint
+  directory, a method name, or "" / "default" for the default policy;
+* :func:`command_from_action`: the ``cmd`` encoding of an action, as the env computes it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from marineformer.config import EnvConfig
+from marineformer.errors import CheckpointError
+
+__all__ = ["default_model_dir", "make_node_policy", "command_from_action"]
+
+
+def default_model_dir() -> Path | None:
+    """The default policy's directory, ``models/<DEFAULT_POLICY>`` (None if it is not there)."""
+    from marineformer.nn.methods import DEFAULT_POLICY, MODELS_DIR
+
+    path = MODELS_DIR / DEFAULT_POLICY
+    return path if (path / "config.json").is_file() else None
+
+
+def make_node_policy(spec: str | None, cfg: EnvConfig) -> tuple[Any, str, EnvConfig]:
+    """The batch-of-one policy for ``spec``: a checkpoint directory, a method name (a learned one
+    stands for its shipped policy, refused if it has none), or "" / "default" for the default policy
+    (:data:`marineformer.nn.methods.DEFAULT_POLICY` under ``models/``) when present, else APF. Returns (policy, label naming what it resolved to, env config).
+
+    A path that does not exist is refused (CheckpointError), an unknown method too (ConfigError)."""
+    from marineformer.nn.methods import SHIPPED, shipped_checkpoint
+    from marineformer.policies import available_methods, make_policy
+
+    spec = (spec or "").strip()
+    if spec in ("", "default"):
+        found = default_model_dir()
+        spec = str(found) if found is not None else "apf"
+    elif spec in SHIPPED:
+        spec = str(shipped_checkpoint(spec))
+    path = Path(spec).expanduser()
+    if path.exists():
+        from marineformer.policy import load_batch_policy, read_checkpoint
+
+        ckpt_cfg = read_checkpoint(path).env_cfg
+        # the checkpoint's sensors and limits, the requested test set's obstacles
+        env_cfg = ckpt_cfg.replace(obstacles=cfg.obstacles).validate()
+        from marineformer.evaluation import display_path
+
+        return load_batch_policy(path, 1, env_cfg), f"checkpoint {display_path(path)}", env_cfg
+    if "/" in spec or spec.startswith((".", "~")):
+        raise CheckpointError(
+            f"no policy directory at {spec!r}: give an existing checkpoint directory, 'default', or a method "
+            f"({', '.join(available_methods())})"
+        )
+    return make_policy(spec, cfg, 1), spec, cfg
+
+
+def command_from_action(water_speed: float, action: np.ndarray, cfg: EnvConfig) -> tuple[float, float]:
+    """(commanded steering speed, Δθ) of an action: clip(v + Δv, 0, v_max) as the env computes it."""
+    w = cfg.world
+    dv = min(max(float(action[0]), -w.max_delta_v), w.max_delta_v)
+    dth = min(max(float(action[1]), -w.max_delta_theta), w.max_delta_theta)
+    return min(max(water_speed + dv, 0.0), w.max_steer_speed), dth

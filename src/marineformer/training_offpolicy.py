@@ -1,0 +1,394 @@
+"""``marineformer train --algo sac|td3``: off-policy training with demonstrations and checkpoints.
+
+Stages of a run, each resumable, their wall clock recorded in every checkpoint's config:
+
+1. *demonstrations* (``offpolicy.demo_episodes`` > 0): the sensor-only MPC
+   (:mod:`marineformer.baselines.mpc`) drives that many training-seed episodes; they are
+   written once to ``DIR/demos.safetensors`` and reused by a resumed run;
+2. *critic pre-training* (``offpolicy.critic_pretrain_steps``): the critics learn the starting
+   actor's values on the demonstrations;
+3. *RL*: collection and updates until ``steps`` env steps.
+
+Run directory (``--out DIR``), the layout of ``marineformer train`` (:mod:`marineformer.training`)::
+
+    DIR/latest.json, DIR/checkpoints/step-N/{config.json, model.safetensors (the actor),
+        train_state.safetensors (critics, targets, optimisers, RNG), train_state.json}
+    DIR/demos.safetensors, DIR/demos.json   the demonstrations (if any)
+    DIR/tb/                                 TensorBoard
+
+The online replay is *not* saved (a few GB): a resumed run rebuilds it, collecting
+``learning_starts`` env steps with the resumed actor before its updates go on. ``--resume DIR``
+keeps the run's recorded ``steps`` unless ``--steps`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file
+
+from marineformer.algos.offpolicy import OffPolicy, OffPolicyConfig
+from marineformer.config import EnvConfig, env_config_for
+from marineformer.demonstrations import collect_demonstrations, load_demos, save_demos
+from marineformer.errors import CheckpointError, ConfigError, RunInterrupted
+from marineformer.nn.marineformer import NetworkConfig
+from marineformer.policy import read_checkpoint, resolve_checkpoint
+from marineformer.spaces import obs_shapes
+
+__all__ = ["train_offpolicy", "run_cli", "METHOD_OF"]
+
+METHOD_OF = {
+    ("sac", "marineformer"): "mf-sac",
+    ("td3", "marineformer"): "mf-td3",
+    ("sac", "gru"): "gru-sac",
+    ("td3", "gru"): "gru-td3",
+    ("sac", "mlp"): "mlp-sac",
+    ("td3", "mlp"): "mlp-td3",
+}
+
+
+def _learner_class(algo: str) -> type[OffPolicy]:
+    if algo == "sac":
+        from marineformer.algos.sac import SAC
+
+        return SAC
+    from marineformer.algos.td3 import TD3
+
+    return TD3
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def save_offpolicy_checkpoint(
+    run_dir: Path, learner: OffPolicy, env_cfg: EnvConfig, meta: dict[str, Any]
+) -> Path:
+    from marineformer.training import write_checkpoint
+
+    tensors, train_meta = learner.train_state()
+    config = {
+        "algo": learner.algo,
+        "method": METHOD_OF[(learner.algo, learner.net_cfg.arch)],
+        "network": learner.net_cfg.to_dict(),
+        "env": env_cfg.to_dict(),
+        "offpolicy": learner.cfg.to_dict(),
+        "obs_shapes": {k: list(v) for k, v in obs_shapes(env_cfg).items()},
+        "action_dim": learner.action_dim,
+        "num_timesteps": learner.num_timesteps,
+        "env_steps": learner.num_timesteps,
+        "n_updates": learner.n_updates,
+        "num_parameters": learner.actor.num_parameters(),
+        **meta,
+    }
+    return write_checkpoint(
+        run_dir,
+        learner.num_timesteps + learner.pretrain_done,
+        config,
+        {"model.safetensors": learner.actor.state_dict(), "train_state.safetensors": tensors},
+        {"train_state.json": train_meta},
+    )
+
+
+def _load_offpolicy_state(learner: OffPolicy, ckpt_dir: Path) -> dict[str, Any]:
+    from marineformer.policy import build_from_checkpoint
+
+    ckpt = read_checkpoint(ckpt_dir)
+    learner.actor.load_state_dict(build_from_checkpoint(ckpt).state_dict())
+    try:
+        tensors = load_file(str(ckpt.path / "train_state.safetensors"))
+        meta = json.loads((ckpt.path / "train_state.json").read_text())
+        learner.load_train_state(tensors, meta)
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:
+        raise CheckpointError(
+            f"{ckpt.path}: training state unreadable ({exc}); resume from an older checkpoint"
+        ) from exc
+    return ckpt.config
+
+
+# --------------------------------------------------------------------------- the run
+
+
+def train_offpolicy(
+    out: Path | str,
+    algo: str = "sac",
+    test_set: str = "test-2",
+    steps: int = 500_000,
+    seed: int = 0,
+    num_envs: int = 16,
+    cfg: OffPolicyConfig | None = None,
+    net_cfg: NetworkConfig | None = None,
+    init: Path | str | None = None,
+    resume: bool = False,
+    checkpoint_every: int = 50_000,
+    progress: bool = True,
+    tensorboard: bool = True,
+    env_factory: Any = None,
+    recipe: dict[str, Any] | None = None,
+    max_phases: int | None = None,
+) -> OffPolicy:
+    """Train (or with ``resume`` continue, in ``out``) an SAC / TD3 run until ``steps`` env steps."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    start_cfg: dict[str, Any] | None = None
+    if resume:
+        start_cfg = read_checkpoint(resolve_checkpoint(out)).config
+        algo = start_cfg["algo"]
+        cfg = OffPolicyConfig.from_dict(start_cfg["offpolicy"])
+        net_cfg = NetworkConfig.from_dict(start_cfg["network"])
+        env_cfg = EnvConfig.from_dict(start_cfg["env"])
+        test_set, seed, num_envs = start_cfg["test_set"], int(start_cfg["seed"]), int(start_cfg["num_envs"])
+        recipe = start_cfg.get("recipe", recipe)
+    else:
+        env_cfg = env_config_for(test_set)
+    cfg = (cfg or OffPolicyConfig(algo=algo)).validate()
+    if cfg.algo != algo:
+        cfg = OffPolicyConfig.from_dict({**cfg.to_dict(), "algo": algo})
+    actor = None
+    init_meta: dict[str, Any] | None = start_cfg.get("init") if start_cfg else None
+    if init is not None and not resume:
+        from marineformer.policy import _check_obs_layout, build_from_checkpoint
+
+        ck = read_checkpoint(resolve_checkpoint(init))
+        _check_obs_layout(ck, env_cfg)
+        actor = build_from_checkpoint(ck)
+        net_cfg = ck.net_cfg
+        init_meta = {
+            "checkpoint": str(init),
+            "algo": ck.config.get("algo"),
+            "method": ck.config.get("method"),
+            "env_steps": int(ck.config.get("env_steps", ck.config.get("num_timesteps", 0))),
+        }
+    elif resume and init_meta is not None:
+        from marineformer.nn.marineformer import build_actor_critic
+
+        actor = build_actor_critic(
+            net_cfg or NetworkConfig(), env_cfg, seed=seed
+        )  # weights from the checkpoint
+    if env_factory is None:
+        from marineformer.vector_env import MarineNavVectorEnv
+
+        env_factory = MarineNavVectorEnv
+    env_seed = int(
+        np.random.SeedSequence([seed, int(start_cfg["num_timesteps"]) if start_cfg else 0]).generate_state(1)[
+            0
+        ]
+    )
+    env = env_factory(env_cfg, num_envs, test_set, env_seed)
+    stages: dict[str, float] = dict(start_cfg.get("stages", {})) if start_cfg else {}
+    demos, demo_meta = None, None
+    if cfg.demo_episodes > 0:
+        loaded = load_demos(out, env_cfg)
+        if loaded is None:
+            demos, demo_meta = collect_demonstrations(
+                env_cfg, test_set, cfg.demo_episodes, seed, progress=progress
+            )
+            save_demos(out, demos, demo_meta)
+            stages["demonstrations_s"] = stages.get("demonstrations_s", 0.0) + float(demo_meta["seconds"])
+        else:
+            demos, demo_meta = loaded
+    learner = _learner_class(algo)(env, cfg, net_cfg, env_cfg, seed=seed, actor=actor, demos=demos)
+    learner.env_seed = env_seed
+    if resume:
+        _load_offpolicy_state(learner, resolve_checkpoint(out))
+    meta: dict[str, Any] = {
+        "test_set": test_set,
+        "seed": seed,
+        "num_envs": num_envs,
+        "steps": steps,
+        "init": init_meta,
+        "demonstrations": demo_meta,
+        "stages": stages,
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+        },
+    }
+    if recipe is not None:
+        meta["recipe"] = recipe
+
+    writer = None
+    if tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tb"), purge_step=learner.num_timesteps or None)
+    try:
+        if learner.pretrain_done < cfg.critic_pretrain_steps:
+            t0 = time.perf_counter()
+            bar = tqdm(
+                total=cfg.critic_pretrain_steps,
+                initial=learner.pretrain_done,
+                unit="grad",
+                desc="critic pre-training",
+                disable=not progress,
+                dynamic_ncols=True,
+            )
+
+            def on_pre(k: int, stats: dict[str, float]) -> None:
+                bar.update(1)
+                if writer is not None and k % 50 == 0:
+                    for name, v in stats.items():
+                        writer.add_scalar(f"pretrain/{name}", v, k)
+
+            learner.pretrain_critic(cfg.critic_pretrain_steps, on_pre)
+            bar.close()
+            stages["critic_pretrain_s"] = stages.get("critic_pretrain_s", 0.0) + time.perf_counter() - t0
+            save_offpolicy_checkpoint(out, learner, env_cfg, meta)
+
+        bar = tqdm(
+            total=steps, initial=learner.num_timesteps, unit="step", disable=not progress, dynamic_ncols=True
+        )
+        t_rl, steps0 = time.perf_counter(), learner.num_timesteps
+        last_ckpt, phases = learner.num_timesteps, 0
+        rl_before = stages.get("rl_s", 0.0)
+
+        def on_phase(lrn: OffPolicy, stats: dict[str, float], seconds: float) -> bool:
+            nonlocal last_ckpt, phases
+            phases += 1
+            bar.update(min(lrn.num_envs * cfg.rollout_steps, max(0, steps - bar.n)))
+            elapsed = time.perf_counter() - t_rl
+            stages["rl_s"] = rl_before + elapsed
+            sps = (lrn.num_timesteps - steps0) / max(elapsed, 1e-9)
+            succ = float(np.mean(lrn.recent_success)) if lrn.recent_success else math.nan
+            ret = float(np.mean(lrn.recent_returns)) if lrn.recent_returns else math.nan
+            bar.set_postfix(sps=f"{sps:.0f}", success=f"{succ:.2f}", ret=f"{ret:.1f}", refresh=False)
+            if writer is not None and phases % 25 == 0:
+                step = lrn.num_timesteps
+                writer.add_scalar("time/steps_per_second", sps, step)
+                if not math.isnan(succ):
+                    writer.add_scalar("rollout/success_rate", succ, step)
+                    writer.add_scalar("rollout/episode_return", ret, step)
+                for name, v in stats.items():
+                    if math.isfinite(v):
+                        writer.add_scalar(f"train/{name}", v, step)
+            if lrn.num_timesteps - last_ckpt >= checkpoint_every:
+                save_offpolicy_checkpoint(out, lrn, env_cfg, meta)
+                last_ckpt = lrn.num_timesteps
+            return max_phases is None or phases < max_phases
+
+        try:
+            learner.learn(steps, on_phase)
+        except KeyboardInterrupt:
+            bar.close()
+            saved = save_offpolicy_checkpoint(out, learner, env_cfg, meta)
+            raise RunInterrupted(
+                f"saved {saved} at {learner.num_timesteps} env steps; continue with "
+                f"marineformer train --resume {out}"
+            ) from None
+        bar.close()
+        save_offpolicy_checkpoint(out, learner, env_cfg, meta)
+    finally:
+        if writer is not None:
+            writer.close()
+    return learner
+
+
+# --------------------------------------------------------------------------- CLI (train --algo sac|td3)
+
+RUN_DEFAULTS: dict[str, Any] = {
+    "algo": "sac",
+    "test_set": "test-2",
+    "steps": 500_000,
+    "seed": 0,
+    "num_envs": 16,
+    "init": None,
+    "checkpoint_every": 50_000,
+    "threads": 0,
+}
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """``marineformer train`` with ``--algo sac|td3`` or ``--config``: recipe < --set < options."""
+    from marineformer.recipes import apply_sets, build_dataclass, load_recipe
+
+    recipe: dict[str, Any] = load_recipe(args.config) if args.config is not None else {}
+    recipe = apply_sets(recipe, list(args.set))
+    unknown_tables = sorted(set(recipe) - {"run", "offpolicy", "network", "notes"})
+    if unknown_tables:
+        raise ConfigError(
+            f"recipe tables {unknown_tables} are unknown: use [run], [offpolicy], [network] (and [notes])"
+        )
+    run = dict(recipe.get("run", {}))
+    bad = sorted(set(run) - set(RUN_DEFAULTS))
+    if bad:
+        raise ConfigError(f"[run] has unknown keys {bad}; known: {sorted(RUN_DEFAULTS)}")
+    given = {
+        "algo": args.algo,
+        "test_set": args.test_set,
+        "steps": args.steps,
+        "seed": args.seed,
+        "num_envs": args.num_envs,
+        "init": str(args.init) if args.init is not None else None,
+        "checkpoint_every": args.checkpoint_every,
+        "threads": args.threads or None,
+    }
+    settings = {**RUN_DEFAULTS, **run, **{k: v for k, v in given.items() if v is not None}}
+    if settings["algo"] not in ("sac", "td3"):
+        raise ConfigError(
+            f"[run] algo={settings['algo']!r}: recipes and --set drive sac / td3 runs; PPO takes its options on the command line"
+        )
+    for key in ("steps", "num_envs", "checkpoint_every"):
+        if not isinstance(settings[key], int) or isinstance(settings[key], bool) or settings[key] < 1:
+            raise ConfigError(f"[run] {key}={settings[key]!r} should be an integer >= 1")
+    resume = args.resume is not None
+    out = args.out or args.resume
+    if out is None:
+        raise ConfigError("give --out DIR (or --resume DIR to continue a run in place)")
+    if not resume and Path(out).exists() and (not Path(out).is_dir() or any(Path(out).iterdir())):
+        raise ConfigError(
+            f"--out {out} exists and is not empty: continue that run with --resume {out}, or choose another --out"
+        )
+    if resume and (args.config is not None or args.set):
+        raise ConfigError(
+            "a resumed run keeps its recorded recipe: drop --config / --set (--steps may extend it)"
+        )
+    if settings["threads"]:
+        torch.set_num_threads(int(settings["threads"]))
+    cfg = build_dataclass(
+        OffPolicyConfig, "offpolicy", {**recipe.get("offpolicy", {}), "algo": settings["algo"]}
+    )
+    net_values = dict(recipe.get("network", {}))
+    from marineformer.nn.marineformer import node_options
+
+    net_values.update({k: v for k, v in node_options(args).items() if v is not None})
+    if args.arch is not None:
+        net_values["arch"] = args.arch
+    net_cfg = build_dataclass(NetworkConfig, "network", net_values) if net_values else None
+    steps = settings["steps"]
+    if resume and args.steps is None:
+        steps = int(read_checkpoint(resolve_checkpoint(out)).config.get("steps", steps))
+    learner = train_offpolicy(
+        out,
+        algo=settings["algo"],
+        test_set=settings["test_set"],
+        steps=steps,
+        seed=settings["seed"],
+        num_envs=settings["num_envs"],
+        cfg=cfg,
+        net_cfg=net_cfg,
+        init=settings["init"],
+        resume=resume,
+        checkpoint_every=settings["checkpoint_every"],
+        progress=not args.no_progress,
+        recipe={
+            "file": str(args.config) if args.config else None,
+            "set": list(args.set),
+            "run": settings,
+            "offpolicy": cfg.to_dict(),
+            "network": (net_cfg.to_dict() if net_cfg else None),
+        },
+    )
+    print(
+        json.dumps({"out": str(out), "num_timesteps": learner.num_timesteps, "n_updates": learner.n_updates})
+    )
+    return 0

@@ -36,22 +36,16 @@ ROWS = [
     ("MPC (not in the paper)", "mpc", None, None, None, None, None),
     ("PPO+GRU", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
     ("MF-PPO", "mf-ppo", "models/mf-ppo", 91, 61.47, 87, 61.93),
-    # not in the paper: MarineFormer imitating the privileged planner (DAgger, `marineformer distill`)
-    ("MF-DAgger (not in the paper)", "mf-dagger", "models/mf-dagger", None, None, None, None),
-    # the same network with 4 node heads, fitted once on 2.4 M states that models/mf-dagger drove
-    ("MF-DAgger 2 (not in the paper)", "mf-dagger", "models/mf-dagger2", None, None, None, None),
-    # the same recipe with a wider student (d_model 96, node hidden 48, head 256), 36,000 fit steps
-    ("MF-DAgger 3 (not in the paper)", "mf-dagger", "models/mf-dagger3", None, None, None, None),
-    # no driver: the planner (softmin labels, T = 3) drives round 0, the wide student rounds 1-6
-    ("MF-DAgger 4 (not in the paper)", "mf-dagger", "models/mf-dagger4", None, None, None, None),
-    # its round 0 reused, 4 student rounds: fewer labels (2.2 M), more fit steps (88,000)
-    ("MF-DAgger 5 (not in the paper)", "mf-dagger", "models/mf-dagger5", None, None, None, None),
-    # its recipe with --newest-share 0.5: half of each batch's windows from the newest round
-    ("MF-DAgger 6 (not in the paper)", "mf-dagger", "models/mf-dagger6", None, None, None, None),
+    # off-policy, from models/mf-dagger5 with the MPC's episodes as prior data (configs/mf-sac.toml, mf-td3.toml)
+    ("MF-SAC", "mf-sac", "models/mf-sac", 93, 58.51, 87, 59.53),
+    ("MF-TD3", "mf-td3", "models/mf-td3", 92, 60.28, 86, 61.37),
+    # not in the paper: MarineFormer imitating the privileged planner (DAgger, `marineformer distill`): the best
+    # student on the validation sets (the earlier students' rows are in docs/experiments.md)
+    ("MF-DAgger (not in the paper)", "mf-dagger", "models/mf-dagger5", None, None, None, None),
     # not in the paper: a learned policy drives, the MPC's model checks its action near obstacles.
     # MF-DAgger 5 is the best MarineFormer on the validation sets (the validation table)
     (
-        "MF-DAgger 5 + MPC shield (not in the paper)",
+        "MF-DAgger + MPC shield (not in the paper)",
         "mf-dagger",
         "models/mf-dagger5",
         None,
@@ -200,7 +194,22 @@ def _precision_line(b: dict, lead: str = "The same step") -> str:
     )
 
 
-def bench_md() -> str:
+def _offpolicy_bench_line(b: dict, name: str) -> str:
+    o, r = b["ours"], b["ratio"]
+    algo = b["algo"].upper()
+    return (
+        f"- **{algo} training** (`python bench/train.py --algo {b['algo']} --steps {o['steps']} --threads "
+        f"{b['machine']['torch_threads']} --out results/{name}`, {b['arch']}, {b['num_envs']} envs, batch "
+        f"{b['offpolicy']['batch']} segments × {b['offpolicy']['segment']} steps): our {algo} "
+        f"**{o['trained_samples_per_s']:,.0f} trained samples/s** ({o['updates_per_s']:.1f} gradient steps/s, "
+        f"{o['env_steps_per_s']:,.0f} env-steps/s); stable-baselines3's {algo} with the same network over stacked "
+        f"τ-frame windows {b['sb3']['trained_samples_per_s']:,.0f}; ratio **{r['trained_samples_per_s']:.1f}×** "
+        f"(target 10×)."
+    )
+
+
+def bench_md(headline: bool = False) -> str:
+    """The benchmark lines: all of them (docs/benchmarks.md), or with ``headline`` the README's few."""
     out = []
     p = RESULTS / "bench-sim.json"
     if p.exists():
@@ -227,8 +236,12 @@ def bench_md() -> str:
                 f"{b['sb3']['train_e2e_sps']:,.0f} env-steps/s; ratio **{b['ratio']:.1f}×** (targets: 5,000 env-steps/s, 5×)."
             )
         out.append(line)
+    for algo in ("sac", "td3"):
+        p = RESULTS / f"bench-train-{algo}.json"
+        if p.exists():
+            out.append(_offpolicy_bench_line(json.loads(p.read_text()), p.name))
     p = RESULTS / "bench-distill.json"
-    if p.exists():
+    if p.exists() and not headline:
         b = json.loads(p.read_text())
         lab, fit = b["labels_per_second"], b["fit_step"]
         many = next(k for k in lab if k.endswith("_threads"))
@@ -247,7 +260,7 @@ def bench_md() -> str:
             lead = f"Another CPU (`python bench/distill.py --only-precision --out results/{q.name}`): the same step"
             out.append("  " + _precision_line(json.loads(q.read_text()), lead))
     p = RESULTS / "bench-distill-collect.json"
-    if p.exists():
+    if p.exists() and not headline:
         b = json.loads(p.read_text())
         c = b["collect"]
         out.append(
@@ -258,7 +271,7 @@ def bench_md() -> str:
             f"(identical labels: {'yes' if c['identical_labels'] else 'no'})."
         )
     p = RESULTS / "bench-distill-sonar.json"
-    if p.exists():
+    if p.exists() and not headline:
         b = json.loads(p.read_text())
         s = b["sonar_node"]
         out.append(
@@ -284,7 +297,7 @@ def bench_md() -> str:
         )
     for name, flags in (("mpc", "--model mpc"), ("shield", "--model models/mf-dagger5 --shield mpc")):
         p = RESULTS / f"bench-ros-{name}.json"
-        if p.exists():
+        if p.exists() and not headline:
             out.append(
                 f"  The same with `{flags}` (`python bench/ros_latency.py {flags} --out results/{p.name}`): "
                 + _ros_line(json.loads(p.read_text()), targets=False)
@@ -390,8 +403,10 @@ def main() -> None:
     text = _replace(readme.read_text(), "table1", table_md())
     text = _replace(text, "outcomes", outcomes_md())
     text = _replace(text, "validation", validation_md())
-    text = _replace(text, "bench", bench_md())
+    text = _replace(text, "bench", bench_md(headline=True))
     readme.write_text(text)
+    benches = ROOT / "docs" / "benchmarks.md"  # every benchmark, with the variants the README leaves out
+    benches.write_text(_replace(benches.read_text(), "bench", bench_md()))
     models = ROOT / "docs" / "models.md"  # the shipped policies' list: model details, not the README's
     models.write_text(_replace(models.read_text(), "policies", policies_md()))
     print(table_md())

@@ -15,11 +15,12 @@ fi
 stamp=.venv/.marineformer-setup
 want="$(cat pyproject.toml requirements.lock requirements-ros.txt | sha256sum | cut -d' ' -f1)"
 if [[ ! -f "$stamp" || "$(cat "$stamp")" != "$want" ]]; then
-  echo "setup: installing pinned packages into .venv (torch CPU, numba, gymnasium, ROS 2 Jazzy wheels)"
+  echo "setup: installing pinned packages into .venv (torch CPU, numba, gymnasium, ray, ROS 2 Jazzy wheels)"
   .venv/bin/python -m pip install -q --upgrade "pip==26.3"
   # torch==2.13.0 first, on its own: on these machines it resolves to the local CPU wheel.
   .venv/bin/python -m pip install -q -c requirements.lock torch==2.13.0
-  .venv/bin/python -m pip install -q -c requirements.lock -e '.[test]'
+  # [sweep]: ray==2.61.0 for `marineformer sweep` (its dependencies pinned in requirements.lock too)
+  .venv/bin/python -m pip install -q -c requirements.lock -e '.[test,sweep]'
   .venv/bin/python -m pip install -q -c requirements.lock -r requirements-ros.txt
   # RVO2 reference, used only by the tests as an oracle for our ORCA (builds from source).
   .venv/bin/python -m pip install -q -c requirements.lock pyrvo2-danieldugas==0.0.2

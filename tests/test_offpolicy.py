@@ -256,16 +256,22 @@ def test_recipe_errors_name_what_to_fix(tmp_path: Path) -> None:
 
 
 def test_shipped_recipes_parse() -> None:
+    from marineformer.algos.ppo import PPOConfig
     from marineformer.recipes import build_dataclass, load_recipe
 
     root = Path(__file__).resolve().parents[1] / "configs"
-    for path in sorted(root.glob("mf-*.toml")):
+    recipes = sorted(root.glob("*.toml"))
+    assert recipes
+    for path in recipes:
         r = load_recipe(path)
-        cfg = build_dataclass(
-            OffPolicyConfig, "offpolicy", {**r.get("offpolicy", {}), "algo": r["run"]["algo"]}
-        )
-        assert cfg.algo == r["run"]["algo"]
-        assert (root.parent / r["run"]["init"] / "config.json").is_file()
+        algo = r["run"]["algo"]
+        if algo == "ppo":
+            build_dataclass(PPOConfig, "ppo", r.get("ppo", {}))
+        else:
+            cfg = build_dataclass(OffPolicyConfig, "offpolicy", {**r.get("offpolicy", {}), "algo": algo})
+            assert cfg.algo == algo
+        if "init" in r["run"]:
+            assert (root.parent / r["run"]["init"] / "config.json").is_file()
 
 
 def test_sigkill_then_resume_continues_from_the_last_checkpoint(tmp_path: Path) -> None:

@@ -6,8 +6,9 @@
 * command: reliable keep-last 10;
 * goal and episode events: reliable, transient-local, depth 1 (late joiners get
   the current goal and the latest event);
-* /clock: reliable keep-last 200 on the publisher (rclpy's time source subscribes
-  best effort, which matches).
+* /clock: reliable, transient-local, keep-last 200 on the publisher: a subscriber matched
+  after the first steps (the recorder) still gets them; rclpy's time source subscribes
+  best effort and volatile, which matches.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ CLOCK_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=200,
     reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10)
 MARKER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2)

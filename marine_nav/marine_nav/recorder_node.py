@@ -88,7 +88,10 @@ class RecorderNode(Node):
         sensors = {topics.topic(n, ns) for n in topics.SENSOR_TOPICS}
         for name, msgtype in wanted.items():
             conn = self.writer.add_connection(name, msgtype, typestore=self.typestore)
-            profile = _LATCHED_RX if name in rel else sensor_rx if name in sensors else qos.CMD_QOS
+            if name == topics.CLOCK:  # transient-local: the steps before this subscription matched too
+                profile = qos.CLOCK_QOS
+            else:
+                profile = _LATCHED_RX if name in rel else sensor_rx if name in sensors else qos.CMD_QOS
             self.create_subscription(msg_class(msgtype), name, self._writer_cb(conn), profile, raw=True)
         # also when nothing arrives: what is pending reaches the disk within a period (a steady clock,
         # as a frozen /clock must not stop it)

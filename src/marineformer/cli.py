@@ -1,4 +1,4 @@
-"""``marineformer`` command line: eval, compare, plot-episode, bench, train, distill, bag-eval.
+"""``marineformer`` command line: eval, compare, plot-episode, bench, train, distill, bag-eval, sweep.
 
 Each subcommand lives in the module that implements it; that module exposes
 ``register_cli(subparsers)`` which adds its parser and sets ``func``.
@@ -19,6 +19,7 @@ _COMMAND_MODULES = (
     "marineformer.training",
     "marineformer.distillation",
     "marineformer.bag_eval",
+    "marineformer.sweep",
 )
 
 

@@ -130,14 +130,19 @@ def test_bag_readable_by_rosbags_and_mcap_ros2(lockstep_run) -> None:
         scan = ts.deserialize_cdr(raw, "sensor_msgs/msg/LaserScan")
         assert len(scan.ranges) == 11 and scan.range_max == 5.0
     mcap_file = next(bag.glob("*.mcap"))
-    n_odom, events = 0, []
-    for m in read_ros2_messages(str(mcap_file), topics=["/usv/odom", "/usv/episode"]):
+    n_odom, events, odom_stamps, clock_stamps = 0, [], set(), set()
+    for m in read_ros2_messages(str(mcap_file), topics=["/usv/odom", "/usv/episode", "/clock"]):
         if m.channel.topic == "/usv/odom":
             n_odom += 1
             assert m.ros_msg.child_frame_id == "base_link"
+            odom_stamps.add((m.ros_msg.header.stamp.sec, m.ros_msg.header.stamp.nanosec))
+        elif m.channel.topic == "/clock":
+            clock_stamps.add((m.ros_msg.clock.sec, m.ros_msg.clock.nanosec))
         else:
             events.append(json.loads(m.ros_msg.data)["event"])
     assert n_odom > 10 and events.count("end") == 3
+    # the recording has the clock of every step, the first ones included
+    assert sorted(odom_stamps - clock_stamps) == []
 
 
 def test_bag_eval_cli_and_replay(

@@ -176,11 +176,6 @@ def _polyak(target: nn.Module, online: nn.Module, tau: float) -> None:
             tb.copy_(ob)
 
 
-def _gather_rows(x: Tensor, rows: Tensor) -> Tensor:
-    """x (W, B, F), rows (T, B) -> (T, B, F)."""
-    return x.gather(0, rows[..., None].expand(-1, -1, x.shape[-1]))
-
-
 class OffPolicy:
     """Collection, replay, the twin-critic TD update, targets and persistence (module docstring)."""
 
@@ -229,8 +224,9 @@ class OffPolicy:
             + list(self.actor.actor_mean.parameters())
             + list(self.actor_extra.parameters()),
             lr=self.cfg.actor_lr,
+            foreach=True,
         )
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr, foreach=True)
         ctx = self.actor.backbone.context_len
         self.context = ctx
         shapes = (
@@ -264,20 +260,18 @@ class OffPolicy:
         """Acting actions (pre-scaling units) from actor features (E, f)."""
         raise NotImplementedError
 
-    def target_actions(  # feat: the online actor's features (None unless target_uses_actor)
-        self,
-        segs: Segments,
-        obs: dict[str, Tensor] | Tensor,
-        starts: Tensor,
-        feat: Tensor | None,
-        rows: Tensor,
+    def target_actions(
+        self, obs: dict[str, Tensor] | Tensor, starts: Tensor, feat: Tensor | None, rows: Tensor, cols: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """Actions at the bootstrap rows (T, B, A) and their entropy term (T, B) (zero for TD3)."""
+        """Actions (N, A) at the bootstrap rows (``rows``, ``cols``) of the segments and their entropy term (N,)
+        (zero for TD3); ``feat``: the online actor's features there (None unless ``target_uses_actor``)."""
         raise NotImplementedError
 
     def actor_loss(
-        self, feat_a: Tensor, feat_c: Tensor, segs: Segments, mask: Tensor
+        self, feat_a: Tensor, feat_c: Tensor, demo: Tensor, actions: Tensor
     ) -> tuple[Tensor, dict[str, float]]:
+        """The actor's loss on the trained rows: actor features (N, f), the critic's (detached), which
+        rows come from demonstrations (N,) and their stored actions (N, A)."""
         raise NotImplementedError
 
     def actor_update_due(self) -> bool:
@@ -410,8 +404,11 @@ class OffPolicy:
         actions = torch.from_numpy(segs.actions)
         ret, boot, disc = n_step_targets(segs.rewards, segs.terminal, segs.has_next, cfg.gamma, cfg.n_step)
         t_len = ret.shape[0]
-        mask = torch.from_numpy(segs.train[:t_len])
-        rows = torch.from_numpy(boot)
+        # the trained rows (ti, bi) of the segments; heads and losses run on them alone
+        ti, bi = torch.from_numpy(segs.train[:t_len]).nonzero(as_tuple=True)
+        boot_t = torch.from_numpy(boot)[ti, bi]
+        demo = torch.from_numpy(segs.demo)[bi]
+        actions_n = actions[ti, bi]
         actor_due = update_actor and self.actor_update_due()
         feat_a = None
         if actor_due or self.target_uses_actor:
@@ -421,25 +418,25 @@ class OffPolicy:
         with torch.no_grad():
             feat_t = self.critic_target.backbone.sequence(obs, starts)
             a_next, ent_next = self.target_actions(
-                segs, obs, starts, feat_a.detach() if feat_a is not None else None, rows
+                obs, starts, feat_a.detach()[boot_t, bi] if feat_a is not None else None, boot_t, bi
             )
-            q1_t, q2_t = self.critic_target.q(_gather_rows(feat_t, rows), a_next)
+            q1_t, q2_t = self.critic_target.q(feat_t[boot_t, bi], a_next)
             q_next = torch.minimum(q1_t, q2_t) + ent_next
-            y = cfg.reward_scale * torch.from_numpy(ret) + torch.from_numpy(disc) * q_next
-        q1, q2 = self.critic.q(feat_c[:t_len], actions[:t_len])
-        critic_loss = _masked_mean((q1 - y).square() + (q2 - y).square(), mask)
+            y = cfg.reward_scale * torch.from_numpy(ret)[ti, bi] + torch.from_numpy(disc)[ti, bi] * q_next
+        fc = feat_c[ti, bi]
+        q1, q2 = self.critic.q(fc, actions_n)
+        critic_loss = ((q1 - y).square() + (q2 - y).square()).mean()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
         self.critic_opt.step()
-        stats = {"critic_loss": float(critic_loss.detach()), "q": float(_masked_mean(q1.detach(), mask))}
+        stats = {"critic_loss": float(critic_loss.detach()), "q": float(q1.detach().mean())}
         if actor_due:
             assert feat_a is not None
-            self.critic.requires_grad_(
-                False
-            )  # the actor's loss reads Q; only the actor's weights get gradients
+            # the actor's loss reads Q: only the actor's weights get gradients
+            self.critic.requires_grad_(False)
             try:
-                loss, extra = self.actor_loss(feat_a[:t_len], feat_c[:t_len].detach(), segs, mask)
+                loss, extra = self.actor_loss(feat_a[ti, bi], fc.detach(), demo, actions_n)
             finally:
                 self.critic.requires_grad_(True)
             self.actor_opt.zero_grad(set_to_none=True)
@@ -557,18 +554,17 @@ def clamp_penalty(mean: Tensor) -> Tensor:
     return 0.01 * (mean.abs() - 1.0).clamp(min=0.0).square().sum(-1)
 
 
-def demo_bc(mean: Tensor, segs: Segments, mask: Tensor) -> Tensor:
-    """Squared distance of the actor's action to the demonstrated one on demonstration rows."""
-    demo = torch.from_numpy(segs.demo)[None, :].expand_as(mask) & mask
-    target = torch.from_numpy(segs.actions[: mask.shape[0]])
-    return _masked_mean((mean.clamp(-1, 1) - target).square().sum(-1), demo)
+def demo_bc(mean: Tensor, demo: Tensor, actions: Tensor) -> Tensor:
+    """Squared distance of the actor's clipped action to the demonstrated one on demonstration rows."""
+    err = (mean.clamp(-1, 1) - actions).square().sum(-1)
+    return _masked_mean(err, demo)
 
 
-def actor_objective(q: Tensor, mask: Tensor, bc: Tensor | None, bc_weight: float) -> Tensor:
+def actor_objective(q: Tensor, bc: Tensor | None, bc_weight: float) -> Tensor:
     """-E[Q] (SAC: Q - α log π), or TD3+BC's -E[Q] / E|Q| + w · BC when ``bc_weight`` > 0."""
-    obj = _masked_mean(q, mask)
+    obj = q.mean()
     if bc_weight > 0 and bc is not None:
-        lam = 1.0 / _masked_mean(q.abs(), mask).detach().clamp(min=1e-6)
+        lam = 1.0 / q.abs().mean().detach().clamp(min=1e-6)
         return -lam * obj + bc_weight * bc
     return -obj
 

@@ -17,15 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from marineformer.algos.offpolicy import (
-    OffPolicy,
-    _gather_rows,
-    _masked_mean,
-    actor_objective,
-    demo_bc,
-    entropy_target,
-)
-from marineformer.algos.replay import Segments
+from marineformer.algos.offpolicy import OffPolicy, actor_objective, demo_bc, entropy_target
 
 __all__ = ["SAC"]
 
@@ -67,24 +59,24 @@ class SAC(OffPolicy):
         return self.sample_action(feat)[0]
 
     def target_actions(
-        self, segs: Segments, obs: object, starts: Tensor, feat: Tensor | None, rows: Tensor
+        self, obs: object, starts: Tensor, feat: Tensor | None, rows: Tensor, cols: Tensor
     ) -> tuple[Tensor, Tensor]:
         assert feat is not None
-        a, logp, _ = self.sample_action(_gather_rows(feat, rows))
+        a, logp, _ = self.sample_action(feat)
         return a, -self.alpha * logp
 
     def actor_loss(
-        self, feat_a: Tensor, feat_c: Tensor, segs: Segments, mask: Tensor
+        self, feat_a: Tensor, feat_c: Tensor, demo: Tensor, actions: Tensor
     ) -> tuple[Tensor, dict[str, float]]:
         a, logp, m = self.sample_action(feat_a)
         q1, q2 = self.critic.q(feat_c, a)
         soft_q = torch.minimum(q1, q2) - self.alpha * logp
-        bc = demo_bc(m, segs, mask) if self.cfg.bc_weight > 0 else None
-        loss = actor_objective(soft_q, mask, bc, self.cfg.bc_weight)
-        loss = loss + _masked_mean(0.01 * (m.abs() - LIMIT).clamp(min=0.0).square().sum(-1), mask)
-        entropy = -float(_masked_mean(logp.detach(), mask))
+        bc = demo_bc(m, demo, actions) if self.cfg.bc_weight > 0 else None
+        loss = actor_objective(soft_q, bc, self.cfg.bc_weight)
+        loss = loss + (0.01 * (m.abs() - LIMIT).clamp(min=0.0).square().sum(-1)).mean()
+        entropy = -float(logp.detach().mean())
         if self.cfg.learn_alpha:
-            alpha_loss = -_masked_mean(self.log_alpha * (logp.detach() + self.target_entropy), mask)
+            alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
             self.alpha_opt.zero_grad(set_to_none=True)
             alpha_loss.backward()
             self.alpha_opt.step()

@@ -13,16 +13,7 @@ import copy
 import torch
 from torch import Tensor
 
-from marineformer.algos.offpolicy import (
-    OffPolicy,
-    _gather_rows,
-    _masked_mean,
-    _polyak,
-    actor_objective,
-    clamp_penalty,
-    demo_bc,
-)
-from marineformer.algos.replay import Segments
+from marineformer.algos.offpolicy import OffPolicy, _polyak, actor_objective, clamp_penalty, demo_bc
 
 __all__ = ["TD3"]
 
@@ -43,10 +34,10 @@ class TD3(OffPolicy):
         return (m + noise).clamp(-1.0, 1.0)
 
     def target_actions(
-        self, segs: Segments, obs: object, starts: Tensor, feat: Tensor | None, rows: Tensor
+        self, obs: object, starts: Tensor, feat: Tensor | None, rows: Tensor, cols: Tensor
     ) -> tuple[Tensor, Tensor]:
         ft = self.actor_target.backbone.sequence(obs, starts)  # type: ignore[arg-type]
-        m = self.actor_target.actor_mean(_gather_rows(ft, rows)).clamp(-1.0, 1.0)
+        m = self.actor_target.actor_mean(ft[rows, cols]).clamp(-1.0, 1.0)
         noise = (torch.randn(m.shape, generator=self.generator) * self.cfg.policy_noise).clamp(
             -self.cfg.noise_clip, self.cfg.noise_clip
         )
@@ -56,13 +47,13 @@ class TD3(OffPolicy):
         return self.n_updates % self.cfg.policy_delay == 0
 
     def actor_loss(
-        self, feat_a: Tensor, feat_c: Tensor, segs: Segments, mask: Tensor
+        self, feat_a: Tensor, feat_c: Tensor, demo: Tensor, actions: Tensor
     ) -> tuple[Tensor, dict[str, float]]:
         m = self.actor.actor_mean(feat_a)
         a = m - (m - m.clamp(-1.0, 1.0)).detach()  # clipped value, straight-through gradient
         q1, _ = self.critic.q(feat_c, a)
-        bc = demo_bc(m, segs, mask) if self.cfg.bc_weight > 0 else None
-        loss = actor_objective(q1, mask, bc, self.cfg.bc_weight) + _masked_mean(clamp_penalty(m), mask)
+        bc = demo_bc(m, demo, actions) if self.cfg.bc_weight > 0 else None
+        loss = actor_objective(q1, bc, self.cfg.bc_weight) + clamp_penalty(m).mean()
         return loss, {"bc": float(bc.detach()) if bc is not None else 0.0}
 
     def after_actor_update(self) -> None:

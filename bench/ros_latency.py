@@ -79,13 +79,14 @@ def main(argv: list[str] | None = None) -> int:
     os.environ["ROS_DOMAIN_ID"] = str(rosnodes.domain_id())
     import rclpy
     from geometry_msgs.msg import TwistStamped
-    from marine_msgs_py.observation import SensorLayout, StepAssembler, build_observation
     from marine_sim.core import SimCore
     from marine_sim.node_messages import goal_message, step_messages
     from rclpy.executors import SingleThreadedExecutor
 
-    from marine_msgs_py import codecs, qos, topics
+    from marine_msgs_py import qos
     from marineformer.bag_eval import make_node_policy
+    from marineformer.contract import codecs, topics
+    from marineformer.contract.observation import SensorLayout, StepAssembler, build_observation
 
     install = rosnodes.default_install()
     env = rosnodes.node_env(install, int(os.environ["ROS_DOMAIN_ID"]))
@@ -212,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
 def rosnodes_msg(name: str) -> type:
     import importlib
 
-    from marine_msgs_py import topics
+    from marineformer.contract import topics
 
     pkg, _, cls = topics.MSG_TYPES[name].split("/")
     return getattr(importlib.import_module(f"{pkg}.msg"), cls)

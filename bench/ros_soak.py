@@ -57,7 +57,7 @@ def _pct(x: list[float]) -> dict[str, float]:
 
 def _malformed(stamp: int, k: int) -> tuple[str, object]:
     """The k-th malformed message (cycling over the policy node's inputs), stamped ``stamp``."""
-    from marine_msgs_py import codecs
+    from marineformer.contract import codecs
 
     kind = k % 6
     if kind == 0:
@@ -96,8 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     from marine_msgs_py.runtime import msg_class
     from rclpy.executors import SingleThreadedExecutor
 
-    from marine_msgs_py import codecs, qos, topics
+    from marine_msgs_py import qos
     from marineformer.bag_eval import evaluate_bag
+    from marineformer.contract import codecs, topics
 
     install = rosnodes.default_install()
     env = rosnodes.node_env(install, int(os.environ["ROS_DOMAIN_ID"]))

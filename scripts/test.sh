@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# The test command: set-up (if needed), lint, type-check the core, run the default test suite.
+# The test command: set-up (if needed), lint, type-check the core and the ROS packages, run the default test suite.
 # Extra arguments go to pytest (e.g. scripts/test.sh -m slow).
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 scripts/setup.sh
 .venv/bin/ruff check src tests bench scripts marine_msgs_py marine_sim marine_nav
-.venv/bin/mypy src/marineformer
+.venv/bin/mypy src/marineformer marine_msgs_py/marine_msgs_py marine_sim/marine_sim marine_nav/marine_nav
 set +u
 source install/setup.bash
 set -u

@@ -408,7 +408,9 @@ def test_pendulum_reaches_sb3(algo: str) -> None:
     if algo == "td3":
         kw["action_noise"] = NormalActionNoise(np.zeros(1), 0.1 * 2.0 * np.ones(1))  # 0.1 of our ±1 scale
         kw["policy_delay"] = 2
-    sb3 = (SB3SAC if algo == "sac" else SB3TD3)("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=n_envs, seed=0), seed=0, **kw)
+    sb3 = (SB3SAC if algo == "sac" else SB3TD3)(
+        "MlpPolicy", make_vec_env("Pendulum-v1", n_envs=n_envs, seed=0), seed=0, **kw
+    )
     sb3.learn(steps)
     r_sb3 = _evaluate(lambda o: sb3.predict(o, deterministic=True)[0])
 

@@ -71,8 +71,17 @@ def test_mirrored_observation_is_that_of_the_mirrored_world(test_set):
         args = (w.flow_u, w.vort_pos, w.vort_str, w.src_pos, w.src_str)
         moved = [
             usv_move(
-                w.wp, *w.usv_pos[i], w.usv_theta[i], w.usv_v[i], *act, *(x[i] for x in args), 0.0, 0.0, -1.0,
-                NO_GRID, NO_POSE,
+                w.wp,
+                *w.usv_pos[i],
+                w.usv_theta[i],
+                w.usv_v[i],
+                *act,
+                *(x[i] for x in args),
+                0.0,
+                0.0,
+                -1.0,
+                NO_GRID,
+                NO_POSE,
             )
             for i, act in ((0, a), (1, want_a))
         ]

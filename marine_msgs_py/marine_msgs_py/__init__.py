@@ -9,7 +9,7 @@
   decoded messages of one control step.
 """
 
-from marine_msgs_py.errors import CodecError
+from marineformer.contract.errors import CodecError
 
 __all__ = ["CodecError"]
 __version__ = "0.1.0"

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from marine_msgs_py import codecs, topics
+from marineformer.contract import codecs, topics
 
 __all__ = ["FLOW_ARROW_SCALE", "scene_markers", "dynamic_markers", "decode_markers"]
 

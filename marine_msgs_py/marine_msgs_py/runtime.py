@@ -22,7 +22,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from marine_msgs_py import topics
+from marineformer.contract import topics
 
 __all__ = ["SPIN_PERIOD_S", "START_FAILED", "declare", "msg_class", "run_node"]
 

@@ -43,16 +43,17 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from marine_msgs_py.errors import CodecError
-from marine_msgs_py.observation import SensorLayout, StepAssembler, StepData, build_observation
 from marine_msgs_py.runtime import declare, msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from marine_msgs_py import codecs, qos, topics
+from marine_msgs_py import qos
 from marineformer.config import WorldConfig, env_config_for
+from marineformer.contract import codecs, topics
+from marineformer.contract.errors import CodecError
+from marineformer.contract.observation import SensorLayout, StepAssembler, StepData, build_observation
 from marineformer.deployment import command_from_action, make_node_policy
 from marineformer.evaluation import with_shield
 

@@ -35,7 +35,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from marine_msgs_py import qos, topics
+from marine_msgs_py import qos
+from marineformer.contract import topics
 
 __all__ = ["RecorderNode", "main"]
 
@@ -79,15 +80,16 @@ class RecorderNode(Node):
         if not bool(p("markers").value):
             wanted.pop(topics.topic(topics.MARKERS, ns))
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
-        self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self.writer.open()
+        writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer.open()
+        self.writer: Writer | None = writer
         self.count = 0
         self._last_flush = time.monotonic()
         sensor_rx = qos.sensor_qos(bool(p("lock_step").value))
         rel = {topics.topic(n, ns) for n in (topics.GOAL, topics.EPISODE)}
         sensors = {topics.topic(n, ns) for n in topics.SENSOR_TOPICS}
         for name, msgtype in wanted.items():
-            conn = self.writer.add_connection(name, msgtype, typestore=self.typestore)
+            conn = writer.add_connection(name, msgtype, typestore=self.typestore)
             if name == topics.CLOCK:  # transient-local: the steps before this subscription matched too
                 profile = qos.CLOCK_QOS
             else:
@@ -100,6 +102,8 @@ class RecorderNode(Node):
 
     def _writer_cb(self, conn: Any):  # noqa: ANN202
         def cb(raw: bytes) -> None:
+            if self.writer is None:  # closed (shutting down): nothing more is written
+                return
             self.writer.write(conn, time.time_ns(), raw)
             self.count += 1
             if time.monotonic() - self._last_flush >= self.flush_period:

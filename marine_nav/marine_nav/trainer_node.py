@@ -28,7 +28,8 @@ from marine_msgs_py.runtime import declare, run_node
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from marine_msgs_py import codecs, qos, topics
+from marine_msgs_py import qos
+from marineformer.contract import codecs, topics
 
 __all__ = ["TrainerNode", "main"]
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from marine_msgs_py import codecs, topics
 from marine_sim.core import StepPayload
+from marineformer.contract import codecs, topics
 
 __all__ = ["step_messages", "goal_message"]
 

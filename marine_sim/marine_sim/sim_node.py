@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from marine_msgs_py.errors import CodecError
 from marine_msgs_py.markers import dynamic_markers, scene_markers
 from marine_msgs_py.runtime import SPIN_PERIOD_S, declare, msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
@@ -35,10 +34,12 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from marine_msgs_py import codecs, qos, topics
+from marine_msgs_py import qos
 from marine_sim.core import SimCore
 from marine_sim.node_messages import goal_message, step_messages
 from marineformer.config import EVAL_SETS, WorldConfig, env_config_for
+from marineformer.contract import codecs, topics
+from marineformer.contract.errors import CodecError
 
 __all__ = ["SimNode", "main"]
 

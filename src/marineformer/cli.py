@@ -15,6 +15,7 @@ __all__ = ["main", "build_parser"]
 _COMMAND_MODULES = (
     "marineformer.evaluation",
     "marineformer.plots",
+    "marineformer.density",
     "marineformer.bench",
     "marineformer.training",
     "marineformer.distillation",

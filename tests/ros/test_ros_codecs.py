@@ -10,12 +10,12 @@ import math
 
 import numpy as np
 import pytest
-from marine_msgs_py.errors import CodecError
-from marine_msgs_py.observation import SensorLayout, StepAssembler, build_observation
 from rclpy.serialization import serialize_message
 from rosbags.typesys import Stores, get_typestore
 
-from marine_msgs_py import codecs, topics
+from marineformer.contract import codecs, topics
+from marineformer.contract.errors import CodecError
+from marineformer.contract.observation import SensorLayout, StepAssembler, build_observation
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 LAYOUT = SensorLayout()
@@ -275,7 +275,7 @@ def test_markers_round_trip_scene_usv_obstacles_and_flow() -> None:
 
 
 def test_node_namespace_follows_ros_namespace(monkeypatch) -> None:
-    from marine_msgs_py import topics
+    from marineformer.contract import topics
 
     monkeypatch.delenv("ROS_NAMESPACE", raising=False)
     assert topics.node_namespace() == "/usv"

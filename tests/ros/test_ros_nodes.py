@@ -242,9 +242,10 @@ def _policy_probe(
     publishers, the node's process) once the node subscribes to every sensor topic, with a goal published."""
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TwistStamped
-    from marine_msgs_py.topics import topic
 
-    from marine_msgs_py import codecs, qos
+    from marine_msgs_py import qos
+    from marineformer.contract import codecs
+    from marineformer.contract.topics import topic
 
     proc = rh.start_node(
         ros_install, "marine_nav", "policy_node", ros_env, params, log=tmp_path / "policy.log"
@@ -272,7 +273,7 @@ def _policy_probe(
 def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path
 ) -> None:
-    from marine_msgs_py import codecs
+    from marineformer.contract import codecs
 
     with _policy_probe(ros_install, ros_env, tmp_path, {"model": "apf", "lock_step": True}) as (
         node, ex, cmds, diags, pubs, proc,
@@ -325,7 +326,7 @@ def test_policy_node_rejects_malformed_input_and_goes_safe_when_stale(
 def test_policy_node_shield_reports_its_activity_in_diagnostics(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path
 ) -> None:
-    from marine_msgs_py import codecs
+    from marineformer.contract import codecs
 
     params = {"model": "apf", "shield": "mpc", "lock_step": True, "diagnostics_period": 0.2}
     with _policy_probe(ros_install, ros_env, tmp_path, params, wait=60.0) as (node, ex, cmds, diags, pubs, _):
@@ -352,7 +353,7 @@ def test_policy_node_goes_safe_with_sim_time_when_the_clock_stops(
 ) -> None:
     """use_sim_time:=true and no /clock after one step: the watchdog still fires (a steady clock), and
     the safe commands and diagnostics carry the sensors' clock, like every command."""
-    from marine_msgs_py import codecs
+    from marineformer.contract import codecs
 
     params = {"model": "apf", "lock_step": True, "use_sim_time": True, "diagnostics_period": 0.5}
     with _policy_probe(ros_install, ros_env, tmp_path, params) as (node, ex, cmds, diags, pubs, proc):
@@ -440,9 +441,9 @@ def test_policy_node_answers_a_restarted_simulator(
 ) -> None:
     """A simulator restarted mid-run starts its clock afresh: after its episode start the policy answers
     steps stamped below the last one it acted on (it used to skip them as stale)."""
-    from marine_msgs_py.topics import topic
-
-    from marine_msgs_py import codecs, qos
+    from marine_msgs_py import qos
+    from marineformer.contract import codecs
+    from marineformer.contract.topics import topic
 
     with _policy_probe(ros_install, ros_env, tmp_path, {"model": "apf", "lock_step": True}) as (
         node, ex, cmds, _, pubs, _,
@@ -468,7 +469,7 @@ def test_policy_node_answers_a_restarted_simulator(
 
 
 def _sensor_msgs(stamp: int) -> dict:
-    from marine_msgs_py import codecs
+    from marineformer.contract import codecs
 
     so = np.zeros((11, 2), np.float32)
     so[:, 0] = 5.0

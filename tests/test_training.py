@@ -251,3 +251,22 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_keeps_the_recorded_total(tmp_path:
     finally:
         training.train = real  # type: ignore[assignment]
     assert seen["steps"] == 100_000_000
+
+
+def test_a_recipe_sets_the_reward_terms_and_the_network(tmp_path: Path) -> None:
+    """An ablation is a recipe with [reward] / [network] values (configs/sweeps/ablations.toml)."""
+    from marineformer.cli import main
+
+    recipe = tmp_path / "r.toml"
+    recipe.write_text(
+        '[run]\nalgo = "ppo"\narch = "marineformer"\nsteps = 64\nnum_envs = 2\nthreads = 1\n'
+        "[ppo]\nn_steps = 32\nn_epochs = 1\n[network]\nd_model = 16\nnode_hidden = 8\n"
+    )
+    out = tmp_path / "run"
+    args = ["train", "--config", str(recipe), "--set", "reward.use_ao=false", "--set", "network.no_align=true"]
+    assert main([*args, "--out", str(out), "--no-progress"]) == 0
+    cfg = latest_config(out)
+    assert cfg["env"]["reward"]["use_ao"] is False and cfg["env"]["reward"]["use_so"] is True
+    assert cfg["network"]["no_align"] is True and cfg["network"]["d_model"] == 16
+    assert cfg["ppo"]["n_steps"] == 32 and cfg["steps"] == 64
+    assert main([*args, "--set", "reward.use_xx=false", "--out", str(tmp_path / "x"), "--no-progress"]) == 2

@@ -28,7 +28,7 @@ import tomllib
 
 from marineformer.errors import ConfigError
 
-__all__ = ["load_recipe", "apply_sets", "field_help", "build_dataclass", "describe_fields"]
+__all__ = ["load_recipe", "apply_sets", "field_help", "build_dataclass", "describe_fields", "reward_config"]
 
 
 def load_recipe(path: Path | str) -> dict[str, Any]:
@@ -154,3 +154,14 @@ def describe_fields(cls: type, table: str) -> str:
             f"  {table}.{f.name} = {default!r}" + (f"  ({helps[f.name]})" if f.name in helps else "")
         )
     return "\n".join(lines)
+
+
+def reward_config(recipe: dict[str, Any]) -> Any:
+    """The recipe's ``[reward]`` table (the reward terms' switches and weights, docs/spec.md §6) over
+    the default :class:`~marineformer.config.RewardConfig`, or None without one (ablations)."""
+    from marineformer.config import RewardConfig
+
+    values = recipe.get("reward")
+    if not values:
+        return None
+    return build_dataclass(RewardConfig, "reward", dict(values), base=RewardConfig())

@@ -307,10 +307,10 @@ def check_recipe(recipe: dict[str, Any]) -> str:
         network = {**recipe.get("network", {}), "arch": run.get("arch", "marineformer")}
     else:
         raise ConfigError(f"[run] algo = {algo!r} should be one of ppo, sac, td3")
-    unknown_tables = sorted(set(recipe) - {"run", table, "network", "notes"})
+    unknown_tables = sorted(set(recipe) - {"run", table, "network", "reward", "notes"})
     if unknown_tables:
         raise ConfigError(
-            f"recipe tables {unknown_tables} are unknown: use [run], [{table}], [network] (and [notes])"
+            f"recipe tables {unknown_tables} are unknown: use [run], [{table}], [network], [reward] (and [notes])"
         )
     bad = sorted(set(run) - run_keys)
     if bad:
@@ -319,6 +319,9 @@ def check_recipe(recipe: dict[str, Any]) -> str:
         if key in run and (isinstance(run[key], bool) or not isinstance(run[key], int) or run[key] < 1):
             raise ConfigError(f"[run] {key}={run[key]!r} should be an integer >= 1")
     build_dataclass(dataclass_, table, values)
+    from marineformer.recipes import reward_config
+
+    reward_config(recipe)
     if network:
         build_dataclass(NetworkConfig, "network", network)
     init = run.get("init")

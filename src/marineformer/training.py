@@ -526,8 +526,17 @@ def _run(args: argparse.Namespace) -> int:
     )
     if ppo_cfg.bc_coef > 0 and not args.demo_episodes and args.resume is None:
         raise ConfigError("ppo.bc_coef > 0 clones demonstrations: give --demo-episodes N (run.demo_episodes)")
+    from marineformer.recipes import reward_config
+
+    reward = reward_config(recipe)
+    env_cfg = None
+    if reward is not None and args.resume is None:
+        from marineformer.config import env_config_for as _env_for
+
+        env_cfg = _env_for(args.test_set).replace(reward=reward).validate()
     ppo = train(
         out,
+        env_cfg=env_cfg,
         arch=args.arch,
         test_set=args.test_set,
         steps=args.steps,
@@ -555,10 +564,10 @@ PPO_RUN_KEYS = {
 
 def _recipe_into_args(recipe: dict[str, Any], args: argparse.Namespace) -> None:
     """A PPO recipe's [run] values where the command line gave none (options override the recipe)."""
-    unknown_tables = sorted(set(recipe) - {"run", "ppo", "network", "notes"})
+    unknown_tables = sorted(set(recipe) - {"run", "ppo", "network", "reward", "notes"})
     if unknown_tables:
         raise ConfigError(
-            f"recipe tables {unknown_tables} are unknown: use [run], [ppo], [network] (and [notes])"
+            f"recipe tables {unknown_tables} are unknown: use [run], [ppo], [network], [reward] (and [notes])"
         )
     run = recipe.get("run", {})
     bad = sorted(set(run) - PPO_RUN_KEYS)

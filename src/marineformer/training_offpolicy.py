@@ -133,6 +133,7 @@ def train_offpolicy(
     env_factory: Any = None,
     recipe: dict[str, Any] | None = None,
     max_phases: int | None = None,
+    reward: Any = None,
 ) -> OffPolicy:
     """Train (or with ``resume`` continue, in ``out``) an SAC / TD3 run until ``steps`` env steps."""
     from tqdm import tqdm
@@ -150,6 +151,8 @@ def train_offpolicy(
         recipe = start_cfg.get("recipe", recipe)
     else:
         env_cfg = env_config_for(test_set)
+        if reward is not None:  # the recipe's [reward] table (ablations of the reward terms)
+            env_cfg = env_cfg.replace(reward=reward).validate()
     cfg = (cfg or OffPolicyConfig(algo=algo)).validate()
     if cfg.algo != algo:
         cfg = OffPolicyConfig.from_dict({**cfg.to_dict(), "algo": algo})
@@ -313,10 +316,10 @@ def run_cli(args: argparse.Namespace) -> int:
 
     recipe: dict[str, Any] = load_recipe(args.config) if args.config is not None else {}
     recipe = apply_sets(recipe, list(args.set))
-    unknown_tables = sorted(set(recipe) - {"run", "offpolicy", "network", "notes"})
+    unknown_tables = sorted(set(recipe) - {"run", "offpolicy", "network", "reward", "notes"})
     if unknown_tables:
         raise ConfigError(
-            f"recipe tables {unknown_tables} are unknown: use [run], [offpolicy], [network] (and [notes])"
+            f"recipe tables {unknown_tables} are unknown: use [run], [offpolicy], [network], [reward] (and [notes])"
         )
     run = dict(recipe.get("run", {}))
     bad = sorted(set(run) - set(RUN_DEFAULTS))
@@ -367,8 +370,11 @@ def run_cli(args: argparse.Namespace) -> int:
     steps = settings["steps"]
     if resume and args.steps is None:
         steps = int(read_checkpoint(resolve_checkpoint(out)).config.get("steps", steps))
+    from marineformer.recipes import reward_config
+
     learner = train_offpolicy(
         out,
+        reward=reward_config(recipe),
         algo=settings["algo"],
         test_set=settings["test_set"],
         steps=steps,

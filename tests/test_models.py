@@ -22,6 +22,7 @@ FILES = (
     "training_curve.png",
     "report.json",
     "reference-float64.json",
+    "README.md",
 )
 
 
@@ -36,9 +37,10 @@ def test_shipped_files_and_budget(model: Path):
     assert not list(model.glob("*.pt")) and not list(model.glob("*.pkl")), "no pickles in models/"
     rep = json.loads((model / "report.json").read_text())
     cfg = json.loads((model / "config.json").read_text())
-    init_steps = cfg.get("init", {}).get("env_steps", 0)  # a run started from distilled weights
+    init_steps = (cfg.get("init") or {}).get("env_steps", 0)  # a run started from distilled weights
+    demo_steps = (cfg.get("demonstrations") or {}).get("env_steps", 0)  # the MPC's episodes it learnt from
     own_steps = cfg["env_steps"] if cfg.get("algo") == "distill" else cfg["num_timesteps"]
-    assert rep["env_steps"] == own_steps + init_steps and rep["wall_clock_hours"] > 0
+    assert rep["env_steps"] == own_steps + init_steps + demo_steps and rep["wall_clock_hours"] > 0
     assert sum(st["env_steps"] for st in rep.get("stages", [])) in (0, rep["env_steps"])
     for ts in ("test-1", "test-2"):
         ev = json.loads((model / f"eval-{ts}.json").read_text())

@@ -240,6 +240,7 @@ class OffPolicy:
         self.rng = np.random.default_rng([seed, 1])
         self.generator = torch.Generator().manual_seed(seed)
         self.num_timesteps = 0
+        self.replay_since = 0  # env step at which the online replay started filling (a resume's)
         self.n_updates = 0
         self.pretrain_done = 0
         self.normalised = actor is not None  # a starting checkpoint keeps its input normaliser
@@ -362,7 +363,8 @@ class OffPolicy:
     # ------------------------------------------------------------------ updates
     def _fold_normalizer(self) -> None:
         """A fresh actor's input normaliser: fitted once to the data first collected, then frozen."""
-        if self.normalised or self.replay.size == 0:
+        have_demos = self.demos is not None and self.demos.size > 0
+        if self.normalised or (self.replay.size == 0 and not have_demos):
             return
         rows = {k: v[: self.replay.size] for k, v in self.replay.obs.items()}
         if self.demos is not None:
@@ -481,10 +483,12 @@ class OffPolicy:
             )
             self.collect(cfg.rollout_steps, random_actions=random_start)
             stats: dict[str, float] = {}
+            # a resumed run rebuilds its replay: learning_starts steps again before its updates go on
             ready = (
-                self.num_timesteps >= cfg.learning_starts
+                self.num_timesteps - self.replay_since >= cfg.learning_starts
                 and self.replay.size >= self.context + cfg.segment + cfg.n_step
             )
+
             if ready:
                 self._fold_normalizer()
                 acc: dict[str, list[float]] = {}
@@ -544,6 +548,7 @@ class OffPolicy:
         self.generator.set_state(tensors["rng.torch"])
         self.rng.bit_generator.state = meta["rng.numpy"]
         self.num_timesteps = int(meta["num_timesteps"])
+        self.replay_since = self.num_timesteps
         self.n_updates = int(meta["n_updates"])
         self.pretrain_done = int(meta["pretrain_done"])
         self.normalised = bool(meta["normalised"])

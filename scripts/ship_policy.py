@@ -144,6 +144,11 @@ def main() -> None:
     )
     ap.add_argument("--card-only", action="store_true", help="only (re)write models/<name>/README.md")
     ap.add_argument(
+        "--reuse-evals",
+        action="store_true",
+        help="keep models/<name>/eval-test-*.json of these same weights (a rerun after a failure)",
+    )
+    ap.add_argument(
         "--reference-only",
         action="store_true",
         help=f"only (re)write models/<name>/{REFERENCE} for a policy already shipped (no --run)",
@@ -163,6 +168,8 @@ def main() -> None:
     if args.run is None:
         ap.error("--run RUN is required (unless --reference-only)")
     ckpt = resolve_checkpoint(args.run)
+    # --run may name one checkpoint (chosen on the validation sets): its run directory has the logs
+    run_dir = args.run if (args.run / "latest.json").exists() else ckpt.parent.parent
     dest.mkdir(parents=True, exist_ok=True)
     for f in ("config.json", "model.safetensors"):
         shutil.copy2(ckpt / f, dest / f)
@@ -171,6 +178,10 @@ def main() -> None:
 
     evals = {}
     for test_set in ("test-1", "test-2"):
+        done = dest / f"eval-{test_set}.json"
+        if args.reuse_evals and done.is_file():  # the same weights were evaluated already (a rerun)
+            evals[test_set] = json.loads(done.read_text())["summary"]
+            continue
         rep = evaluate(method, test_set, episodes=args.episodes, checkpoint=dest)
         rep["checkpoint"] = f"models/{args.name}"
         (dest / f"eval-{test_set}.json").write_text(json.dumps(rep, indent=1))
@@ -207,7 +218,7 @@ def main() -> None:
                 f"time, {secs / 3600:.2f} h, is part of this stage's wall clock."
             )
     elif config.get("algo") in ("sac", "td3"):  # off-policy: its stages' wall clock is in config.json
-        scalars = _scalars(args.run)
+        scalars = _scalars(run_dir)
         steps = int(config["num_timesteps"])
         st = config.get("stages", {})
         algo = config["algo"].upper()
@@ -240,7 +251,7 @@ def main() -> None:
             dest / "training_curve.png",
         )
     else:
-        scalars = _scalars(args.run)
+        scalars = _scalars(run_dir)
         steps = int(config["num_timesteps"])
         hours = _active_hours([p for p in scalars.get("time/steps_per_second", []) if p[1] <= steps])
         _curve(
@@ -257,7 +268,7 @@ def main() -> None:
             {
                 "stage": f"{init['algo']} ({init.get('role', 'initial weights')})",
                 "env_steps": int(init["env_steps"]),
-                "wall_clock_hours": float(init["wall_clock_s"] or 0.0) / 3600.0,
+                "wall_clock_hours": float(_init_wall_clock_s(init)) / 3600.0,
             },
         )
     report = {
@@ -286,6 +297,16 @@ def main() -> None:
     (dest / "report.json").write_text(json.dumps(report, indent=1))
     write_card(dest)
     print(json.dumps(report, indent=1))
+
+
+def _init_wall_clock_s(init: dict[str, Any]) -> float:
+    """The starting checkpoint's training wall clock (recorded with the run, else read from it)."""
+    secs = init.get("wall_clock_s")
+    if secs is None:
+        cfg = ROOT / str(init["checkpoint"]) / "config.json"
+        if cfg.is_file():
+            secs = json.loads(cfg.read_text()).get("wall_clock_s")
+    return float(secs or 0.0)
 
 
 def _pct(s: dict[str, Any]) -> str:
@@ -343,8 +364,16 @@ def write_card(dest: Path) -> Path:
     init = cfg.get("init")
     lines += ["", "## Reproduce", ""]
     if rep.get("recipe"):
-        lines.append(f"    marineformer train --config {rep['recipe']} --out runs/{name}")
+        done, total = int(cfg.get("num_timesteps", 0)), int(cfg.get("steps", 0) or 0)
+        cut = f" --set run.steps={done}" if 0 < done < total else ""
+        lines.append(f"    marineformer train --config {rep['recipe']}{cut} --out runs/{name}")
         lines.append(f"    python scripts/ship_policy.py --run runs/{name} --name {name}")
+        if cut:
+            lines.append("")
+            lines.append(
+                f"The run went on to {total:,} steps; the checkpoint at {done:,} was chosen on the validation "
+                f"sets, and `--set run.steps={done}` ends the run there (its settings do not depend on the total)."
+            )
     else:
         lines.append("No recipe file: the command that trained it is in the budget notes above.")
     if init:

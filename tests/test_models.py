@@ -27,7 +27,7 @@ FILES = (
 
 
 def test_the_readme_policies_are_shipped():
-    assert {p.name for p in SHIPPED} >= {"mf-ppo", "ppo-gru"}
+    assert {p.name for p in SHIPPED} >= {"mf-ppo", "ppo-gru", "mf-dagger5", "mf-sac", "mf-td3"}
 
 
 @pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)

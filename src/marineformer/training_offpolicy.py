@@ -170,6 +170,7 @@ def train_offpolicy(
             "algo": ck.config.get("algo"),
             "method": ck.config.get("method"),
             "env_steps": int(ck.config.get("env_steps", ck.config.get("num_timesteps", 0))),
+            "wall_clock_s": ck.config.get("wall_clock_s"),
         }
     elif resume and init_meta is not None:
         from marineformer.nn.marineformer import build_actor_critic

@@ -49,7 +49,13 @@ __all__ = [
 MODELS_DIR = Path(__file__).resolve().parents[3] / "models"  # the repository's shipped policies
 # the shipped policy a learned method name stands for without a checkpoint (a directory of MODELS_DIR).
 # mf-dagger: the best MarineFormer student on the validation sets (README, "How policies ... are chosen")
-SHIPPED = {"mf-ppo": "mf-ppo", "ppo-gru": "ppo-gru", "mf-dagger": "mf-dagger5"}
+SHIPPED = {
+    "mf-ppo": "mf-ppo",
+    "ppo-gru": "ppo-gru",
+    "mf-dagger": "mf-dagger5",
+    "mf-sac": "mf-sac",
+    "mf-td3": "mf-td3",
+}
 # the default policy (the demo, policy_node's model:=default, bag-eval --policy default,
 # load_policy("default")): the best MarineFormer on the validation sets
 DEFAULT_POLICY = "mf-dagger5"

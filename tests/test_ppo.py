@@ -113,10 +113,11 @@ def test_smoke_marine(arch: str) -> None:
 def test_smoke_pendulum_box_obs() -> None:
     env = pendulum_env(2)
     ppo = PPO(env, PPOConfig(n_steps=128, n_epochs=2, n_minibatches=4), NetworkConfig(arch="mlp"), seed=0)
-    ppo.learn(600)
-    assert ppo.num_timesteps == 768
+    ppo.learn(400)
+    assert ppo.num_timesteps == 512
     assert len(ppo.recent_returns) >= 2  # 200-step episodes, truncated and bootstrapped
-    assert ppo.buffer.truncated.any() or ppo.num_timesteps >= 400
+    # the last rollout holds each env's steps 128-255: the truncation at step 200 is in it
+    assert ppo.buffer.truncated.any()
 
 
 # ----------------------------------------------------------------------------- slow

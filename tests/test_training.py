@@ -270,3 +270,22 @@ def test_a_recipe_sets_the_reward_terms_and_the_network(tmp_path: Path) -> None:
     assert cfg["network"]["no_align"] is True and cfg["network"]["d_model"] == 16
     assert cfg["ppo"]["n_steps"] == 32 and cfg["steps"] == 64
     assert main([*args, "--set", "reward.use_xx=false", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
+
+
+def test_behaviour_cloning_from_a_bag_is_a_core_algorithm(tmp_path: Path) -> None:
+    """algos.bc fits a network to a bag's recorded commands and saves it with the trainers'
+    checkpoint layer, without building an env or a PPO learner (trainer_node mode:=bags uses it)."""
+    from marineformer.algos.bc import behaviour_clone
+    from marineformer.bag_eval import episode_sequences
+
+    bag = Path(__file__).resolve().parents[1] / "bags" / "demo"
+    ckpt = behaviour_clone([bag], tmp_path / "bc", arch="mlp", epochs=120)
+    assert (tmp_path / "bc" / "latest.json").is_file() and ckpt.is_dir()
+    policy = load_policy(tmp_path / "bc")
+    errs, scale = [], []
+    for seq in episode_sequences(bag):
+        policy.reset()
+        for t in range(len(seq["actions"])):
+            errs.append(np.abs(policy.act({k: v[t] for k, v in seq["obs"].items()}) - seq["actions"][t]))
+            scale.append(np.abs(seq["actions"][t]))
+    assert np.mean(errs) < 0.5 * np.mean(scale)  # much closer to the recorded commands than a zero command

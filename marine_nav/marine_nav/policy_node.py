@@ -41,6 +41,7 @@ import time
 from collections import deque
 from typing import Any
 
+import marine_msgs_py.qos as qos
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from marine_msgs_py.runtime import declare, msg_class, run_node
@@ -49,7 +50,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from marine_msgs_py import qos
 from marineformer.config import WorldConfig, env_config_for
 from marineformer.contract import codecs, topics
 from marineformer.contract.errors import CodecError

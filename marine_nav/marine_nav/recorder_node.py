@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import marine_msgs_py.qos as qos
 from marine_msgs_py.runtime import declare, msg_class, run_node
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -35,7 +36,6 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from marine_msgs_py import qos
 from marineformer.contract import topics
 
 __all__ = ["RecorderNode", "main"]

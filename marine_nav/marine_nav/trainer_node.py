@@ -7,7 +7,7 @@ episodes, recent success rate, steps/s) as JSON on ``<ns>/training`` and in
 
 ``mode:=bags``: rebuilds (observation, action, reward, done) sequences from the
 recorded MCAP bags given in ``bags`` (comma-separated paths) and trains the actor
-by behaviour cloning (:mod:`marine_nav.bc`), e.g. from a bag of APF runs; writes a
+by behaviour cloning (:mod:`marineformer.algos.bc`), e.g. from a bag of APF runs; writes a
 checkpoint (safetensors + JSON) that ``policy_node -p model:=…`` and
 ``marineformer.load_policy`` load.
 
@@ -22,13 +22,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import marine_msgs_py.qos as qos
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from marine_msgs_py.runtime import declare, run_node
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from marine_msgs_py import qos
 from marineformer.contract import codecs, topics
 
 __all__ = ["TrainerNode", "main"]
@@ -112,7 +112,7 @@ class TrainerNode(Node):
         out = Path(str(p("out").value))
         arch = str(p("arch").value)
         if str(p("mode").value) == "bags":
-            from marine_nav.bc import behaviour_clone
+            from marineformer.algos.bc import behaviour_clone
 
             bags = [Path(b.strip()) for b in str(p("bags").value).split(",") if b.strip()]
             if not bags:

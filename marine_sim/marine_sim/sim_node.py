@@ -25,6 +25,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import marine_msgs_py.qos as qos
 import numpy as np
 import rclpy
 from marine_msgs_py.markers import dynamic_markers, scene_markers
@@ -34,7 +35,6 @@ from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from marine_msgs_py import qos
 from marine_sim.core import SimCore
 from marine_sim.node_messages import goal_message, step_messages
 from marineformer.config import EVAL_SETS, WorldConfig, env_config_for

@@ -1,0 +1,92 @@
+"""Behaviour cloning from recorded bags (``trainer_node mode:=bags``, and any caller).
+
+The bags' (observation, action) sequences (:func:`marineformer.bag_eval.episode_sequences`)
+train the actor of a MarineFormer / GRU / MLP network by regression of its deterministic
+action (the actor's mean, in the pre-scaling space) on the recorded action, whole episodes at
+a time through the temporal backbone (history reset at each episode start, as when acting).
+The network is written with the trainers' checkpoint layer
+(:func:`marineformer.training.write_checkpoint`), so ``marineformer.load_policy`` and
+``policy_node -p model:=DIR`` load it like any trained checkpoint. No env and no PPO learner
+are built.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from marineformer.algos.common.distributions import unscale_action
+from marineformer.config import env_config_for
+from marineformer.errors import ConfigError
+
+__all__ = ["behaviour_clone"]
+
+
+def behaviour_clone(
+    bags: list[Path],
+    out: Path,
+    arch: str = "marineformer",
+    epochs: int = 20,
+    lr: float = 3e-4,
+    seed: int = 0,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+) -> Path:
+    """Fit a policy to the bags' recorded commands; returns the checkpoint directory."""
+    from marineformer.bag_eval import episode_sequences
+    from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
+    from marineformer.spaces import action_space, obs_shapes
+    from marineformer.training import METHOD_OF_ARCH, write_checkpoint
+
+    seqs = [s for b in bags for s in episode_sequences(b)]
+    if not seqs:
+        raise ConfigError(f"no complete episodes with commands in {[str(b) for b in bags]}")
+    test_set = str(seqs[0]["test_set"] or "test-2")
+    env_cfg = env_config_for(test_set)
+    net_cfg = NetworkConfig(arch=arch).validate()
+    net = build_actor_critic(net_cfg, env_cfg, seed=seed)
+    space = action_space(env_cfg)
+    low, high = space.low.astype(np.float32), space.high.astype(np.float32)
+    data = []
+    for s in seqs:
+        obs = {k: torch.as_tensor(v[:, None]) for k, v in s["obs"].items()}  # (T, 1, ...)
+        starts = torch.zeros(len(s["actions"]), 1, dtype=torch.bool)
+        starts[0] = True
+        target = torch.as_tensor(unscale_action(s["actions"], low, high))[:, None]
+        net.backbone.update_normalizer({k: v[:, 0] for k, v in obs.items()})
+        data.append((obs, starts, target))
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    n = sum(len(d[2]) for d in data)
+    rng = np.random.default_rng(seed)
+    for epoch in range(epochs):
+        total = 0.0
+        for i in rng.permutation(len(data)):
+            obs, starts, target = data[i]
+            mean, _ = net.heads(net.backbone.sequence(obs, starts))
+            loss = torch.mean((mean - target) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(target)
+        if progress is not None:
+            progress({"mode": "bags", "epoch": epoch + 1, "epochs": epochs, "loss": total / n, "samples": n})
+    config = {
+        "algo": "bc",
+        "method": METHOD_OF_ARCH[arch],
+        "network": net_cfg.to_dict(),
+        "env": env_cfg.to_dict(),
+        "obs_shapes": {k: list(v) for k, v in obs_shapes(env_cfg).items()},
+        "action_dim": int(low.shape[0]),
+        "num_timesteps": n,
+        "num_parameters": net.num_parameters(),
+        "test_set": test_set,
+        "seed": seed,
+        "source": "behaviour-cloning",
+        "bags": [str(b) for b in bags],
+        "episodes": len(seqs),
+        "epochs": epochs,
+    }
+    return write_checkpoint(Path(out), n, config, {"model.safetensors": net.state_dict()}, {})

@@ -421,8 +421,7 @@ class PPO:
             "explained_variance": float(1 - (y - v).var() / var_y) if var_y > 0 else math.nan,
             "learning_rate": lr,
             "std": float(pol.log_std.detach().exp().mean()),
-            "bc_loss": float(np.mean(bc_losses)) if bc_losses else math.nan,
-            "bc_weight": self.bc_weight(),
+            **({"bc_loss": float(np.mean(bc_losses)), "bc_weight": self.bc_weight()} if bc_losses else {}),
         }
 
     def bc_weight(self) -> float:

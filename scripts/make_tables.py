@@ -35,6 +35,7 @@ ROWS = [
     # not in the paper: receding-horizon planning on the observation alone (marineformer.baselines.mpc)
     ("MPC (not in the paper)", "mpc", None, None, None, None, None),
     ("PPO+GRU", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
+    # MF-PPO: PPO from the distilled student with a decaying cloning term (configs/mf-ppo-dapg.toml)
     ("MF-PPO", "mf-ppo", "models/mf-ppo", 91, 61.47, 87, 61.93),
     # off-policy, from models/mf-dagger5 with the MPC's episodes as prior data (configs/mf-sac.toml, mf-td3.toml)
     ("MF-SAC", "mf-sac", "models/mf-sac", 93, 58.51, 87, 59.53),

@@ -262,6 +262,16 @@ def main() -> None:
             dest / "training_curve.png",
         )
         stages = [{"stage": "PPO", "env_steps": steps, "wall_clock_hours": hours}]
+        demo = config.get("demonstrations")
+        if demo:  # the DAPG term's demonstrations (collected before the first update)
+            stages.insert(
+                0,
+                {
+                    "stage": f"demonstrations ({demo['episodes']} MPC episodes, SR {demo['success_rate'] * 100:.1f} %)",
+                    "env_steps": int(demo["env_steps"]),
+                    "wall_clock_hours": float(demo["seconds"]) / 3600.0,
+                },
+            )
     if init is not None:
         stages.insert(
             0,

@@ -170,6 +170,23 @@ def load_training_state(ppo: PPO, ckpt_dir: Path) -> dict[str, Any]:
 # --------------------------------------------------------------------------- training loop
 
 
+def log_progress(
+    writer: Any, step: int, success: float, ret: float, length: float, stats: dict[str, float]
+) -> None:
+    """The TensorBoard scalars every trainer writes: recent episodes' success, return and length,
+    and the update's statistics (NaN values are left out)."""
+    for tag, v in (
+        ("rollout/success_rate", success),
+        ("rollout/episode_return", ret),
+        ("rollout/episode_length", length),
+    ):
+        if math.isfinite(v):
+            writer.add_scalar(tag, v, step)
+    for k, v in stats.items():
+        if math.isfinite(v):
+            writer.add_scalar(f"train/{k}", v, step)
+
+
 def _env_seed(seed: int, num_timesteps: int) -> int:
     """Env seed of a (re)started run: fresh scenes after a resume, reproducible per seed."""
     return int(np.random.SeedSequence([seed, num_timesteps]).generate_state(1)[0])
@@ -313,14 +330,8 @@ def train(
             step = p.num_timesteps
             writer.add_scalar("time/steps_per_second", sps, step)
             writer.add_scalar("rollout/steps_per_second", roll.steps / max(roll.seconds, 1e-9), step)
-            if not math.isnan(ret):
-                writer.add_scalar("rollout/episode_return", ret, step)
-                writer.add_scalar("rollout/episode_length", float(np.mean(p.recent_lengths)), step)
-            if not math.isnan(succ):
-                writer.add_scalar("rollout/success_rate", succ, step)
-            for k, v in stats.items():
-                if math.isfinite(v):
-                    writer.add_scalar(f"train/{k}", v, step)
+            length = float(np.mean(p.recent_lengths)) if p.recent_lengths else math.nan
+            log_progress(writer, step, succ, ret, length, stats)
         if p.num_timesteps - last_ckpt >= checkpoint_every:
             save_checkpoint(out, p, env_cfg, meta)
             last_ckpt = p.num_timesteps

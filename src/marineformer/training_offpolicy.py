@@ -138,6 +138,8 @@ def train_offpolicy(
     """Train (or with ``resume`` continue, in ``out``) an SAC / TD3 run until ``steps`` env steps."""
     from tqdm import tqdm
 
+    from marineformer.training import log_progress
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     start_cfg: dict[str, Any] | None = None
@@ -269,12 +271,8 @@ def train_offpolicy(
             if writer is not None and phases % 25 == 0:
                 step = lrn.num_timesteps
                 writer.add_scalar("time/steps_per_second", sps, step)
-                if not math.isnan(succ):
-                    writer.add_scalar("rollout/success_rate", succ, step)
-                    writer.add_scalar("rollout/episode_return", ret, step)
-                for name, v in stats.items():
-                    if math.isfinite(v):
-                        writer.add_scalar(f"train/{name}", v, step)
+                length = float(np.mean(lrn.recent_lengths)) if lrn.recent_lengths else math.nan
+                log_progress(writer, step, succ, ret, length, stats)
             if lrn.num_timesteps - last_ckpt >= checkpoint_every:
                 save_offpolicy_checkpoint(out, lrn, env_cfg, meta)
                 last_ckpt = lrn.num_timesteps

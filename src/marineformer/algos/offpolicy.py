@@ -137,11 +137,10 @@ class OffPolicyConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> OffPolicyConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ConfigError(f"unknown offpolicy config keys {sorted(unknown)}")
-        return cls(**data).validate()
+        """From a checkpoint's or a recipe's table: keys, types and ranges checked (:mod:`marineformer.recipes`)."""
+        from marineformer.recipes import build_dataclass
+
+        return build_dataclass(cls, "offpolicy", dict(data))  # type: ignore[no-any-return]
 
 
 class TwinQ(nn.Module):

@@ -221,7 +221,13 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_keeps_the_recorded_total(tmp_path:
     cmd = [sys.executable, "-m", "marineformer", "train", "--arch", "mlp", "--steps", "100000000",
            "--num-envs", "4", "--rollout-steps", "16", "--checkpoint-every", "64", "--threads", "1",
            "--no-progress", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as a terminal starts it
+    )
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None and not (out / "latest.json").exists():
@@ -289,3 +295,30 @@ def test_behaviour_cloning_from_a_bag_is_a_core_algorithm(tmp_path: Path) -> Non
             errs.append(np.abs(policy.act({k: v[t] for k, v in seq["obs"].items()}) - seq["actions"][t]))
             scale.append(np.abs(seq["actions"][t]))
     assert np.mean(errs) < 0.5 * np.mean(scale)  # much closer to the recorded commands than a zero command
+
+
+def test_sigterm_stops_a_run_like_ctrl_c(tmp_path: Path) -> None:
+    """`kill PID` (SIGTERM) saves a checkpoint and ends with one line, also for a run started in the
+    background, where SIGINT is ignored."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "marineformer", "train", "--arch", "mlp", "--steps", "100000000",
+           "--num-envs", "4", "--rollout-steps", "16", "--checkpoint-every", "100000", "--threads", "1",
+           "--no-progress", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # as `cmd &` starts it
+    )
+    try:
+        time.sleep(8)
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted: saved" in err.strip().splitlines()[-1], err
+    assert latest_config(out)["num_timesteps"] > 0

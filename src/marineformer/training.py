@@ -465,6 +465,23 @@ def _resumed_algo(resume: Path | None) -> str | None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    """``marineformer train``; SIGTERM (``kill PID``) stops it like Ctrl-C: a checkpoint, then one line."""
+    import signal
+    import threading
+
+    def _terminate(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        return _train_command(args)
+    old = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _train_command(args)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _train_command(args: argparse.Namespace) -> int:
     resumed = _resumed_algo(args.resume)
     if args.algo is not None and resumed is not None and args.algo != resumed:
         raise ConfigError(f"--algo {args.algo} but the run in {args.resume} is a {resumed} run: drop --algo")

@@ -225,13 +225,7 @@ def main() -> None:
         stages = []
         demo = config.get("demonstrations")
         if demo:
-            stages.append(
-                {
-                    "stage": f"demonstrations ({demo['episodes']} MPC episodes, SR {demo['success_rate'] * 100:.1f} %)",
-                    "env_steps": int(demo["env_steps"]),
-                    "wall_clock_hours": float(st.get("demonstrations_s", demo["seconds"])) / 3600.0,
-                }
-            )
+            stages.append(_demo_stage(demo, float(st.get("demonstrations_s", demo["seconds"]))))
         pre = int(config["offpolicy"].get("critic_pretrain_steps", 0))
         if pre:
             stages.append(
@@ -264,14 +258,7 @@ def main() -> None:
         stages = [{"stage": "PPO", "env_steps": steps, "wall_clock_hours": hours}]
         demo = config.get("demonstrations")
         if demo:  # the DAPG term's demonstrations (collected before the first update)
-            stages.insert(
-                0,
-                {
-                    "stage": f"demonstrations ({demo['episodes']} MPC episodes, SR {demo['success_rate'] * 100:.1f} %)",
-                    "env_steps": int(demo["env_steps"]),
-                    "wall_clock_hours": float(demo["seconds"]) / 3600.0,
-                },
-            )
+            stages.insert(0, _demo_stage(demo, float(demo["seconds"])))
     if init is not None:
         stages.insert(
             0,
@@ -307,6 +294,15 @@ def main() -> None:
     (dest / "report.json").write_text(json.dumps(report, indent=1))
     write_card(dest)
     print(json.dumps(report, indent=1))
+
+
+def _demo_stage(demo: dict[str, Any], seconds: float) -> dict[str, Any]:
+    """The budget line of a run's MPC demonstrations."""
+    return {
+        "stage": f"demonstrations ({demo['episodes']} MPC episodes, SR {demo['success_rate'] * 100:.1f} %)",
+        "env_steps": int(demo["env_steps"]),
+        "wall_clock_hours": seconds / 3600.0,
+    }
 
 
 def _init_wall_clock_s(init: dict[str, Any]) -> float:

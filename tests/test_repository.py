@@ -17,11 +17,14 @@ def test_no_machine_paths_in_tracked_files() -> None:
         ).stdout
     except (OSError, subprocess.CalledProcessError):
         pytest.skip("not a git checkout")
-    needles = [str(ROOT).encode(), b"/work/main/", b"/work/runs/"]
+    # this checkout, its siblings' run directories, and the development machine's checkout
+    # (spelt from parts, so this file holds no such path itself)
+    dev = "/".join(["", "work", ""])
+    needles = [str(ROOT).encode(), f"{ROOT.parent}/runs/".encode(), f"{dev}main/".encode(), f"{dev}runs/".encode()]
     found = []
     for name in files.splitlines():
         path = ROOT / name
-        if path.is_file() and name != "tests/test_repository.py":
+        if path.is_file():
             data = path.read_bytes()
             found += [f"{name}: {n.decode()}" for n in needles if n in data]
     assert not found, found

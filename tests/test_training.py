@@ -216,18 +216,23 @@ def test_cli_ppo_options_are_checked(trained_run: Path, tmp_path: Path, capsys) 
     assert not (tmp_path / "r" / "checkpoints").exists()
 
 
-def test_ctrl_c_saves_a_checkpoint_and_resume_keeps_the_recorded_total(tmp_path: Path) -> None:
-    out = tmp_path / "run"
+def _endless_run(out: Path, checkpoint_every: int, sigint: signal.Handlers) -> subprocess.Popen[str]:
+    """A tiny MLP PPO run with a total it never reaches, started with SIGINT set to ``sigint``."""
     cmd = [sys.executable, "-m", "marineformer", "train", "--arch", "mlp", "--steps", "100000000",
-           "--num-envs", "4", "--rollout-steps", "16", "--checkpoint-every", "64", "--threads", "1",
-           "--no-progress", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen(
+           "--num-envs", "4", "--rollout-steps", "16", "--checkpoint-every", str(checkpoint_every),
+           "--threads", "1", "--no-progress", "--out", str(out)]  # fmt: skip
+    return subprocess.Popen(
         cmd,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as a terminal starts it
+        preexec_fn=lambda: signal.signal(signal.SIGINT, sigint),
     )
+
+
+def test_ctrl_c_saves_a_checkpoint_and_resume_keeps_the_recorded_total(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = _endless_run(out, checkpoint_every=64, sigint=signal.SIG_DFL)  # as a terminal starts it
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None and not (out / "latest.json").exists():
@@ -301,16 +306,7 @@ def test_sigterm_stops_a_run_like_ctrl_c(tmp_path: Path) -> None:
     """`kill PID` (SIGTERM) saves a checkpoint and ends with one line, also for a run started in the
     background, where SIGINT is ignored."""
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "marineformer", "train", "--arch", "mlp", "--steps", "100000000",
-           "--num-envs", "4", "--rollout-steps", "16", "--checkpoint-every", "100000", "--threads", "1",
-           "--no-progress", "--out", str(out)]  # fmt: skip
-    proc = subprocess.Popen(
-        cmd,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # as `cmd &` starts it
-    )
+    proc = _endless_run(out, checkpoint_every=100_000, sigint=signal.SIG_IGN)  # as `cmd &` starts it
     try:
         time.sleep(8)
         assert proc.poll() is None

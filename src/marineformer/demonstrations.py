@@ -25,7 +25,7 @@ from marineformer.config import EnvConfig
 from marineformer.errors import CheckpointError
 from marineformer.spaces import obs_shapes
 
-__all__ = ["collect_demonstrations", "save_demos", "load_demos"]
+__all__ = ["collect_demonstrations", "save_demos", "load_demos", "run_demonstrations"]
 
 
 def collect_demonstrations(
@@ -122,3 +122,16 @@ def load_demos(run_dir: Path, env_cfg: EnvConfig) -> tuple[SequenceReplay, dict[
     replay = SequenceReplay(obs_shapes(env_cfg), 2, max(size, 2))
     replay.load_state(data)
     return replay, meta
+
+
+def run_demonstrations(
+    run_dir: Path, env_cfg: EnvConfig, test_set: str, episodes: int, seed: int, progress: bool = True
+) -> tuple[SequenceReplay, dict[str, Any], bool]:
+    """A run's demonstrations: those in ``run_dir`` (a resumed run), else ``episodes`` collected and
+    saved there. Returns (replay, meta, whether they were collected now)."""
+    loaded = load_demos(run_dir, env_cfg)
+    if loaded is not None:
+        return loaded[0], loaded[1], False
+    replay, meta = collect_demonstrations(env_cfg, test_set, episodes, seed, progress=progress)
+    save_demos(run_dir, replay, meta)
+    return replay, meta, True

@@ -8,17 +8,13 @@ A recipe has one table per config dataclass it sets (``[network]``, ``[offpolicy
 
 ``--set TABLE.KEY=VALUE`` overrides one value (parsed as TOML, so ``true``, ``1e-3`` and
 ``"text"`` mean what they say; a bare word is taken as a string). Every key is checked against
-its dataclass: an unknown key, a wrong type or a value out of range is one error naming it.
-The options of a dataclass and their help come from its fields and their comments
-(:func:`field_help`), so defaults, help and validation have one source.
+its dataclass (:func:`build_dataclass`): an unknown key, a wrong type or a value out of range is
+one error naming it; :func:`check_layout` checks the tables and the ``[run]`` keys.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import inspect
-import io
-import tokenize
 import types
 import typing
 from pathlib import Path
@@ -28,7 +24,7 @@ import tomllib
 
 from marineformer.errors import ConfigError
 
-__all__ = ["load_recipe", "apply_sets", "field_help", "build_dataclass", "describe_fields", "reward_config"]
+__all__ = ["load_recipe", "apply_sets", "check_layout", "build_dataclass", "reward_config"]
 
 
 def load_recipe(path: Path | str) -> dict[str, Any]:
@@ -61,21 +57,23 @@ def apply_sets(recipe: dict[str, Any], sets: list[str]) -> dict[str, Any]:
     return out
 
 
-def field_help(cls: type) -> dict[str, str]:
-    """The trailing ``# comment`` of each field line in the dataclass's source."""
-    try:
-        src = inspect.getsource(cls)
-    except (OSError, TypeError):
-        return {}
-    names = {f.name for f in dataclasses.fields(cls)}
-    out: dict[str, str] = {}
-    line_field: dict[int, str] = {}
-    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
-        if tok.type == tokenize.NAME and tok.string in names and tok.start[1] == 4:
-            line_field.setdefault(tok.start[0], tok.string)
-        elif tok.type == tokenize.COMMENT and tok.start[0] in line_field:
-            out[line_field[tok.start[0]]] = tok.string.lstrip("#").strip()
-    return out
+def check_layout(
+    recipe: dict[str, Any], algo_table: str, run_keys: set[str] | frozenset[str]
+) -> dict[str, Any]:
+    """The recipe's tables are [run], ``[algo_table]``, [network], [reward] and [notes], and its [run]
+    keys are among ``run_keys``; returns the [run] table. Anything else is one ConfigError."""
+    tables = ["run", algo_table, "network", "reward"]
+    unknown = sorted(set(recipe) - {*tables, "notes"})
+    if unknown:
+        use = ", ".join(f"[{t}]" for t in tables)
+        raise ConfigError(f"recipe tables {unknown} are unknown: use {use} (and [notes])")
+    run = recipe.get("run", {})
+    if not isinstance(run, dict):
+        raise ConfigError("[run] should be a table")
+    bad = sorted(set(run) - set(run_keys))
+    if bad:
+        raise ConfigError(f"[run] has unknown keys {bad}; known: {sorted(run_keys)}")
+    return dict(run)
 
 
 def _check_type(table: str, name: str, value: Any, hint: Any) -> Any:
@@ -136,24 +134,6 @@ def build_dataclass(cls: type, table: str, values: dict[str, Any], base: Any = N
             raise ConfigError(f"[{table}] {exc}") from exc
         obj = out if out is not None else obj
     return obj
-
-
-def describe_fields(cls: type, table: str) -> str:
-    """One line per field: ``table.name = default  (help)``: the epilog of a command's --help."""
-    helps = field_help(cls)
-    lines = []
-    for f in dataclasses.fields(cls):
-        default = (
-            f.default
-            if f.default is not dataclasses.MISSING
-            else (
-                f.default_factory() if f.default_factory is not dataclasses.MISSING else None  # type: ignore[misc]
-            )
-        )
-        lines.append(
-            f"  {table}.{f.name} = {default!r}" + (f"  ({helps[f.name]})" if f.name in helps else "")
-        )
-    return "\n".join(lines)
 
 
 def reward_config(recipe: dict[str, Any]) -> Any:

@@ -307,14 +307,9 @@ def check_recipe(recipe: dict[str, Any]) -> str:
         network = {**recipe.get("network", {}), "arch": run.get("arch", "marineformer")}
     else:
         raise ConfigError(f"[run] algo = {algo!r} should be one of ppo, sac, td3")
-    unknown_tables = sorted(set(recipe) - {"run", table, "network", "reward", "notes"})
-    if unknown_tables:
-        raise ConfigError(
-            f"recipe tables {unknown_tables} are unknown: use [run], [{table}], [network], [reward] (and [notes])"
-        )
-    bad = sorted(set(run) - run_keys)
-    if bad:
-        raise ConfigError(f"[run] has unknown keys {bad}; known: {sorted(run_keys)}")
+    from marineformer.recipes import check_layout
+
+    check_layout(recipe, table, run_keys)
     for key in ("steps", "num_envs", "checkpoint_every"):
         if key in run and (isinstance(run[key], bool) or not isinstance(run[key], int) or run[key] < 1):
             raise ConfigError(f"[run] {key}={run[key]!r} should be an integer >= 1")

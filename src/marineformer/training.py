@@ -270,16 +270,9 @@ def train(
     env = env_factory(env_cfg, num_envs, test_set, _env_seed(seed, start_steps))
     demos, demo_meta = None, None
     if demo_episodes > 0 or (start_cfg is not None and start_cfg.get("demonstrations")):
-        from marineformer.demonstrations import collect_demonstrations, load_demos, save_demos
+        from marineformer.demonstrations import run_demonstrations
 
-        loaded = load_demos(out, env_cfg)
-        if loaded is None:
-            demos, demo_meta = collect_demonstrations(
-                env_cfg, test_set, demo_episodes, seed, progress=progress
-            )
-            save_demos(out, demos, demo_meta)
-        else:
-            demos, demo_meta = loaded
+        demos, demo_meta, _ = run_demonstrations(out, env_cfg, test_set, demo_episodes, seed, progress)
     ppo = PPO(env, ppo_cfg, net_cfg, env_cfg, seed=seed, demos=demos)
     ppo.env_seed = _env_seed(seed, start_steps)
     meta: dict[str, Any] = {"test_set": test_set, "seed": seed, "num_envs": num_envs, "steps": steps}
@@ -592,15 +585,9 @@ PPO_RUN_KEYS = {
 
 def _recipe_into_args(recipe: dict[str, Any], args: argparse.Namespace) -> None:
     """A PPO recipe's [run] values where the command line gave none (options override the recipe)."""
-    unknown_tables = sorted(set(recipe) - {"run", "ppo", "network", "reward", "notes"})
-    if unknown_tables:
-        raise ConfigError(
-            f"recipe tables {unknown_tables} are unknown: use [run], [ppo], [network], [reward] (and [notes])"
-        )
-    run = recipe.get("run", {})
-    bad = sorted(set(run) - PPO_RUN_KEYS)
-    if bad:
-        raise ConfigError(f"[run] has unknown keys {bad}; known: {sorted(PPO_RUN_KEYS)}")
+    from marineformer.recipes import check_layout
+
+    run = check_layout(recipe, "ppo", PPO_RUN_KEYS)
     for key, value in run.items():
         if key == "algo":
             continue

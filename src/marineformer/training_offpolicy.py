@@ -37,7 +37,7 @@ from safetensors.torch import load_file
 
 from marineformer.algos.offpolicy import OffPolicy, OffPolicyConfig
 from marineformer.config import EnvConfig, env_config_for
-from marineformer.demonstrations import collect_demonstrations, load_demos, save_demos
+from marineformer.demonstrations import run_demonstrations
 from marineformer.errors import CheckpointError, ConfigError, RunInterrupted
 from marineformer.nn.marineformer import NetworkConfig
 from marineformer.policy import read_checkpoint, resolve_checkpoint
@@ -184,24 +184,18 @@ def train_offpolicy(
         from marineformer.vector_env import MarineNavVectorEnv
 
         env_factory = MarineNavVectorEnv
-    env_seed = int(
-        np.random.SeedSequence([seed, int(start_cfg["num_timesteps"]) if start_cfg else 0]).generate_state(1)[
-            0
-        ]
-    )
+    from marineformer.training import _env_seed
+
+    env_seed = _env_seed(seed, int(start_cfg["num_timesteps"]) if start_cfg else 0)
     env = env_factory(env_cfg, num_envs, test_set, env_seed)
     stages: dict[str, float] = dict(start_cfg.get("stages", {})) if start_cfg else {}
     demos, demo_meta = None, None
     if cfg.demo_episodes > 0:
-        loaded = load_demos(out, env_cfg)
-        if loaded is None:
-            demos, demo_meta = collect_demonstrations(
-                env_cfg, test_set, cfg.demo_episodes, seed, progress=progress
-            )
-            save_demos(out, demos, demo_meta)
+        demos, demo_meta, collected = run_demonstrations(
+            out, env_cfg, test_set, cfg.demo_episodes, seed, progress
+        )
+        if collected:
             stages["demonstrations_s"] = stages.get("demonstrations_s", 0.0) + float(demo_meta["seconds"])
-        else:
-            demos, demo_meta = loaded
     learner = _learner_class(algo)(env, cfg, net_cfg, env_cfg, seed=seed, actor=actor, demos=demos)
     learner.env_seed = env_seed
     if resume:
@@ -311,19 +305,11 @@ RUN_DEFAULTS: dict[str, Any] = {
 
 def run_cli(args: argparse.Namespace) -> int:
     """``marineformer train`` with ``--algo sac|td3`` or ``--config``: recipe < --set < options."""
-    from marineformer.recipes import apply_sets, build_dataclass, load_recipe
+    from marineformer.recipes import apply_sets, build_dataclass, check_layout, load_recipe
 
     recipe: dict[str, Any] = load_recipe(args.config) if args.config is not None else {}
     recipe = apply_sets(recipe, list(args.set))
-    unknown_tables = sorted(set(recipe) - {"run", "offpolicy", "network", "reward", "notes"})
-    if unknown_tables:
-        raise ConfigError(
-            f"recipe tables {unknown_tables} are unknown: use [run], [offpolicy], [network], [reward] (and [notes])"
-        )
-    run = dict(recipe.get("run", {}))
-    bad = sorted(set(run) - set(RUN_DEFAULTS))
-    if bad:
-        raise ConfigError(f"[run] has unknown keys {bad}; known: {sorted(RUN_DEFAULTS)}")
+    run = check_layout(recipe, "offpolicy", set(RUN_DEFAULTS))
     given = {
         "algo": args.algo,
         "test_set": args.test_set,

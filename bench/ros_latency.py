@@ -64,30 +64,21 @@ def inference_latency(policy, observations: list[dict], repeats: int = 1) -> dic
     return _pct(times)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=2000)
-    ap.add_argument("--model", default="", help="policy_node model (default: shipped MF-PPO, else apf)")
-    ap.add_argument("--shield", default="", help="policy_node shield (mpc; default none)")
-    ap.add_argument("--test-set", default="test-2")
-    ap.add_argument("--out", type=Path, default=None)
-    args = ap.parse_args(argv)
-
+def lockstep_run(args: argparse.Namespace, executor: str) -> dict:
+    """One lock-step run against a policy_node spinning in ``executor`` (this process spins in the same kind)."""
     import os
 
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["ROS_DOMAIN_ID"] = str(rosnodes.domain_id())
     import rclpy
     from geometry_msgs.msg import TwistStamped
+    from marine_msgs_py.runtime import EXECUTOR_ENV, make_executor
     from marine_sim.core import SimCore
     from marine_sim.node_messages import goal_message, step_messages
-    from rclpy.executors import SingleThreadedExecutor
 
     from marine_msgs_py import qos
-    from marineformer.bag_eval import make_node_policy
     from marineformer.contract import codecs, topics
     from marineformer.contract.observation import SensorLayout, StepAssembler, build_observation
 
+    os.environ[EXECUTOR_ENV] = executor
     install = rosnodes.default_install()
     env = rosnodes.node_env(install, int(os.environ["ROS_DOMAIN_ID"]))
     log = Path("/tmp") / f"ros_latency_policy_{os.getpid()}.log"
@@ -101,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     rclpy.init()
     node = rclpy.create_node("ros_latency_bench")
-    ex = SingleThreadedExecutor()
+    ex = make_executor()
     ex.add_node(node)
     got: dict[int, float] = {}
     cmd_msgs: dict[int, TwistStamped] = {}
@@ -170,6 +161,44 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
         rosnodes.stop(proc)
+    return {
+        "lat": lat,
+        "timeouts": timeouts,
+        "loop_rate": loop_rate,
+        "observations": observations,
+        "core": core,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--model", default="", help="policy_node model (default: shipped MF-PPO, else apf)")
+    ap.add_argument("--shield", default="", help="policy_node shield (mpc; default none)")
+    ap.add_argument("--test-set", default="test-2")
+    ap.add_argument(
+        "--executor",
+        default="single,events",
+        help="executors to run the lock-step loop in, comma-separated (rclpy's SingleThreadedExecutor "
+        "'single', its EventsExecutor 'events'); the first is the baseline of the ratios",
+    )
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+
+    import os
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_DOMAIN_ID"] = str(rosnodes.domain_id())
+    from marine_msgs_py.runtime import DEFAULT_EXECUTOR
+
+    from marineformer.bag_eval import make_node_policy
+
+    runs = {kind: lockstep_run(args, kind) for kind in args.executor.split(",")}
+    base = next(iter(runs))
+    executor = DEFAULT_EXECUTOR if DEFAULT_EXECUTOR in runs else base  # what the nodes spin in by default
+    core, observations = runs[base]["core"], runs[base]["observations"]
+    for r in runs.values():
+        r["p99"] = float(np.percentile(r["lat"], 99))
     policy, label, cfg = make_node_policy(args.model, core.cfg)
     from marineformer.baselines.mpc import MPCPolicy, ShieldedPolicy
     from marineformer.evaluation import with_shield
@@ -186,17 +215,33 @@ def main(argv: list[str] | None = None) -> int:
         "machine": {"cpu": cpu_name(), "cores": os.cpu_count()},
         "policy": label,
         "steps": args.steps,
-        "sensor_to_cmd": _pct(lat),
-        "cmd_timeouts": timeouts,
-        "loop_steps_per_second": loop_rate,
+        "executor": executor,
+        "sensor_to_cmd": _pct(runs[executor]["lat"]),
+        "cmd_timeouts": runs[executor]["timeouts"],
+        "loop_steps_per_second": runs[executor]["loop_rate"],
+        "executors": {
+            k: {
+                "sensor_to_cmd": _pct(r["lat"]),
+                "cmd_timeouts": r["timeouts"],
+                "loop_steps_per_second": r["loop_rate"],
+                f"loop_rate_vs_{base}": r["loop_rate"] / runs[base]["loop_rate"],
+                f"p99_vs_{base}": r["p99"] / runs[base]["p99"],
+            }
+            for k, r in runs.items()
+        },
         "inference": {label: inference_latency(policy, observations, repeats=4)},
         "decision": decision,
-        "targets": {"sensor_to_cmd_p99_ms": 5.0, "inference_p99_ms": 2.0, "decision_p99_ms": 20.0},
+        "targets": {
+            "sensor_to_cmd_p99_ms": 3.0,
+            "loop_steps_per_second": 400.0,
+            "inference_p99_ms": 2.0,
+            "decision_p99_ms": 20.0,
+        },
     }
     if not label.startswith("checkpoint"):
+        from marineformer.checkpoints import MarineBatchPolicy
         from marineformer.config import env_config_for
         from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
-        from marineformer.policy import MarineBatchPolicy
 
         cfg = env_config_for(args.test_set)
         net = build_actor_critic(NetworkConfig(), cfg, seed=0)

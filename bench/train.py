@@ -113,7 +113,7 @@ def bench_policy_only(num_envs: int, net_cfg: NetworkConfig, steps: int, seed: i
 
     Measured with one torch thread, as PPO acts (see ``PPO.act_threads``).
     """
-    from marineformer.policy import MarineBatchPolicy
+    from marineformer.checkpoints import MarineBatchPolicy
 
     env_cfg = env_config_for("test-2")
     env = MarineNavVectorEnv(env_cfg, num_envs=num_envs, seed=seed)

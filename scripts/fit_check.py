@@ -13,10 +13,9 @@ through) says how well the fit carries over to the states that student reaches.
 :meth:`marineformer.algos.distill.Distiller.fit` (the same loss, input normaliser, Adam, gradient
 clipping and learning-rate schedule as ``marineformer distill``), for N gradient steps of B windows of
 W loss steps (the node options, e.g. ``--d-model 160``, change the fresh student's network from
-RUN's; ``--fit-precision bf16`` fits in bfloat16 autocast, as ``distill`` does with it; ``--lr``,
-``--min-lr`` and ``--max-grad-norm`` change RUN's learning rates and clipping, ``--mirror-prob`` its
-mirror augmentation, ``--newest-share`` its share of windows from the last round, all saved with
-the fit's other distill settings); written as ``DIR/checkpoints/fit`` (``marineformer eval --method
+RUN's; ``--lr``, ``--min-lr`` and ``--max-grad-norm`` change RUN's learning rates and clipping, saved
+with the fit's other distill settings; the options since removed from ``distill`` that an older RUN
+used are named on stderr and left out); written as ``DIR/checkpoints/fit`` (``marineformer eval --method
 mf-dagger --checkpoint DIR`` loads it). It labels nothing and drives nothing, so its time is no training budget: it compares fits on the same
 labels.
 """
@@ -26,18 +25,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from marineformer.algos.distill import FIT_PRECISIONS, DistillConfig, Distiller, sample_windows
+from marineformer.algos.distill import DistillConfig, Distiller, removed_options_in_use, sample_windows
+from marineformer.checkpoints import build_from_checkpoint, read_checkpoint, resolve_checkpoint
 from marineformer.config import EnvConfig
 from marineformer.distillation import read_round, round_file, write_checkpoint
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.nn.marineformer import NetworkConfig, add_node_options, build_actor_critic, node_options
-from marineformer.policy import build_from_checkpoint, read_checkpoint, resolve_checkpoint
 from marineformer.sensors import nearest_obstacle_distances
 from marineformer.vector_env import MarineNavVectorEnv
 
@@ -127,6 +127,10 @@ def cmd_fit(args: argparse.Namespace) -> dict:
     net_opts = node_options(args)  # the fresh student's network: RUN's, with these changed
     net_cfg = NetworkConfig.from_dict({**src["network"], **net_opts})
     run_cfg = DistillConfig.from_dict(src["distill"])
+    dropped = removed_options_in_use(src["distill"])
+    if dropped:
+        print(f"fit_check: {run} used options since removed ({', '.join(dropped)}): fitting without them",
+              file=sys.stderr)  # fmt: skip
     n = 0
     for r in range(args.rounds):
         with np.load(round_file(run, r, _need(run, r)), allow_pickle=False) as z:
@@ -140,14 +144,10 @@ def cmd_fit(args: argparse.Namespace) -> dict:
         window=args.window,
         round_grad_steps=(args.steps,),
         fit_checkpoint_steps=0,
-        fit_precision=args.fit_precision,
         learning_rate=run_cfg.learning_rate if args.lr is None else args.lr,
         min_learning_rate=run_cfg.min_learning_rate if args.min_lr is None else args.min_lr,
         max_grad_norm=run_cfg.max_grad_norm if args.max_grad_norm is None else args.max_grad_norm,
-        mirror_prob=run_cfg.mirror_prob if args.mirror_prob is None else args.mirror_prob,
-        newest_share=run_cfg.newest_share if args.newest_share is None else args.newest_share,
         label_threads=1,
-        first_driver=None,
     ).validate()
     seed = int(src["seed"]) if args.seed is None else args.seed
     if args.threads > 0:
@@ -155,7 +155,6 @@ def cmd_fit(args: argparse.Namespace) -> dict:
     env = MarineNavVectorEnv(env_cfg, 1, test_set=src["test_set"], seed=seed)
     d = Distiller(build_actor_critic(net_cfg, env_cfg, seed=seed), env, env_cfg, cfg, seed=seed)
     for r in range(args.rounds):  # one round at a time: the data is held once
-        d.newest_from = d.data.size  # the last round read is the newest (--newest-share)
         d.data.add_block(*_read(run, r))
     t0 = time.perf_counter()
     res = d.fit(args.steps)
@@ -173,7 +172,6 @@ def cmd_fit(args: argparse.Namespace) -> dict:
             "steps": args.steps,
             "batch": args.batch,
             "window": args.window,
-            "fit_precision": args.fit_precision,
             "fit_s": fit_s,
             "threads": torch.get_num_threads(),
             "network": net_opts,
@@ -203,20 +201,10 @@ def main() -> None:
     fi.add_argument("--batch", type=int, default=DistillConfig.batch)
     fi.add_argument("--window", type=int, default=DistillConfig.window)
     fi.add_argument("--seed", type=int, default=None, help="default: the run's")
-    fi.add_argument(
-        "--fit-precision", choices=FIT_PRECISIONS, default=DistillConfig.fit_precision, help="as for distill"
-    )
     fi.add_argument("--lr", type=float, default=None, help="peak learning rate (default: the run's)")
     fi.add_argument("--min-lr", type=float, default=None, help="cosine schedule's end (default: the run's)")
     fi.add_argument(
         "--max-grad-norm", type=float, default=None, help="gradient clipping (default: the run's)"
-    )
-    fi.add_argument("--mirror-prob", type=float, default=None, help="as for distill (default: the run's)")
-    fi.add_argument(
-        "--newest-share",
-        type=float,
-        default=None,
-        help="as for distill, the newest round being the last of --rounds (default: the run's)",
     )
     fi.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     fi.add_argument("--out", required=True)

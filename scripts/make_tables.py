@@ -32,6 +32,15 @@ RESULTS = ROOT / "results"
 ROWS = [
     ("APF", "apf", None, 62, 201.84, 60, 195.23),
     ("ORCA", "orca", None, 7, 112.46, 5, 105.57),
+    # Lin et al.'s agents (configs/lin/*.toml), trained here on the test-2 distribution
+    ("M-DQN", "m-dqn", "models/m-dqn", 68, 106.98, 52, 84.56),
+    ("M-A-IQN", "m-a-iqn", "models/m-a-iqn", 70, 60.73, 70, 94.28),
+    ("M-AC-IQN", "m-ac-iqn", "models/m-ac-iqn", 75, 87.59, 73, 74.91),
+    ("M-SAC", "m-sac", "models/m-sac", 81, 86.69, 77, 86.36),
+    ("M-AC-IQN + velocity", "m-ac-iqn-vel", "models/m-ac-iqn-vel", 81, 77.02, 74, 62.85),
+    ("M-SAC + velocity", "m-sac-vel", "models/m-sac-vel", 80, 82.28, 76, 81.21),
+    ("M-A-IQN + velocity", "m-a-iqn-vel", "models/m-a-iqn-vel", 82, 45.39, 78, 49.66),
+    ("M-DQN + velocity", "m-dqn-vel", "models/m-dqn-vel", 83, 48.85, 73, 49.22),
     # not in the paper: receding-horizon planning on the observation alone (marineformer.baselines.mpc)
     ("MPC (not in the paper)", "mpc", None, None, None, None, None),
     ("PPO+GRU", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
@@ -84,10 +93,12 @@ def _result_path(method: str, ckpt: str | None, test_set: str, shield: str | Non
     return (RESULTS / "val" if test_set in VAL_SETS else RESULTS) / f"{name}-{test_set}.json"
 
 
-def run_evals(episodes: int, sets: tuple[str, ...] = SETS + VAL_SETS) -> None:
+def run_evals(episodes: int, sets: tuple[str, ...] = SETS + VAL_SETS, only: set[str] | None = None) -> None:
     for row in ROWS:
         label, method, ckpt = row[:3]
         if ckpt is not None and not (ROOT / ckpt).exists():
+            continue
+        if only is not None and method not in only:
             continue
         for s in sets:
             rep = evaluate(
@@ -100,11 +111,13 @@ def run_evals(episodes: int, sets: tuple[str, ...] = SETS + VAL_SETS) -> None:
             print(f"{label:8s} {s}: SR {rep['summary']['success_rate'] * 100:.1f}%")
 
 
-def run_density_evals(episodes: int) -> None:
+def run_density_evals(episodes: int, only: set[str] | None = None) -> None:
     from marineformer.config import DENSITY_SWEEP
 
     DENSITY_DIR.mkdir(parents=True, exist_ok=True)
     for method, ckpt in DENSITY_ROWS:
+        if only is not None and method not in only:
+            continue
         for s in DENSITY_SWEEP:
             rep = evaluate(method, s, episodes=episodes, checkpoint=ROOT / ckpt if ckpt else None)
             rep["checkpoint"] = ckpt
@@ -141,10 +154,17 @@ def _cell(method: str, ckpt: str | None, test_set: str, shield: str | None = Non
     return (f"{s['success_rate'] * 100:.1f} %", f"[{lo * 100:.1f}, {hi * 100:.1f}]", pl)
 
 
+def _seed(ckpt: str | None) -> str:
+    """The training seed a shipped policy's config records ("—" for the untrained baselines)."""
+    if ckpt is None or not (ROOT / ckpt / "config.json").is_file():
+        return "—"
+    return str(json.loads((ROOT / ckpt / "config.json").read_text()).get("seed", "—"))
+
+
 def table_md() -> str:
     lines = [
-        "| method | ours SR-1 (95 % CI) | ours PL-1 | paper SR-1 | paper PL-1 | ours SR-2 (95 % CI) | ours PL-2 | paper SR-2 | paper PL-2 |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| method | seed | ours SR-1 (95 % CI) | ours PL-1 | paper SR-1 | paper PL-1 | ours SR-2 (95 % CI) | ours PL-2 | paper SR-2 | paper PL-2 |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in ROWS:
         label, method, ckpt, sr1, pl1, sr2, pl2 = row[:7]
@@ -157,7 +177,7 @@ def table_md() -> str:
         q1 = "—" if pl1 is None else f"{pl1:.2f}"
         q2 = "—" if pl2 is None else f"{pl2:.2f}"
         lines.append(
-            f"| {label} | {a[0]} {a[1]} | {a[2]} | {p1} | {q1} | {b[0]} {b[1]} | {b[2]} | {p2} | {q2} |"
+            f"| {label} | {_seed(ckpt)} | {a[0]} {a[1]} | {a[2]} | {p1} | {q1} | {b[0]} {b[1]} | {b[2]} | {p2} | {q2} |"
         )
     n = None
     for _, method, ckpt, *_ in ROWS:
@@ -168,7 +188,9 @@ def table_md() -> str:
     lines.append("")
     lines.append(
         f"{n} episodes per set, deterministic actions; SR with its 95 % Wilson interval, PL (m) over "
-        "successful episodes. Test-1 = 10 dynamic / 5 static obstacles, test-2 = 25 / 10 (docs/spec.md §7)."
+        "successful episodes. Test-1 = 10 dynamic / 5 static obstacles, test-2 = 25 / 10 (docs/spec.md §7). "
+        "Every learned row is one training run on the test-2 distribution; *seed* is its training seed "
+        "(its model card, `models/<name>/README.md`); the paper does not say how many seeds its rows average."
     )
     return "\n".join(lines)
 
@@ -217,22 +239,6 @@ def validation_md() -> str:
             continue
         lines.append(f"| {label} | {a[0]} {a[1]} | {a[2]} | {b[0]} {b[1]} | {b[2]} |")
     return "\n".join(lines)
-
-
-def _precision_line(b: dict, lead: str = "The same step") -> str:
-    """bench/distill.py's float32 against bfloat16 fit step, on the CPU that timed it."""
-    m, prec = b["machine"], b["fit_precision"]
-    units = m.get("bf16_units") or ["none"]
-    cpu = f"{m['cpu']}, " if "cpu" in m else ""
-    s, big = prec["shipped"], prec["large"]
-    return (
-        f"{lead} in bfloat16 autocast (`--fit-precision bf16`; {cpu}BF16 units: "
-        f"{', '.join(units)}; {prec['threads']} threads): the shipped student's network ({s['parameters']:,} parameters) "
-        f"{s['fp32_ms']:.1f} ms in float32, {s['bf16_ms']:.1f} ms in bfloat16, ratio **{s['ratio']:.2f}×**; "
-        f"a {big['parameters']:,}-parameter one {big['fp32_ms']:.1f} / {big['bf16_ms']:.1f} ms, ratio "
-        f"**{big['ratio']:.2f}×** (one batch's loss at the same weights differs by "
-        f"{s['loss_relative_difference']:.1e} / {big['loss_relative_difference']:.1e} of itself)."
-    )
 
 
 def _offpolicy_bench_line(b: dict, name: str) -> str:
@@ -294,35 +300,6 @@ def bench_md(headline: bool = False) -> str:
             f"the planner labels **{lab[many]:,} states/s** on {many.split('_')[0]} threads, "
             f"{lab['one_thread']:,} on one; ratio **{lab['ratio']:.2f}×** "
             f"(identical labels: {'yes' if lab['identical_labels'] else 'no'})."
-        )
-        if b.get("fit_precision") is not None:
-            out.append("  " + _precision_line(b))
-        for q in sorted(RESULTS.glob("bench-distill-precision-*.json")):
-            lead = f"Another CPU (`python bench/distill.py --only-precision --out results/{q.name}`): the same step"
-            out.append("  " + _precision_line(json.loads(q.read_text()), lead))
-    p = RESULTS / "bench-distill-collect.json"
-    if p.exists() and not headline:
-        b = json.loads(p.read_text())
-        c = b["collect"]
-        out.append(
-            f"  A student-driven collection (`python bench/distill.py --only-collect --out results/bench-distill-collect.json`; "
-            f"{b['machine']['cpu']}, `models/mf-dagger6` drives 16 envs, the planner labels on {c['label_threads']} threads, "
-            f"{c['labels']:,} labels per block): **{c['overlap_labels_per_s']:,} labels/s** with the planner labelling while "
-            f"the student acts, {c['sequential_labels_per_s']:,} one after the other; ratio **{c['ratio']:.2f}×** "
-            f"(identical labels: {'yes' if c['identical_labels'] else 'no'})."
-        )
-    p = RESULTS / "bench-distill-sonar.json"
-    if p.exists() and not headline:
-        b = json.loads(p.read_text())
-        s = b["sonar_node"]
-        out.append(
-            f"  The sonar node's forward + backward on one fit batch ({s['batch_steps']:,} steps; "
-            f"`python bench/distill.py --only-sonar --out results/bench-distill-sonar.json`; {b['machine']['cpu']}, "
-            f"{s['threads']} threads): **{s['ours_ms']:.1f} ms** in the form the fits use (each no-return beam's φ "
-            f"once), {s['dense_ms']:.1f} ms in the dense form acting uses; ratio **{s['ratio']:.2f}×** "
-            f"({100 * s['beams_without_return']:.1f} % of the beams without a return; largest output difference "
-            f"{s['max_output_difference']:.1e}); the whole training step {s['fit_step_ours_ms']:.1f} ms against "
-            f"{s['fit_step_dense_ms']:.1f} ms, ratio **{s['fit_step_ratio']:.2f}×**."
         )
     p = RESULTS / "bench-ros.json"
     if p.exists():
@@ -411,8 +388,8 @@ def policies_md() -> str:
                 for st in stages
             )
             if len(stages) > 1
-            else {"distill": "DAgger from the privileged planner"}.get(
-                stages[0]["stage"] if stages else "", "PPO"
+            else {"distill": "DAgger from the privileged planner", "": "PPO"}.get(
+                stages[0]["stage"] if stages else "", stages[0]["stage"] if stages else "PPO"
             )
         )
         rows.append(
@@ -438,14 +415,19 @@ def main() -> None:
     ap.add_argument("--no-eval", action="store_true", help="only re-render from results/*.json")
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--density", action="store_true", help="also (re)run the density-* evaluations (Fig. 3)")
+    ap.add_argument(
+        "--only",
+        default=None,
+        help="evaluate only these methods (comma-separated, e.g. m-dqn,m-sac); render all",
+    )
     args = ap.parse_args()
+    only = set(args.only.split(",")) if args.only else None
     if not args.no_eval:
-        run_evals(args.episodes)
+        run_evals(args.episodes, only=only)
     if args.density:
-        run_density_evals(args.episodes)
+        run_density_evals(args.episodes, only=only)
     readme = ROOT / "README.md"
     text = _replace(readme.read_text(), "table1", table_md())
-    text = _replace(text, "outcomes", outcomes_md())
     text = _replace(text, "validation", validation_md())
     text = _replace(text, "bench", bench_md(headline=True))
     text = _replace(text, "density", density_md())
@@ -453,7 +435,9 @@ def main() -> None:
     benches = ROOT / "docs" / "benchmarks.md"  # every benchmark, with the variants the README leaves out
     benches.write_text(_replace(benches.read_text(), "bench", bench_md()))
     models = ROOT / "docs" / "models.md"  # the shipped policies' list: model details, not the README's
-    models.write_text(_replace(models.read_text(), "policies", policies_md()))
+    models.write_text(
+        _replace(_replace(models.read_text(), "policies", policies_md()), "outcomes", outcomes_md())
+    )
     print(table_md())
     print(outcomes_md())
     print(validation_md())

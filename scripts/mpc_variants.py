@@ -10,7 +10,7 @@
 Each ``key=value`` overrides a field of ``MPCParams`` (values as Python literals). Without
 ``--shield`` the MPC drives; with it the checkpoint drives under the MPC shield (``--handover``:
 the MPC takes every step with an obstacle near, the check aside); ``--privileged`` plays the
-sensor-level privileged planner of ``scripts/failure_analysis.py`` section 4 instead. Prints the summary that
+sensor-level privileged planner (the ``sensor`` teacher of ``marineformer distill``) instead. Prints the summary that
 ``marineformer eval`` reports (episodes 0 .. N-1, 64 at a time). For validation sets only: the
 test sets are evaluated once per shipped setting, with ``marineformer eval``.
 """
@@ -22,9 +22,9 @@ import ast
 import json
 
 from marineformer.baselines.mpc import MPCParams, MPCPolicy, ShieldedPolicy
+from marineformer.checkpoints import load_batch_policy
 from marineformer.config import VALIDATION_SETS, env_config_for
 from marineformer.evaluation import run_episodes, summarise
-from marineformer.policy import load_batch_policy
 from marineformer.scenes import fixed_scene
 
 
@@ -51,13 +51,16 @@ def main(argv: list[str] | None = None) -> int:
     scenes = [fixed_scene(args.set, k, cfg) for k in range(args.episodes)]
     n = min(64, args.episodes)
     if args.privileged:
-        from failure_analysis import _SENSOR_LEVEL  # this folder's script (sys.path[0])
+        from marineformer.algos.distill import teacher_oracle
+        from marineformer.oracle import OraclePlanner
 
-        from marineformer.oracle import OracleConfig, OraclePlanner
-
-        planner = OraclePlanner(cfg, OracleConfig(**_SENSOR_LEVEL))
+        # the sensor teacher with the planning settings of the shipped student's labels
+        oc = teacher_oracle({"teacher": "sensor", "clearance": 0.6, "smoothness": 1.0, "warm_start": False})
+        planner = OraclePlanner(cfg, oc)
         summary = summarise([planner.run(sc, k) for k, sc in enumerate(scenes)])
-        print(json.dumps({"set": args.set, "episodes": args.episodes, "privileged": True, "summary": summary}))
+        print(
+            json.dumps({"set": args.set, "episodes": args.episodes, "privileged": True, "summary": summary})
+        )
         return 0
     if args.shield is None:
         policy = MPCPolicy(cfg, n, params)

@@ -14,8 +14,7 @@ TensorBoard logs, and writes ``models/<name>/report.json`` with the training bud
 env steps, wall-clock hours (the summed active spans of the TensorBoard log, so
 resumed runs add up), and the machine. A run started with ``marineformer train
 --init`` from a ``marineformer distill`` student adds the distillation's env steps
-and wall-clock to the budget and lists both stages; so does a ``marineformer distill
---first-driver`` run for the policy that drove its round 0.
+and wall-clock to the budget and lists both stages.
 """
 
 from __future__ import annotations
@@ -34,8 +33,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
+from marineformer.algos.offpolicy import ALGOS as OFFPOLICY_ALGOS  # noqa: E402
+from marineformer.checkpoints import resolve_checkpoint  # noqa: E402
 from marineformer.evaluation import cpu_name, evaluate  # noqa: E402
-from marineformer.policy import resolve_checkpoint  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 GAP_S = 600.0  # a pause longer than this between two logged updates is not training time
@@ -114,20 +114,15 @@ def _curve(scalars: dict[str, list[tuple[float, int, float]]], steps: int, title
 
 
 def _distill_curve(config: dict, title: str, out: Path) -> None:
-    """Per DAgger round: the success rate of the episodes the driver (oracle in round 0) ended, and the fit loss."""
+    """Per DAgger round: the success rate of the episodes the driver (oracle in round 0, then the student)
+    ended, and the fit loss."""
     hist = config["history"]
     steps = [h["env_steps"] / 1e6 for h in hist]
     panels = [
         (steps, [h["driver_success_rate"] for h in hist], "success rate of the round's episodes", "o-"),
         (steps, [h["loss"] for h in hist], "imitation loss after the round's fit", "o-"),
     ]
-    d = config.get("distill", {})
-    driver, k = d.get("first_driver"), min(int(d.get("first_driver_rounds", 1)), len(hist))
-    if driver is None:
-        note = "round 0: the oracle drives; later rounds: the student drives, the oracle labels"
-    else:
-        first = "round 0" if k == 1 else f"rounds 0-{k - 1}"
-        note = f"{first}: {driver} drives; later rounds: the student; the oracle labels all"
+    note = "round 0: the oracle drives; later rounds: the student drives, the oracle labels"
     _two_panels(panels, title, note, out)
 
 
@@ -198,30 +193,11 @@ def main() -> None:
             config, f"{args.name}: {config['network']['arch']} DAgger student", dest / "training_curve.png"
         )
         stages: list[dict[str, Any]] = [{"stage": "distill", "env_steps": steps, "wall_clock_hours": hours}]
-        reused = config.get("data_from")  # `distill --data-from`: another run collected the first rounds
-        if reused:
-            n = int(reused["rounds"])
-            secs = sum(float(h["collect_s"]) for h in config["history"][:n])
-            args.note.append(
-                f"{'Round 0 reuses' if n == 1 else f'Rounds 0-{n - 1} reuse'} the labelled steps that "
-                f"{reused['run']} collected (its driver and planner); their collection time, "
-                f"{secs / 3600:.2f} h, is part of this stage's wall clock."
-            )
-        fork = config.get("branched_from")  # `distill --branch`: rounds 0..R are another run's
-        if fork:
-            r = int(fork["round"])
-            secs = sum(
-                float(h.get("collect_s", 0)) + float(h.get("fit_s", 0)) for h in config["history"][: r + 1]
-            )
-            args.note.append(
-                f"Rounds 0-{r} are those of {fork['run']} (a branch of that run after round {r}); their "
-                f"time, {secs / 3600:.2f} h, is part of this stage's wall clock."
-            )
-    elif config.get("algo") in ("sac", "td3"):  # off-policy: its stages' wall clock is in config.json
+    elif config.get("algo") in OFFPOLICY_ALGOS:  # off-policy: its stages' wall clock is in config.json
         scalars = _scalars(run_dir)
         steps = int(config["num_timesteps"])
         st = config.get("stages", {})
-        algo = config["algo"].upper()
+        algo = {"aciqn": "AC-IQN"}.get(config["algo"], config["algo"].upper())
         stages = []
         demo = config.get("demonstrations")
         if demo:
@@ -372,7 +348,8 @@ def write_card(dest: Path) -> Path:
     if rep.get("recipe"):
         done, total = int(cfg.get("num_timesteps", 0)), int(cfg.get("steps", 0) or 0)
         cut = f" --set run.steps={done}" if 0 < done < total else ""
-        lines.append(f"    marineformer train --config {rep['recipe']}{cut} --out runs/{name}")
+        command = "distill" if cfg.get("algo") == "distill" else "train"
+        lines.append(f"    marineformer {command} --config {rep['recipe']}{cut} --out runs/{name}")
         lines.append(f"    python scripts/ship_policy.py --run runs/{name} --name {name}")
         if cut:
             lines.append("")

@@ -11,4 +11,4 @@ set +u
 source install/setup.bash
 set -u
 export PATH="$repo/.venv/bin:$PATH"
-.venv/bin/python -m pytest -q "$@"
+.venv/bin/python -m pytest -q --durations=10 "$@"

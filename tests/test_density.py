@@ -16,12 +16,16 @@ def test_plot_density_groups_reports_by_policy_and_set(tmp_path: Path, capsys: p
         for s in ("density-5-2", "density-25-10"):
             rep = evaluate(method, s, episodes=3, num_envs=3)
             (tmp_path / f"{method}-{s}.json").write_text(json.dumps(rep))
-    (tmp_path / "apf-test-1.json").write_text(json.dumps(evaluate("apf", "test-1", episodes=1)))  # not a density set
+    (tmp_path / "apf-test-1.json").write_text(
+        json.dumps(evaluate("apf", "test-1", episodes=1))
+    )  # not a density set
     out = tmp_path / "fig.png"
     assert main(["plot-density", str(tmp_path), "--out", str(out), "--table", str(tmp_path / "t.md")]) == 0
     assert out.stat().st_size > 10_000
     table = (tmp_path / "t.md").read_text().splitlines()
-    rows = {line.split("|")[1].strip(): line for line in table if line.startswith("| ") and "policy" not in line}
+    rows = {
+        line.split("|")[1].strip(): line for line in table if line.startswith("| ") and "policy" not in line
+    }
     assert set(rows) == {"apf", "orca"}
     # a set without a report is a dash; those with one carry SR and PL
     assert rows["apf"].count("—") == 3 and rows["apf"].count("%") == 2

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +12,7 @@ import torch
 from safetensors.torch import load_file
 
 from marineformer import load_policy
-from marineformer.algos import distill as distill_algo
-from marineformer.algos.distill import Dataset, DistillConfig, Distiller, cpu_bf16_units, sample_windows
+from marineformer.algos.distill import Dataset, DistillConfig, Distiller, sample_windows
 from marineformer.config import env_config_for
 from marineformer.distillation import distill
 from marineformer.errors import CheckpointError, ConfigError
@@ -68,32 +67,6 @@ def test_sample_windows_masks_steps_without_their_episode_start_or_context():
     # fewer stored steps than a window: one window of all of them
     idx, _, _ = sample_windows(starts[:5], context_len=4, window=6, batch=3, rng=np.random.default_rng(0))
     assert idx.shape == (5, 3) and (idx[:, 0] == np.arange(5)).all()
-
-
-@pytest.mark.parametrize("label_threads", [1, 2])
-def test_labelling_beside_the_student_gives_the_data_of_one_after_the_other(cfg, label_threads):
-    """The planner labels in a thread while the student acts (Distiller.overlap): the same data."""
-    dc = dataclasses.replace(
-        TINY, label_threads=label_threads, oracle=dataclasses.replace(TINY.oracle, per_step_seeds=True)
-    )
-    runs = []
-    for overlap in (False, True):
-        d = Distiller(
-            build_actor_critic(NetworkConfig(), cfg, seed=0),
-            MarineNavVectorEnv(cfg, 4, seed=5),
-            cfg,
-            dc,
-            seed=0,
-        )
-        d.overlap = overlap
-        d.collect(160, oracle_drives=False)
-        runs.append(d.data)
-    a, b = runs
-    assert a.size == b.size >= 160
-    assert np.array_equal(a.labels[: a.size], b.labels[: b.size]) and np.array_equal(a.starts, b.starts)
-    for k in a.obs:
-        assert np.array_equal(a.obs[k][: a.size], b.obs[k][: b.size]), k
-    assert np.abs(a.labels[: a.size]).max() > 0  # labels, not zeros
 
 
 def test_oracle_driven_round_labels_its_own_actions_and_fit_lowers_the_loss(cfg):
@@ -159,18 +132,25 @@ def test_distill_run_checkpoints_resumes_and_loads(cfg, tmp_path):
     from marineformer.cli import main
 
     assert main(["distill", "--resume", str(out), "--seed", "1", "--num-envs", "2"]) == 2
-    assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-sense-radius", "0"]) == 2
-    assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-smoothness", "-1"]) == 2
-    assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-temperature", "-1"]) == 2
-    assert main(["distill", "--out", str(tmp_path / "bad"), "--oracle-static-sonar-memory", "-1"]) == 2
-    assert main(["distill", "--resume", str(out), "--oracle-predict", "constant_velocity"]) == 2
-    # the planner's options reach the run's config
+    for bad in (
+        "sense_radius=0",
+        "smoothness=-1",
+        "temperature=-1",
+        "static_sonar_memory=-1",
+        "clearance=-1",
+    ):
+        assert main(["distill", "--out", str(tmp_path / "bad"), "--set", f"oracle.{bad}"]) == 2
+    assert main(["distill", "--resume", str(out), "--set", "oracle.predict=constant_velocity"]) == 2
+    assert main(["distill", "--resume", str(out), "--teacher", "sensor"]) == 2
+    assert not (tmp_path / "bad").exists()  # refused before the run starts
+    # the planner's settings (--set oracle.KEY=VALUE) reach the run's config
     cli_run = tmp_path / "cli"
     args = ["distill", "--out", str(cli_run), "--first-labels", "60", "--rounds", "1", "--grad-steps", "1"]
-    args += ["--num-envs", "2", "--oracle-predict", "constant_velocity", "--oracle-smoothness", "0.5"]
-    args += ["--oracle-sense-radius", "5", "--oracle-static-sense-radius", "4", "--oracle-clearance", "0.6"]
-    args += ["--oracle-no-warm-start", "--oracle-flow-radius", "2.5", "--oracle-static-sonar-memory", "3"]
-    args += ["--oracle-temperature", "1.5", "--batch", "8", "--window", "4"]
+    args += ["--num-envs", "2", "--set", "oracle.predict=constant_velocity", "--set", "oracle.smoothness=0.5"]
+    args += ["--set", "oracle.sense_radius=5", "--set", "oracle.static_sense_radius=4"]
+    args += ["--set", "oracle.clearance=0.6", "--set", "oracle.warm_start=false"]
+    args += ["--set", "oracle.flow_radius=2.5", "--set", "oracle.static_sonar_memory=3"]
+    args += ["--set", "oracle.temperature=1.5", "--batch", "8", "--window", "4"]
     args += ["--node-heads", "4", "--node-layers", "2", "--head-hidden", "16", "--d-model", "48"]
     args += ["--node-hidden", "24", "--tau", "5", "--d-ff", "40"]
     assert main(args) == 0
@@ -244,58 +224,13 @@ def test_ppo_fine_tune_starts_from_the_student(cfg, tmp_path):
         train(tmp_path / "ft2", init=out, resume=tmp_path / "ft", progress=False, tensorboard=False)
 
 
-def _heading_steps_match_labels(npz) -> float:
-    """Share of steps after which the heading turned by exactly the step's label (the labeler drove)."""
-    z = np.load(npz)
-    ego, lab, st = z["obs.ego"], z["labels"], z["starts"]
-    th = np.arctan2(ego[:, 8], ego[:, 7])
-    turned = np.angle(np.exp(1j * (th[1:] - th[:-1]))) / 0.1  # Δθ in units of its 0.1 rad limit
-    same_ep = ~st[1:]
-    return float(np.mean(np.abs(turned[same_ep] - lab[:-1, 1][same_ep]) < 1e-4))
-
-
-def test_a_first_driver_drives_round_0_and_counts_in_the_budget(cfg, tmp_path):
-    one = TINY.__class__(**{**TINY.__dict__, "rounds": 1})
-    planner_run = tmp_path / "planner"
-    distill(planner_run, cfg=one, seed=5, progress=False)
-    assert _heading_steps_match_labels(planner_run / "data" / "round-0000.npz") > 0.99  # the planner drove
-    driven = tmp_path / "driven"
-    first = TINY.__class__(**{**one.__dict__, "first_driver": str(planner_run)})
-    d = distill(driven, cfg=first, seed=5, progress=False)
-    assert d.data.size >= one.first_round_labels
-    # the student of planner_run drove: the heading followed its actions, not the planner's labels
-    assert _heading_steps_match_labels(driven / "data" / "round-0000.npz") < 0.5
-    conf = json.loads((driven / "checkpoints" / "round-0000" / "config.json").read_text())
-    assert conf["distill"]["first_driver"] == str(planner_run)
-    src = json.loads((planner_run / "checkpoints" / "round-0000" / "config.json").read_text())
-    assert conf["init"]["role"] == "round-0 driver"
-    assert (conf["init"]["env_steps"], conf["init"]["wall_clock_s"]) == (
-        src["env_steps"],
-        src["wall_clock_s"],
-    )
-    # resumed, the run keeps its driver record; a wrong driver path is refused before any labelling
-    d2 = distill(driven, resume=True, overrides={"rounds": 2}, progress=False)
-    assert d2.round == 2
-    assert (
-        json.loads((driven / "checkpoints" / "round-0001" / "config.json").read_text())["init"]
-        == conf["init"]
-    )
-    from marineformer.cli import main
-
-    assert main(["distill", "--out", str(tmp_path / "bad"), "--first-driver", str(tmp_path / "nothing")]) == 2
-    assert not (tmp_path / "bad" / "data").exists()
-
-
-def test_rounds_of_a_first_driver_then_one_cosine_fit_from_the_cli(cfg, tmp_path, monkeypatch):
-    one = TINY.__class__(**{**TINY.__dict__, "rounds": 1})
-    planner_run = tmp_path / "planner"
-    distill(planner_run, cfg=one, seed=5, progress=False)
+def test_rounds_gathered_then_one_cosine_fit_from_the_cli(cfg, tmp_path, monkeypatch):
     drivers = []
     collect = Distiller.collect
 
-    def recording(self, labels, oracle_drives, driver=None):
-        drivers.append("planner" if oracle_drives else "driver" if driver is not None else "student")
-        return collect(self, labels, oracle_drives, driver)
+    def recording(self, labels, oracle_drives):
+        drivers.append("planner" if oracle_drives else "student")
+        return collect(self, labels, oracle_drives)
 
     monkeypatch.setattr(Distiller, "collect", recording)
     lrs = []
@@ -309,17 +244,16 @@ def test_rounds_of_a_first_driver_then_one_cosine_fit_from_the_cli(cfg, tmp_path
     from marineformer.cli import main
 
     run = tmp_path / "run"
-    args = ["distill", "--out", str(run), "--first-driver", str(planner_run), "--first-driver-rounds", "2"]
+    args = ["distill", "--out", str(run)]
     args += ["--first-labels", "80", "--round-labels", "40", "--num-envs", "2", "--rounds", "3"]
     args += ["--round-grad-steps", "0,0,4", "--grad-steps", "2", "--lr-schedule", "cosine", "--lr", "1e-3"]
     args += ["--label-threads", "2"]
     assert main(args) == 0
-    assert drivers == ["driver", "driver", "student"]
+    assert drivers == ["planner", "student", "student"]
     conf = json.loads((run / "checkpoints" / "round-0002" / "config.json").read_text())
     assert [h["grad_steps"] for h in conf["history"]] == [0, 0, 4]
     assert conf["distill"]["round_grad_steps"] == [0, 0, 4] and conf["distill"]["label_threads"] == 2
     assert conf["distill"]["oracle"]["per_step_seeds"] is True  # labels that do not depend on threads
-    assert conf["init"]["role"] == "driver of rounds 0-1"
     # one fit of 4 steps, cosine from 1e-3 down towards 1e-5
     assert lrs[0] == pytest.approx(1e-3) and lrs == sorted(lrs, reverse=True) and lrs[-1] < 0.2e-3
     # resumed, the rounds to come take grad_steps after the list's end, at a constant rate
@@ -396,9 +330,9 @@ def test_a_run_killed_inside_a_fit_resumes_there_and_ends_as_if_never_stopped(
     collects = []
     collect = Distiller.collect
 
-    def recording(self, labels, oracle_drives, driver=None):
+    def recording(self, labels, oracle_drives):
         collects.append(self.round)
-        return collect(self, labels, oracle_drives, driver)
+        return collect(self, labels, oracle_drives)
 
     monkeypatch.setattr(Distiller, "collect", recording)
     # settings that would change the fit under way are refused (later rounds may take new ones)
@@ -424,111 +358,6 @@ def test_a_run_killed_inside_a_fit_resumes_there_and_ends_as_if_never_stopped(
         DistillConfig(fit_checkpoint_steps=-1).validate()
 
 
-def test_binned_action_head_decodes_the_mode_and_fits_two_hot_targets():
-    from marineformer.nn.marineformer import BinnedActionHead
-
-    head = BinnedActionHead(torch.nn.Identity(), action_dim=2, bins=21)
-    assert head.centres[[0, 5, 10, 15, 20]].tolist() == [
-        -1.0,
-        -0.5,
-        0.0,
-        0.5,
-        1.0,
-    ]  # the planner's manoeuvres
-    # two modes, hard left (0.55) and hard right (0.45): the mode, where a mean would be a slight turn
-    p = torch.full((2, 21), 1e-6)
-    p[:, 0], p[:, 20] = 0.55, 0.45
-    assert head(p.log().reshape(1, 42))[0].tolist() == pytest.approx([-1.0, -1.0], abs=1e-4)
-    # a value between two centres: two-hot targets, and the decoded action is that value again
-    y = torch.tensor([[0.33, -0.87], [1.0, -1.0], [0.0, 0.5]])
-    x = (y + 1) * 10
-    lo = x.floor().clamp(max=19)
-    two_hot = torch.zeros(3, 2, 21)
-    two_hot.scatter_(-1, lo.long()[..., None], (1 - (x - lo))[..., None])
-    two_hot.scatter_add_(-1, lo.long()[..., None] + 1, (x - lo)[..., None])
-    logits = (two_hot + 1e-9).log().reshape(3, 42)
-    assert torch.allclose(head(logits), y, atol=1e-5)
-    # the cross-entropy is lowest at the two-hot target itself
-    at_target = head.loss(logits, y)
-    assert torch.all(head.loss(logits, (y + 0.2).clamp(-1, 1)) > at_target + 0.1)
-    assert torch.all(at_target < head.loss(torch.zeros(3, 42), y))
-
-
-def test_a_student_with_action_bins_distils_loads_and_refuses_ppo(cfg, tmp_path):
-    from marineformer.algos.ppo import PPO
-    from marineformer.cli import main
-
-    run = tmp_path / "bins"
-    args = ["distill", "--out", str(run), "--first-labels", "200", "--rounds", "1", "--grad-steps", "40"]
-    args += ["--num-envs", "4", "--action-bins", "21", "--lr", "3e-3"]
-    assert main(args) == 0
-    conf = json.loads((run / "checkpoints" / "round-0000" / "config.json").read_text())
-    assert conf["network"]["action_bins"] == 21
-    pol = load_policy(run)
-    env = MarineNavVectorEnv(cfg, 1, seed=1)
-    obs, _ = env.reset()
-    pol.reset()
-    a = pol.act({k: v[0] for k, v in obs.items()})
-    assert a.shape == (2,) and np.all(np.abs(a) <= 0.1 + 1e-6)
-    net = build_actor_critic(NetworkConfig(action_bins=21), cfg, seed=0)
-    d = Distiller(net, MarineNavVectorEnv(cfg, 4, seed=5), cfg, TINY, seed=0)
-    d.collect(240, oracle_drives=True)
-    first = d.fit(1)["loss"]
-    d.optimizer.param_groups[0]["lr"] = 3e-3
-    d.fit(60)
-    assert d.fit(5)["loss"] < 0.7 * first  # cross-entropy over the bins goes down
-    assert main(["distill", "--resume", str(run), "--action-bins", "11"]) == 2  # fixed for a run
-    with pytest.raises(ConfigError, match="action_bins"):
-        NetworkConfig(action_bins=2).validate()
-    with pytest.raises(ConfigError, match="Gaussian"):
-        PPO(MarineNavVectorEnv(cfg, 2, seed=0), policy=net)
-
-
-def test_a_run_reusing_driven_rounds_equals_one_that_collected_them(cfg, tmp_path):
-    from marineformer.cli import main
-
-    driver = tmp_path / "driver"
-    distill(driver, cfg=TINY.__class__(**{**TINY.__dict__, "rounds": 1}), seed=5, progress=False)
-    collect_cfg = TINY.__class__(
-        **{**TINY.__dict__, "rounds": 3, "first_driver": str(driver), "first_driver_rounds": 2}
-    )
-    collect_cfg = collect_cfg.__class__(**{**collect_cfg.__dict__, "round_grad_steps": (0, 0, 4)})
-    collect_cfg = collect_cfg.__class__(**{**collect_cfg.__dict__, "fit_checkpoint_steps": 2})
-    source = tmp_path / "source"
-    distill(source, cfg=collect_cfg, seed=4, progress=False)
-    # the same collection with another student (binned head), collected afresh and reused
-    bins = NetworkConfig(action_bins=21)
-    afresh = distill(tmp_path / "afresh", cfg=collect_cfg, seed=4, net_cfg=bins, progress=False)
-    fit_cfg = DistillConfig(rounds=3, round_grad_steps=(0, 0, 4), grad_steps=3, batch=8, window=8)
-    fit_cfg = fit_cfg.__class__(**{**fit_cfg.__dict__, "fit_checkpoint_steps": 2})
-    reused = distill(
-        tmp_path / "reused", cfg=fit_cfg, net_cfg=bins, data_from=source, data_rounds=2, progress=False
-    )
-    n = reused.data.size
-    assert n == afresh.data.size
-    np.testing.assert_array_equal(reused.data.labels[:n], afresh.data.labels[:n])
-    np.testing.assert_array_equal(reused.data.obs["ao"][:n], afresh.data.obs["ao"][:n])
-    a, b = afresh.policy.state_dict(), reused.policy.state_dict()
-    assert all(torch.equal(a[k], b[k]) for k in a)  # same labels, same fit: the same student
-    src_conf = json.loads((source / "checkpoints" / "round-0002" / "config.json").read_text())
-    conf = json.loads((tmp_path / "reused" / "checkpoints" / "round-0002" / "config.json").read_text())
-    assert conf["init"] == src_conf["init"] and conf["data_from"]["rounds"] == 2
-    assert conf["distill"]["first_driver"] == str(driver) and conf["seed"] == 4
-    # the source's collection time is in the budget
-    assert [h["collect_s"] for h in conf["history"][:2]] == [h["collect_s"] for h in src_conf["history"][:2]]
-    assert conf["wall_clock_s"] >= sum(h["collect_s"] for h in src_conf["history"][:2])
-    assert conf["env_steps"] == src_conf["env_steps"]
-    link = tmp_path / "reused" / "data" / "round-0001.npz"
-    assert link.stat().st_ino == (source / "data" / "round-0001.npz").stat().st_ino  # linked, not copied
-    # only rounds the driver drove can be reused; the run's own collection settings are refused
-    with pytest.raises(ConfigError, match="data-rounds 3"):
-        distill(tmp_path / "bad", cfg=fit_cfg, data_from=source, data_rounds=3, progress=False)
-    bad = ["distill", "--out", str(tmp_path / "bad2"), "--data-from", str(source), "--data-rounds", "2"]
-    assert main([*bad, "--oracle-clearance", "0.5"]) == 2
-    assert main([*bad, "--seed", "1"]) == 2
-    assert main(["distill", "--out", str(tmp_path / "bad3"), "--data-from", str(source)]) == 2
-
-
 def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstacle(cfg, tmp_path):
     import subprocess
     import sys
@@ -537,16 +366,7 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     run = tmp_path / "run"
     distill(run, cfg=TINY, seed=2, progress=False)  # 2 rounds: the planner's, then the student's
     script = [sys.executable, str(Path(__file__).resolve().parents[1] / "scripts" / "fit_check.py")]
-    trained_opts = [
-        "--lr",
-        "2e-3",
-        "--max-grad-norm",
-        "0.5",
-        "--mirror-prob",
-        "0.5",
-        "--newest-share",
-        "0.25",
-    ]
+    trained_opts = ["--lr", "2e-3", "--max-grad-norm", "0.5"]
     for name, steps, opts in (("untrained", 0, []), ("trained", 60, trained_opts)):
         fit = [*script, "fit", "--run", str(run), "--rounds", "2", "--steps", str(steps), "--batch", "8"]
         subprocess.run(
@@ -557,10 +377,8 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     # --lr and --max-grad-norm replace the run's; --min-lr stays the run's
     assert conf["distill"]["learning_rate"] == 2e-3 and conf["distill"]["max_grad_norm"] == 0.5
     assert conf["distill"]["min_learning_rate"] == TINY.min_learning_rate
-    assert conf["distill"]["mirror_prob"] == 0.5 and conf["distill"]["newest_share"] == 0.25
     untrained = json.loads((tmp_path / "untrained" / "checkpoints" / "fit" / "config.json").read_text())
     assert untrained["distill"]["learning_rate"] == TINY.learning_rate
-    assert untrained["distill"]["mirror_prob"] == TINY.mirror_prob
     assert (
         conf["labels"]
         == json.loads((run / "checkpoints" / "round-0001" / "config.json").read_text())["labels"]
@@ -595,207 +413,69 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     assert bad.returncode == 2 and "learning_rate > 0" in bad.stderr and "Traceback" not in bad.stderr
 
 
-def test_a_branch_goes_on_from_a_round_as_its_run_would_or_with_new_later_settings(cfg, tmp_path, capsys):
+def test_removed_options_load_from_shipped_configs_and_refuse_a_resume(cfg, tmp_path, capsys):
+    from pathlib import Path
+
+    from marineformer.algos.distill import removed_options_in_use
     from marineformer.cli import main
 
-    source = tmp_path / "source"
-    # (a run with checkpoints inside its fits reseeds each round, so a branch can repeat it exactly)
-    run_cfg = TINY.__class__(**{**TINY.__dict__, "rounds": 3, "fit_checkpoint_steps": 2})
-    whole = distill(source, cfg=run_cfg, seed=6, progress=False)
-    # every finished round keeps its checkpoint (a few MB each), so any round can be branched from
-    assert sorted(p.name for p in (source / "checkpoints").iterdir()) == [
-        "round-0000",
-        "round-0001",
-        "round-0002",
-    ]
-    before = {str(p.relative_to(source)): p.stat().st_mtime_ns for p in source.rglob("*")}
-    same = tmp_path / "same"
-    assert main(["distill", "--branch", str(source), "--branch-round", "0", "--out", str(same)]) == 0
-    resumed = distill(same, resume=True, progress=False)  # nothing left: it already ran rounds 1-2
-    assert resumed.round == 3
-    n = whole.data.size
-    np.testing.assert_array_equal(resumed.data.labels[:n], whole.data.labels[:n])
-    a, b = whole.policy.state_dict(), resumed.policy.state_dict()
-    assert all(torch.equal(a[k], b[k]) for k in a)  # the same settings: the run it branched from
-    conf = json.loads((same / "checkpoints" / "round-0002" / "config.json").read_text())
-    src_conf = json.loads((source / "checkpoints" / "round-0002" / "config.json").read_text())
-    assert conf["branched_from"] == {"run": str(source), "round": 0}
-    assert conf["history"][0] == src_conf["history"][0]
-    # round 0's time is in the branch's wall clock
-    assert conf["wall_clock_s"] > src_conf["history"][0]["collect_s"] + src_conf["history"][0]["fit_s"]
-    assert (same / "data" / "round-0000.npz").stat().st_ino == (
-        source / "data" / "round-0000.npz"
-    ).stat().st_ino
-
-    longer = tmp_path / "longer"
-    args = ["distill", "--branch", str(source), "--branch-round", "1", "--out", str(longer)]
-    assert main([*args, "--round-grad-steps", "3,3,7"]) == 0
-    conf = json.loads((longer / "checkpoints" / "round-0002" / "config.json").read_text())
-    assert [h["grad_steps"] for h in conf["history"]] == [3, 3, 7]
-    assert conf["history"][:2] == src_conf["history"][:2] and conf["labels"] == src_conf["labels"]
-    assert {
-        str(p.relative_to(source)): p.stat().st_mtime_ns for p in source.rglob("*")
-    } == before  # the source is untouched
-    assert json.loads((source / "latest.json").read_text())["checkpoint"] == "checkpoints/round-0002"
-
+    models = Path(__file__).resolve().parents[1] / "models"
+    used = {}
+    for conf_file in sorted(models.glob("*/config.json")):
+        conf = json.loads(conf_file.read_text())
+        if "distill" in conf:  # the planner and fit settings of every shipped student still read
+            DistillConfig.from_dict(conf["distill"])
+            used[conf_file.parent.name] = removed_options_in_use(conf["distill"])
+    assert used["mf-dagger5"] == []
+    # the distill tables of earlier students (their model directories are in git history) still read,
+    # and name the removed options they had switched on
+    plain = json.loads((models / "mf-dagger5" / "config.json").read_text())["distill"]
+    for removed, expect in (
+        (
+            {"first_driver": "models/mf-dagger", "first_driver_rounds": 7},
+            ["first_driver='models/mf-dagger'", "first_driver_rounds=7"],
+        ),
+        ({"first_driver": None, "first_driver_rounds": 1, "newest_share": 0.5}, ["newest_share=0.5"]),
+    ):
+        DistillConfig.from_dict({**plain, **removed})
+        assert removed_options_in_use({**plain, **removed}) == expect
+    # the flags are gone
+    for flag in ("--mirror-prob", "--newest-share", "--student-noise", "--fit-precision", "--action-bins"):
+        with pytest.raises(SystemExit):
+            main(["distill", "--out", str(tmp_path / "x"), flag, "1"])
+    # the planner's options are [oracle] keys now (--set oracle.KEY=VALUE, a recipe, --teacher)
+    for flag in ("sense-radius", "predict", "static-sense-radius", "static-sonar-memory", "smoothness",
+                 "flow-radius", "temperature", "clearance"):  # fmt: skip
+        with pytest.raises(SystemExit):
+            main(["distill", "--out", str(tmp_path / "x"), f"--oracle-{flag}", "1"])
+    with pytest.raises(SystemExit):
+        main(["distill", "--out", str(tmp_path / "x"), "--oracle-no-warm-start"])
+    for flag in ("--first-driver", "--data-from", "--branch"):
+        with pytest.raises(SystemExit):
+            main(["distill", "--out", str(tmp_path / "x"), flag, str(tmp_path)])
     capsys.readouterr()
-    assert (
-        main(["distill", "--branch", str(source), "--branch-round", "5", "--out", str(tmp_path / "b1")]) == 2
+    # a run that recorded one of them on is not resumed: one line says why
+    run = tmp_path / "run"
+    small = ["--num-envs", "2", "--first-labels", "40", "--rounds", "1", "--grad-steps", "1"]
+    assert main(["distill", *small, "--batch", "4", "--window", "4", "--no-progress", "--out", str(run)]) == 0
+    conf_file = run / "checkpoints" / "round-0000" / "config.json"
+    plain = json.loads(conf_file.read_text())
+    old = {**plain["distill"], "student_noise": 0.0, "first_driver": None, "first_driver_rounds": 1}
+    conf_file.write_text(
+        json.dumps({**plain, "distill": {**old, "fit_precision": "fp32", "mirror_prob": 0.0}})
     )
-    assert "round-0005 is missing" in capsys.readouterr().err
-    assert main([*args, "--round-grad-steps", "3"]) == 2  # into a run directory that is not empty
-    assert "is not empty" in capsys.readouterr().err
-    assert main(["distill", "--branch", str(source), "--branch-round", "1"]) == 2  # no --out
-    assert main(["distill", "--branch", str(source), "--out", str(tmp_path / "b2")]) == 2  # no round
-    b3 = ["distill", "--branch", str(source), "--branch-round", "1", "--out", str(tmp_path / "b3")]
-    assert main([*b3, "--seed", "2"]) == 2  # a branch keeps its run's seed
-    assert "a branch keeps its checkpoint's" in capsys.readouterr().err
-    assert not (tmp_path / "b3").exists()
-
-
-@pytest.mark.filterwarnings("ignore:--fit-precision bf16 on a CPU without BF16 units")  # tested below
-def test_a_bf16_fit_follows_the_fp32_fit_and_keeps_float32_weights(cfg, tmp_path):
-    nets, fits = [], []
-    for precision in ("fp32", "bf16"):
-        net = build_actor_critic(NetworkConfig(node_heads=4, node_layers=2), cfg, seed=0)
-        env = MarineNavVectorEnv(cfg, 4, seed=5)
-        dc = DistillConfig(**{**TINY.__dict__, "fit_checkpoint_steps": 10, "fit_precision": precision})
-        d = Distiller(net, env, cfg, dc, seed=0)
-        d.collect(240, oracle_drives=True)
-        first = d.fit(1)["loss"]
-        fits.append((first, d.fit(40)["loss"]))
-        nets.append(net)
-    (first32, last32), (first16, last16) = fits
-    # the same weights and batches: the first losses agree to bfloat16's precision
-    assert first16 == pytest.approx(first32, rel=0.05)
-    assert last16 < 0.8 * first16 and last16 == pytest.approx(last32, rel=0.25)
-    assert all(p.dtype == torch.float32 for p in nets[1].parameters())
-    # the options: checked, saved with the run, and a resumed run's rounds to come may change them
-    with pytest.raises(ConfigError, match="fit_precision='fp16' is invalid: allowed fp32, bf16"):
-        DistillConfig(fit_precision="fp16").validate()
-    assert DistillConfig.from_dict({}).fit_precision == "fp32"  # runs written before the option
-    from marineformer.cli import main
-
-    out = tmp_path / "run"
-    small = ["--num-envs", "2", "--first-labels", "80", "--round-labels", "40", "--grad-steps", "2"]
-    assert main(["distill", "--test-set", "test-2", "--rounds", "1", *small, "--out", str(out)]) == 0
-    first = json.loads((out / "checkpoints" / "round-0000" / "config.json").read_text())
-    assert first["distill"]["fit_precision"] == "fp32"
-    assert main(["distill", "--resume", str(out), "--rounds", "2", "--fit-precision", "bf16"]) == 0
-    conf = json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
-    assert conf["distill"]["fit_precision"] == "bf16" and conf["round"] == 2
-
-
-def test_a_bf16_fit_warns_on_a_cpu_without_bf16_units(cfg, tmp_path, monkeypatch):
-    info = tmp_path / "cpuinfo"
-    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f\n\nflags\t\t: ignored amx_bf16\n")
-    assert cpu_bf16_units(str(info)) == []  # the first CPU's flags count
-    info.write_text("flags\t\t: avx2 avx512_bf16 amx_tile amx_bf16\n")
-    assert cpu_bf16_units(str(info)) == ["avx512_bf16", "amx_bf16"]
-    assert cpu_bf16_units(str(tmp_path / "none")) is None  # no /proc/cpuinfo: unknown, no warning
-    net = build_actor_critic(NetworkConfig(), cfg, seed=0)
-    dc = DistillConfig(**{**TINY.__dict__, "fit_precision": "bf16"})
-    d = Distiller(net, MarineNavVectorEnv(cfg, 4, seed=5), cfg, dc, seed=0)
-    d.collect(120, oracle_drives=True)
-    monkeypatch.setattr(distill_algo, "cpu_bf16_units", lambda: [])
-    with pytest.warns(RuntimeWarning, match="without BF16 units.*drop --fit-precision bf16"):
-        d.fit(1)
-    for units in (["amx_bf16"], None):
-        monkeypatch.setattr(distill_algo, "cpu_bf16_units", lambda units=units: units)
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            d.fit(1)
-    d.cfg = dataclasses.replace(dc, fit_precision="fp32")
-    monkeypatch.setattr(distill_algo, "cpu_bf16_units", lambda: [])
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        d.fit(1)  # float32 never warns
-
-
-def _resumed_with(tmp_path, *opts: str, round_labels: int) -> dict:
-    """A one-round CLI run resumed for a second round with ``opts``: that round's checkpoint config."""
-    from marineformer.cli import main
-
-    out = tmp_path / "run"
-    small = [
-        "--num-envs",
-        "2",
-        "--first-labels",
-        "80",
-        "--round-labels",
-        str(round_labels),
-        "--grad-steps",
-        "2",
-    ]
-    assert main(["distill", "--test-set", "test-2", "--rounds", "1", *small, "--out", str(out)]) == 0
-    assert main(["distill", "--resume", str(out), "--rounds", "2", *opts]) == 0
-    return json.loads((out / "checkpoints" / "round-0001" / "config.json").read_text())
-
-
-def test_mirror_prob_mirrors_whole_windows_of_a_fit_and_leaves_runs_without_it_unchanged(cfg, tmp_path):
-    from marineformer.spaces import mirror
-
-    env = MarineNavVectorEnv(cfg, 4, seed=5)
-    d = Distiller(build_actor_critic(NetworkConfig(), cfg, seed=0), env, cfg, TINY, seed=0)
-    d.collect(240, oracle_drives=True)
-    plain = d._batch(np.random.default_rng(3))
-    # off: the batch is the stored windows, drawn as before the option existed
-    idx, _, _ = sample_windows(d.data.starts[: d.data.size], d.policy.backbone.context_len, 8, 8,
-                               np.random.default_rng(3))  # fmt: skip
-    np.testing.assert_array_equal(plain[2].numpy(), d.data.labels[idx])
-    lo, hi = cfg.flow.attack_angle_range
-    for p in (1.0, 0.5):
-        d.cfg = DistillConfig(**{**TINY.__dict__, "mirror_prob": p})
-        obs, starts, y, mask = d._batch(np.random.default_rng(3))
-        np.testing.assert_array_equal(starts.numpy(), plain[1].numpy())
-        np.testing.assert_array_equal(mask.numpy(), plain[3].numpy())
-        flip = np.random.default_rng(3)
-        n_first = max(1, d.data.size - d.policy.backbone.context_len - 8)
-        flip.integers(0, n_first, 8)  # the windows' draw, then which windows flip
-        flipped = flip.random(8) < p
-        assert flipped.any() and (p == 1.0 or not flipped.all())
-        want, want_y = mirror({k: v.numpy() for k, v in plain[0].items()}, plain[2].numpy(), 0.5 * (lo + hi))
-        for k in obs:  # each window wholly mirrored, or wholly as stored
-            np.testing.assert_allclose(obs[k].numpy()[:, flipped], want[k][:, flipped], atol=1e-6)
-            np.testing.assert_array_equal(obs[k].numpy()[:, ~flipped], plain[0][k].numpy()[:, ~flipped])
-        np.testing.assert_array_equal(y.numpy()[:, flipped], want_y[:, flipped])
-        np.testing.assert_array_equal(y.numpy()[:, ~flipped], plain[2].numpy()[:, ~flipped])
-    with pytest.raises(ConfigError, match="mirror_prob=1.5 is invalid: allowed 0 .. 1"):
-        DistillConfig(mirror_prob=1.5).validate()
-    assert DistillConfig.from_dict({}).mirror_prob == 0.0  # runs written before the option
-    conf = _resumed_with(tmp_path, "--mirror-prob", "0.5", round_labels=40)
-    assert conf["distill"]["mirror_prob"] == 0.5 and conf["round"] == 2
-
-
-def test_newest_share_draws_that_share_of_windows_from_the_newest_round_and_is_kept_by_a_resume(
-    cfg, tmp_path
-):
-    env = MarineNavVectorEnv(cfg, 4, seed=5)
-    d = Distiller(build_actor_critic(NetworkConfig(), cfg, seed=0), env, cfg, TINY, seed=0)
-    d.collect(240, oracle_drives=True)
-    d.newest_from = d.data.size
-    d.collect(120, oracle_drives=False)  # the "newest round"
-    ctx = d.policy.backbone.context_len
-    plain = d._batch(np.random.default_rng(4))
-    for share, n_new in ((1.0, 8), (0.5, 4), (0.3, 2)):
-        d.cfg = DistillConfig(**{**TINY.__dict__, "newest_share": share})
-        obs, starts, y, mask = d._batch(np.random.default_rng(4))
-        first = obs["ego"][0].numpy()  # each window's first step, found back in the data
-        rows = [int(np.flatnonzero((d.data.obs["ego"][: d.data.size] == f).all(1))[0]) for f in first]
-        assert sum(r >= d.newest_from for r in rows[8 - n_new :]) == n_new  # the last n_new: the newest round
-        assert y.shape == plain[2].shape and mask.shape == plain[3].shape and bool(starts[0].all())
-        if share < 1.0:  # the other windows as drawn from all the data
-            idx, _, _ = sample_windows(
-                d.data.starts[: d.data.size], ctx, 8, 8 - n_new, np.random.default_rng(4)
-            )
-            np.testing.assert_array_equal(y.numpy()[:, : 8 - n_new], d.data.labels[idx])
-    d.newest_from = d.data.size - ctx  # a newest round shorter than one window: all windows from all data
-    np.testing.assert_array_equal(d._batch(np.random.default_rng(4))[2].numpy(), plain[2].numpy())
-    with pytest.raises(ConfigError, match="newest_share=-0.1 is invalid: allowed 0 .. 1"):
-        DistillConfig(newest_share=-0.1).validate()
-    assert DistillConfig.from_dict({}).newest_share == 0.0  # runs written before the option
-    conf = _resumed_with(tmp_path, "--newest-share", "0.5", round_labels=60)
-    assert conf["distill"]["newest_share"] == 0.5 and conf["round"] == 2
+    assert main(["distill", "--resume", str(run), "--rounds", "1"]) == 0  # recorded off: resumes
+    capsys.readouterr()
+    for changed, says in (
+        ({"distill": {**old, "newest_share": 0.5}}, "(newest_share=0.5)"),
+        ({"data_from": {"run": "runs/src", "rounds": 1}}, "(data_from='runs/src')"),
+        ({"network": {**plain["network"], "action_bins": 21}}, "the binned action head was removed"),
+    ):
+        conf_file.write_text(json.dumps({**plain, **changed}))
+        assert main(["distill", "--resume", str(run), "--rounds", "2"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and says in err, err
+    assert not (run / "checkpoints" / "round-0001").exists()
 
 
 @pytest.fixture
@@ -930,3 +610,224 @@ def test_distill_shows_a_bar_of_the_labelled_steps_unless_no_progress(tmp_path, 
     assert main([*args, "--out", str(tmp_path / "b"), "--no-progress"]) == 0
     out, err = capsys.readouterr()
     assert "labelled steps" not in err and json.loads(out.splitlines()[-1])["labels"] == 40
+
+
+# ----------------------------------------------------------------------------- recipes and teachers
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY_RECIPE = """
+[run]
+seed = 1
+threads = 1
+
+[distill]
+num_envs = 2
+first_round_labels = 40
+round_labels = 20
+rounds = 2
+grad_steps = 1
+batch = 4
+window = 4
+
+[oracle]
+teacher = "sensor"
+horizon = 20
+n_noisy = 4
+
+[network]
+d_model = 32
+node_hidden = 16
+tau = 4
+"""
+
+
+def test_a_recipe_runs_through_the_cli_records_itself_and_a_resume_keeps_it(tmp_path, capsys):
+    from marineformer.cli import main
+    from marineformer.distill_cli import recipe_configs
+
+    recipe = tmp_path / "tiny.toml"
+    recipe.write_text(TINY_RECIPE)
+    run = tmp_path / "run"
+    # recipe < --set < options: rounds 2 -> 1 by --set; seed 1 -> 2 and batch 8 -> 6 by the options
+    sets = ["distill.rounds=1", "oracle.clearance=0.5", "distill.batch=8"]
+    args = ["distill", "--config", str(recipe), *(x for s in sets for x in ("--set", s))]
+    assert main([*args, "--seed", "2", "--batch", "6", "--no-progress", "--out", str(run)]) == 0
+    capsys.readouterr()
+    conf = json.loads((run / "checkpoints" / "round-0000" / "config.json").read_text())
+    assert conf["round"] == 1 and conf["seed"] == 2 and conf["test_set"] == "test-2"
+    assert (conf["distill"]["rounds"], conf["distill"]["batch"], conf["distill"]["num_envs"]) == (1, 6, 2)
+    assert (conf["network"]["d_model"], conf["network"]["tau"]) == (32, 4)
+    oc = conf["distill"]["oracle"]  # the sensor teacher, its horizon and clearance from the recipe
+    assert (oc["sense_radius"], oc["predict"], oc["flow_radius"], oc["static_sonar_memory"]) == (
+        5.0,
+        "constant_velocity",
+        2.5,
+        0,
+    )
+    assert (oc["horizon"], oc["n_noisy"], oc["clearance"]) == (20, 4, 0.5) and "teacher" not in oc
+    rec = conf["recipe"]
+    assert rec["file"] == str(recipe) and rec["set"] == sets
+    assert rec["run"] == {"arch": "marineformer", "test_set": "test-2", "seed": 2, "threads": 1}
+    assert rec["oracle"]["teacher"] == "sensor" and rec["oracle"]["clearance"] == 0.5
+    assert rec["distill"]["rounds"] == 1 and rec["distill"]["batch"] == 6
+    # the record is a recipe of its own: it builds the configs the run used
+    settings, dc, net = recipe_configs({k: rec[k] for k in ("run", "distill", "oracle", "network")})
+    assert settings == rec["run"] and dc == DistillConfig.from_dict(conf["distill"])
+    assert net == NetworkConfig.from_dict(conf["network"])
+    # a resumed run keeps its recipe: --config / --set are refused with one line
+    for extra in (["--config", str(recipe)], ["--set", "distill.rounds=2"]):
+        assert main(["distill", "--resume", str(run), *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "keeps its recorded recipe" in err, err
+    assert main(["distill", "--resume", str(run), "--rounds", "2", "--no-progress"]) == 0
+    later = json.loads((run / "checkpoints" / "round-0001" / "config.json").read_text())
+    assert later["round"] == 2 and later["distill"]["rounds"] == 2 and later["recipe"] == rec
+    # without --config the options alone make the run's recipe
+    plain = tmp_path / "plain"
+    small = ["--num-envs", "2", "--first-labels", "20", "--rounds", "1", "--grad-steps", "1", "--batch", "4"]
+    assert main(["distill", *small, "--window", "4", "--teacher", "sensor", "--no-progress", "--out",
+                 str(plain)]) == 0  # fmt: skip
+    rec = json.loads((plain / "checkpoints" / "round-0000" / "config.json").read_text())["recipe"]
+    assert rec["file"] is None and rec["set"] == [] and rec["oracle"]["teacher"] == "sensor"
+
+
+def test_teacher_presets_resolve_to_the_documented_planner_and_keys_override_them():
+    from marineformer.algos.distill import TEACHERS, teacher_oracle
+    from marineformer.config import SensorConfig
+    from marineformer.distill_cli import recipe_configs
+
+    base = DistillConfig().oracle
+    assert teacher_oracle({}) == teacher_oracle({"teacher": "privileged"}) == base
+    assert (base.sense_radius, base.static_sense_radius, base.static_sonar_memory, base.flow_radius) == (
+        None,
+        None,
+        None,
+        None,
+    )
+    assert base.predict == "exact"  # the privileged planner knows the whole world
+    sensor = teacher_oracle({"teacher": "sensor"})
+    assert sensor == dataclasses.replace(
+        base,
+        sense_radius=5.0,
+        predict="constant_velocity",
+        static_sense_radius=5.0,
+        static_sonar_memory=0,
+        flow_radius=2.5,
+    )
+    sc = SensorConfig()  # what the student's sensors cover
+    assert sensor.sense_radius == sc.tracker_range and sensor.static_sense_radius == sc.sonar_range
+    assert sensor.flow_radius == sc.flow_extent / 2
+    assert set(TEACHERS) == {"privileged", "sensor"}
+    # what the planner of the shipped student knew: the sensor teacher's
+    info = ("sense_radius", "predict", "static_sense_radius", "static_sonar_memory", "flow_radius")
+    shipped = json.loads((ROOT / "models" / "mf-dagger5" / "config.json").read_text())
+    oc = DistillConfig.from_dict(shipped["distill"]).oracle
+    preset = teacher_oracle({"teacher": "sensor"})
+    assert [getattr(oc, k) for k in info] == [getattr(preset, k) for k in info]
+    # any other [oracle] key overrides the preset's value
+    assert teacher_oracle({"teacher": "sensor", "sense_radius": 3}) == dataclasses.replace(
+        sensor, sense_radius=3.0
+    )
+    assert teacher_oracle({"teacher": "sensor", "static_sonar_memory": None}).static_sonar_memory is None
+    assert teacher_oracle({"predict": "constant_velocity"}) == dataclasses.replace(
+        base, predict="constant_velocity"
+    )
+    # through a recipe, and label_threads brings per-step seeds unless [oracle] says otherwise
+    _, cfg, _ = recipe_configs({"oracle": {"teacher": "sensor"}, "distill": {"label_threads": 2}})
+    assert cfg.oracle == dataclasses.replace(sensor, per_step_seeds=True) and cfg.label_threads == 2
+    _, cfg, _ = recipe_configs({"oracle": {"teacher": "sensor", "per_step_seeds": False}})
+    assert cfg.oracle == sensor
+
+
+@pytest.mark.parametrize(
+    ("recipe", "says"),
+    [
+        ({"distill": {"roundz": 3}}, r"\[distill\] has unknown keys \['roundz'\]"),
+        (
+            {"oracle": {"teacher": "omniscient"}},
+            r"oracle\.teacher='omniscient' is unknown: allowed privileged, sensor",
+        ),
+        ({"oracle": {"teacher": 1}}, r"oracle\.teacher=1"),
+        ({"oracle": {"sense_radius": 0}}, r"oracle\.sense_radius=0"),
+        ({"oracle": {"clearance": "wide"}}, r"oracle\.clearance='wide' should be a number"),
+        ({"oracle": {"warm_start": 0}}, r"oracle\.warm_start=0 should be true or false"),
+        ({"oracle": {"sense": 5}}, r"\[oracle\] has unknown keys \['sense'\]"),
+        ({"distill": {"rounds": 0}}, r"distill\.rounds=0 is invalid"),
+        (
+            {"distill": {"oracle": {}}},
+            r"distill\.oracle: give the planner's settings as the \[oracle\] table",
+        ),
+        (
+            {"distill": {"label_threads": 2}, "oracle": {"per_step_seeds": False}},
+            r"needs oracle\.per_step_seeds",
+        ),
+        ({"network": {"tau": 0}}, r"network\.tau=0 is invalid"),
+        ({"network": {"arch": "gru"}}, r"network\.arch='gru' but run\.arch='marineformer'"),
+        ({"run": {"seed": -1}}, r"run\.seed=-1 should be an integer >= 0"),
+        ({"run": {"arch": "lin"}}, r"run\.arch='lin' is invalid"),
+        ({"run": {"test_set": "test-9"}}, r"run\.test_set: unknown test set 'test-9'"),
+        ({"run": {"steps": 10}}, r"\[run\] has unknown keys \['steps'\]"),
+        ({"reward": {"goal": 1.0}}, r"recipe tables \['reward'\] are unknown"),
+    ],
+)
+def test_a_bad_recipe_key_is_one_error_naming_it(recipe, says):
+    from marineformer.distill_cli import recipe_configs
+
+    with pytest.raises(ConfigError, match=says):
+        recipe_configs(recipe)
+
+
+def test_a_bad_recipe_fails_from_the_cli_with_one_line(tmp_path, capsys):
+    from marineformer.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[oracle]\nteacher = "omniscient"\n')
+    for args in (["--config", str(bad)], ["--set", "distill.roundz=3"], ["--set", "oracle.teacher=x"]):
+        assert main(["distill", *args, "--out", str(tmp_path / "run")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and ("teacher" in err or "roundz" in err), err
+    with pytest.raises(SystemExit):  # argparse names the choices
+        main(["distill", "--teacher", "omniscient", "--out", str(tmp_path / "run")])
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_mf_dagger_recipe_builds_the_configs_models_mf_dagger5_records():
+    from marineformer.algos.distill import removed_options_in_use
+    from marineformer.config import EnvConfig
+    from marineformer.distill_cli import recipe_configs
+    from marineformer.recipes import load_recipe
+
+    path = ROOT / "configs" / "mf-dagger.toml"
+    recipe = load_recipe(path)
+    settings, cfg, net = recipe_configs(recipe)
+    shipped = json.loads((ROOT / "models" / "mf-dagger5" / "config.json").read_text())
+    assert (settings["test_set"], settings["seed"]) == (shipped["test_set"], shipped["seed"])
+    assert settings["arch"] == shipped["network"]["arch"]
+    # the recorded configs, less the options since removed (recorded off) and the network fields
+    # added since (their defaults): DistillConfig.from_dict / NetworkConfig.from_dict fill them in
+    assert removed_options_in_use(shipped["distill"]) == []
+    assert cfg == DistillConfig.from_dict(shipped["distill"])
+    assert cfg.oracle == DistillConfig.from_dict(shipped["distill"]).oracle
+    assert net == NetworkConfig.from_dict(shipped["network"])
+    assert EnvConfig.from_dict(shipped["env"]) == env_config_for(settings["test_set"])
+    # mf-dagger5 reused another run's first round: the recipe says it runs the settings afresh
+    assert shipped["data_from"] == {"run": "runs/dag-y", "rounds": 1}
+    header = path.read_text().split("[run]")[0]
+    assert "marineformer distill --config configs/mf-dagger.toml --out runs/mf-dagger" in header
+    assert "does not replay mf-dagger5's exact data" in header
+    assert recipe["oracle"]["teacher"] == "sensor"
+
+
+def test_distill_help_shows_every_option_with_its_default():
+    import argparse
+
+    from marineformer.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    p = sub.choices["distill"]
+    options = [a for a in p._actions if a.option_strings and a.dest != "help"]
+    assert len(options) > 25
+    missing = [a.option_strings[0] for a in options if "default" not in (a.help or "")]
+    assert missing == []
+    assert not any(a.option_strings[0].startswith("--oracle-") for a in options)

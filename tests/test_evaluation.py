@@ -277,9 +277,9 @@ def test_float64_policy_follows_float32_and_gives_the_same_rollouts_with_narrowe
 
     import torch
 
+    from marineformer.checkpoints import MarineBatchPolicy
     from marineformer.errors import ConfigError
     from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
-    from marineformer.policy import MarineBatchPolicy
     from marineformer.vector_env import MarineNavVectorEnv
 
     cfg = env_config_for("test-2")

@@ -12,7 +12,7 @@ from marineformer.config import env_config_for
 from marineformer.errors import ConfigError
 from marineformer.evaluation import evaluate, run_episodes
 from marineformer.flow import flow_at_point
-from marineformer.policies import make_policy
+from marineformer.registry import make_policy
 from marineformer.scenes import Scene
 from marineformer.spaces import obs_shapes
 from marineformer.world import flow_from_grid

@@ -297,6 +297,10 @@ def test_config_round_trip_and_validation() -> None:
         if k not in ("node_heads", "node_layers", "head_hidden")
     }
     assert NetworkConfig.from_dict(old) == NetworkConfig()
+    # checkpoints written while the binned action head existed record action_bins: 0 loads, K is refused
+    assert NetworkConfig.from_dict({**cfg.to_dict(), "action_bins": 0}) == cfg
+    with pytest.raises(ConfigError, match="action_bins=21: the binned action head was removed"):
+        NetworkConfig.from_dict({**cfg.to_dict(), "action_bins": 21})
 
 
 def test_running_norm_matches_numpy() -> None:

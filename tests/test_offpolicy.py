@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from marineformer.algos.aciqn import ACIQN
 from marineformer.algos.offpolicy import OffPolicyConfig
 from marineformer.algos.replay import SequenceReplay, n_step_targets
 from marineformer.algos.sac import SAC
@@ -148,7 +149,7 @@ class Target(gym.Env):
         return np.array([self.x], np.float32), r, True, False, {}
 
 
-@pytest.mark.parametrize("learner", [SAC, TD3])
+@pytest.mark.parametrize("learner", [SAC, TD3, ACIQN])
 def test_each_agent_learns_a_small_task(learner: type) -> None:
     cfg = OffPolicyConfig(
         algo=learner.algo,
@@ -232,7 +233,7 @@ def test_train_recipe_resumes_and_loads_as_its_method(tmp_path: Path, algo: str)
     assert (out / "demos.safetensors").stat().st_mtime_ns == demos_before
     # the actor is a policy of its method
     from marineformer.config import env_config_for
-    from marineformer.policies import make_policy
+    from marineformer.registry import make_policy
 
     pol = make_policy(f"mf-{algo}", env_config_for("test-2"), 2, out)
     obs = {k: np.zeros((2, *v), np.float32) for k, v in cfg["obs_shapes"].items()}
@@ -260,11 +261,17 @@ def test_shipped_recipes_parse() -> None:
     from marineformer.recipes import build_dataclass, load_recipe
 
     root = Path(__file__).resolve().parents[1] / "configs"
-    recipes = sorted(root.glob("*.toml"))
-    assert recipes
+    recipes = sorted(p for p in root.rglob("*.toml") if "sweeps" not in p.parts)
+    assert len(recipes) >= 14  # the MarineFormer recipes (one a distill recipe) and Lin et al.'s eight
     for path in recipes:
         r = load_recipe(path)
-        algo = r["run"]["algo"]
+        algo = r["run"].get("algo")
+        if algo is None:  # a distill recipe (configs/mf-dagger.toml)
+            from marineformer.distill_cli import recipe_configs
+
+            recipe_configs(r)
+            continue
+        NetworkConfig.from_dict(r.get("network", {}))
         if algo == "ppo":
             build_dataclass(PPOConfig, "ppo", r.get("ppo", {}))
         else:

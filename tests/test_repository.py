@@ -20,7 +20,12 @@ def test_no_machine_paths_in_tracked_files() -> None:
     # this checkout, its siblings' run directories, and the development machine's checkout
     # (spelt from parts, so this file holds no such path itself)
     dev = "/".join(["", "work", ""])
-    needles = [str(ROOT).encode(), f"{ROOT.parent}/runs/".encode(), f"{dev}main/".encode(), f"{dev}runs/".encode()]
+    needles = [
+        str(ROOT).encode(),
+        f"{ROOT.parent}/runs/".encode(),
+        f"{dev}main/".encode(),
+        f"{dev}runs/".encode(),
+    ]
     found = []
     for name in files.splitlines():
         path = ROOT / name
@@ -53,3 +58,40 @@ print(rep["summary"]["episodes"], len(rep["replay"]["episodes"]))
     assert proc.returncode == 0, proc.stderr
     episodes, replayed = (int(x) for x in proc.stdout.split())
     assert episodes == 3 and replayed == 3
+
+
+def test_core_has_no_module_level_import_cycle() -> None:
+    """The core's module-level imports (not those inside functions or under TYPE_CHECKING) form no cycle."""
+    import ast
+
+    src = Path(__file__).resolve().parents[1] / "src"
+    mods = {
+        ".".join(p.relative_to(src).with_suffix("").parts).removesuffix(".__init__"): p
+        for p in (src / "marineformer").rglob("*.py")
+    }
+    graph: dict[str, set[str]] = {}
+    for name, path in mods.items():
+        deps: set[str] = set()
+        for node in ast.parse(path.read_text()).body:  # top level only
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                targets = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            deps |= {t for t in targets if t in mods and t != name}
+        graph[name] = deps
+    state: dict[str, int] = {}
+
+    def visit(n: str, stack: list[str]) -> None:
+        state[n] = 1
+        for d in sorted(graph[n]):
+            if state.get(d) == 1:
+                raise AssertionError("import cycle: " + " -> ".join([*stack[stack.index(d) :], d]))
+            if d not in state:
+                visit(d, [*stack, d])
+        state[n] = 2
+
+    for n in sorted(graph):
+        if n not in state:
+            visit(n, [n])

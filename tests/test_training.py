@@ -16,10 +16,10 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from marineformer.algos import PPOConfig
+from marineformer.checkpoints import load_batch_policy, load_policy
 from marineformer.config import env_config_for
 from marineformer.errors import CheckpointError
-from marineformer.policies import make_policy
-from marineformer.policy import load_batch_policy, load_policy
+from marineformer.registry import make_policy
 from marineformer.training import train
 
 torch.set_num_threads(1)
@@ -274,7 +274,15 @@ def test_a_recipe_sets_the_reward_terms_and_the_network(tmp_path: Path) -> None:
         "[ppo]\nn_steps = 32\nn_epochs = 1\n[network]\nd_model = 16\nnode_hidden = 8\n"
     )
     out = tmp_path / "run"
-    args = ["train", "--config", str(recipe), "--set", "reward.use_ao=false", "--set", "network.no_align=true"]
+    args = [
+        "train",
+        "--config",
+        str(recipe),
+        "--set",
+        "reward.use_ao=false",
+        "--set",
+        "network.no_align=true",
+    ]
     assert main([*args, "--out", str(out), "--no-progress"]) == 0
     cfg = latest_config(out)
     assert cfg["env"]["reward"]["use_ao"] is False and cfg["env"]["reward"]["use_so"] is True

@@ -65,26 +65,45 @@ def declare(
     return node.declare_parameter(name, default, d).value
 
 
+EXECUTOR_ENV = "MARINE_ROS_EXECUTOR"  # "single": rclpy's SingleThreadedExecutor; "events": its EventsExecutor
+EXECUTORS = ("single", "events")
+DEFAULT_EXECUTOR = "single"
+
+
+def make_executor() -> Any:
+    """The executor the nodes spin in, chosen by ``$MARINE_ROS_EXECUTOR`` (default DEFAULT_EXECUTOR)."""
+    kind = os.environ.get(EXECUTOR_ENV, DEFAULT_EXECUTOR) or DEFAULT_EXECUTOR
+    if kind not in EXECUTORS:
+        raise ValueError(f"{EXECUTOR_ENV}={kind!r} is invalid: allowed {', '.join(EXECUTORS)}")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor()
+
+
 def run_node(
     make_node: Callable[[], Any], work: Callable[[Any], None] | None = None, args: list[str] | None = None
 ) -> None:
     """Create the node with ``make_node()`` and run ``work(node)`` (default: spin until shutdown)."""
     import rclpy
     from rclpy.exceptions import NameValidationException, ParameterException
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args)
     node = None
     try:
         try:
             node = make_node()
+            executor = make_executor() if work is None else None
         except (ValueError, OSError, ParameterException, NameValidationException) as exc:
             # bad input at start-up (the core's errors are ValueErrors): one line that says what to fix
             prog = os.path.basename(sys.argv[0]) or "node"
             print(f"{prog}: {type(exc).__name__}: {exc}".replace("\n", " "), file=sys.stderr)
             raise SystemExit(START_FAILED) from None
-        if work is None:
-            executor = SingleThreadedExecutor()
+        if executor is not None:
             executor.add_node(node)
             # spin_once with a timeout, not spin(): rclpy's SIGINT/SIGTERM handler shuts the
             # rcl context down from its own thread without waking a wait that has already
@@ -93,6 +112,7 @@ def run_node(
             while executor.context.ok():
                 executor.spin_once(timeout_sec=SPIN_PERIOD_S)
         else:
+            assert work is not None
             work(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

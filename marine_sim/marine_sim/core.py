@@ -12,6 +12,7 @@ rounding far below float32 resolution, and Δθ = rate·dt is exact for dt = 0.2
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +32,7 @@ class StepPayload:
 
     step: int
     position: np.ndarray  # (2,) float64, map
-    theta: float  # steering heading (rad)
+    theta: float  # steering heading (rad), counter-clockwise from map's x (east)
     velocity: np.ndarray  # (2,) ground velocity V_ego (m/s), map; the observation's float32 values
     water_speed: float  # steering speed v (m/s)
     goal: np.ndarray  # (2,) map
@@ -40,6 +41,7 @@ class StepPayload:
     obstacle_ids: np.ndarray  # (n,) uint32: index of the obstacle in the scene
     predictions: np.ndarray  # (n, K, 2) float32: the tracker's predicted relative positions
     cf: np.ndarray  # (G, G, 2) float32 flow in base_link axes
+    yaw_rate: float = 0.0  # heading rate over the last step (rad/s, counter-clockwise > 0; 0 at the start)
 
 
 class SimCore:
@@ -73,6 +75,7 @@ class SimCore:
         self.obs: dict[str, np.ndarray] | None = None
         self.done = True
         self.last_info: dict[str, Any] = {}
+        self.yaw_rate = 0.0  # wrapped heading change of the last step / dt
         self._idx = np.empty(self.cfg.sensors.max_tracked, dtype=np.int64)
 
     # -- episodes --------------------------------------------------------------------
@@ -90,13 +93,17 @@ class SimCore:
         self.episode = k
         self.done = False
         self.last_info = {}
+        self.yaw_rate = 0.0
         return k
 
     def step(self, action: np.ndarray) -> tuple[float, bool, bool, dict[str, Any]]:
         """Step the env with (Δv, Δθ); returns reward, terminated, truncated, info."""
+        th0 = float(self.env.world.usv_theta[0])
         self.obs, reward, terminated, truncated, info = self.env.step(np.asarray(action).reshape(2))
         self.done = terminated or truncated
         self.last_info = info
+        dth = float(self.env.world.usv_theta[0]) - th0
+        self.yaw_rate = math.atan2(math.sin(dth), math.cos(dth)) / self.cfg.world.dt
         return reward, terminated, truncated, info
 
     # -- what gets published ---------------------------------------------------------
@@ -134,6 +141,7 @@ class SimCore:
             obstacle_ids=ids,
             predictions=pred,
             cf=obs["cf"].copy(),
+            yaw_rate=self.yaw_rate,
         )
 
     # -- commands --------------------------------------------------------------------

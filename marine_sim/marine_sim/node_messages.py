@@ -14,7 +14,7 @@ def step_messages(p: StepPayload, stamp_ns: int, cfg: Any) -> list[tuple[str, An
     """(relative topic name, message) of every sensor topic for one step, all stamped ``stamp_ns``."""
     s = cfg.sensors
     return [
-        (topics.ODOM, codecs.encode_odom(stamp_ns, p.position, p.theta, p.velocity)),
+        (topics.ODOM, codecs.encode_odom(stamp_ns, p.position, p.theta, p.velocity, p.yaw_rate)),
         (topics.WATER_SPEED, codecs.encode_water_speed(stamp_ns, p.water_speed)),
         (topics.SONAR, codecs.encode_sonar(stamp_ns, p.so, s.sonar_range, s.sonar_fov, cfg.world.dt)),
         (topics.OBSTACLES, codecs.encode_obstacles(stamp_ns, p.obstacles, p.obstacle_ids, p.predictions)),

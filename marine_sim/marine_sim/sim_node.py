@@ -96,7 +96,7 @@ class SimNode(Node):
             seed=int(p("seed").value),
             cfg=self.cfg,
         )
-        sq = qos.sensor_qos(self.lock_step)
+        sq = qos.sensor_publisher_qos(self.lock_step)  # REP-2003: the sensor driver publishes reliable
         self.pub = {name: self.create_publisher(msg_class(name), name, sq) for name in topics.SENSOR_TOPICS}
         self.pub_goal = self.create_publisher(msg_class(topics.GOAL), topics.GOAL, qos.LATCHED_QOS)
         self.pub_episode = self.create_publisher(msg_class(topics.EPISODE), topics.EPISODE, qos.LATCHED_QOS)

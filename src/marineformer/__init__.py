@@ -17,8 +17,8 @@ __version__ = "0.1.0"
 
 
 def load_policy(path: Any, **kwargs: Any) -> Any:
-    """Load a shipped policy directory (safetensors + JSON); see :mod:`marineformer.policy`."""
-    from marineformer.policy import load_policy as _load
+    """Load a shipped policy directory (safetensors + JSON); see :mod:`marineformer.checkpoints`."""
+    from marineformer.checkpoints import load_policy as _load
 
     return _load(path, **kwargs)
 

@@ -18,7 +18,7 @@ _COMMAND_MODULES = (
     "marineformer.density",
     "marineformer.bench",
     "marineformer.training",
-    "marineformer.distillation",
+    "marineformer.distill_cli",
     "marineformer.bag_eval",
     "marineformer.sweep",
 )

@@ -33,7 +33,7 @@ def make_node_policy(spec: str | None, cfg: EnvConfig) -> tuple[Any, str, EnvCon
 
     A path that does not exist is refused (CheckpointError), an unknown method too (ConfigError)."""
     from marineformer.nn.methods import SHIPPED, shipped_checkpoint
-    from marineformer.policies import available_methods, make_policy
+    from marineformer.registry import available_methods, make_policy
 
     spec = (spec or "").strip()
     if spec in ("", "default"):
@@ -43,7 +43,7 @@ def make_node_policy(spec: str | None, cfg: EnvConfig) -> tuple[Any, str, EnvCon
         spec = str(shipped_checkpoint(spec))
     path = Path(spec).expanduser()
     if path.exists():
-        from marineformer.policy import load_batch_policy, read_checkpoint
+        from marineformer.checkpoints import load_batch_policy, read_checkpoint
 
         ckpt_cfg = read_checkpoint(path).env_cfg
         # the checkpoint's sensors and limits, the requested test set's obstacles

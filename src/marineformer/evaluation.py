@@ -29,7 +29,7 @@ import numpy as np
 
 from marineformer.config import EVAL_SETS, EnvConfig, env_config_for
 from marineformer.errors import ConfigError
-from marineformer.policies import BatchPolicy, available_methods, make_policy
+from marineformer.registry import BatchPolicy, available_methods, make_policy
 from marineformer.scenes import TEST_SET_SIZE, Scene, fixed_scene
 from marineformer.vector_env import MarineNavVectorEnv
 from marineformer.world import HIT_NAMES, OUTCOME_NAMES
@@ -284,7 +284,7 @@ def evaluate(
         )
     idx = list(range(start, start + episodes))
     scenes = [fixed_scene(test_set, k, cfg) for k in idx]
-    from marineformer.policy import PRECISIONS, MarineBatchPolicy
+    from marineformer.checkpoints import PRECISIONS, MarineBatchPolicy
 
     if precision not in PRECISIONS:
         raise ConfigError(f"--precision {precision!r} is invalid: allowed {', '.join(PRECISIONS)}")

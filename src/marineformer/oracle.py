@@ -20,7 +20,9 @@ collides scores by how late it does; one that ends the horizon scores by the
 distance still to go.
 
 Options that bring its labels closer to what a sensor-only student can explain
-(``marineformer distill --oracle-...``):
+(a distill recipe's ``[oracle]`` table or ``--set oracle.KEY=VALUE``; its ``teacher = "sensor"`` sets
+the first three and ``flow_radius`` to what the sensors show, see
+:data:`marineformer.algos.distill.TEACHERS`):
 
 - ``sense_radius`` / ``static_sense_radius``: plan only around the dynamic /
   static obstacles whose surface is that close at each step (the tracker's and
@@ -119,21 +121,31 @@ class OracleConfig:
     temperature: float = 0.0
 
     def __post_init__(self) -> None:
+        # the messages name the recipe key (a distill recipe's [oracle] table)
+        if not self.horizon >= 1:
+            raise ConfigError(f"oracle.horizon={self.horizon!r}: give a number of steps >= 1")
+        if not self.n_noisy >= 0:
+            raise ConfigError(f"oracle.n_noisy={self.n_noisy!r}: give a number of noisy plans >= 0")
+        for name in ("sense_radius", "static_sense_radius"):
+            r = getattr(self, name)
+            if r is not None and not r > 0:
+                raise ConfigError(f"oracle.{name}={r}: give a radius > 0 (metres) or None (all obstacles)")
+        for name in ("clearance", "smoothness"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"oracle.{name}={getattr(self, name)}: give a value >= 0")
         if not self.temperature >= 0:
             raise ConfigError(
-                f"OracleConfig.temperature={self.temperature}: give a softmin temperature >= 0 (steps of cost)"
+                f"oracle.temperature={self.temperature}: give a softmin temperature >= 0 (steps of cost)"
             )
         if self.predict not in PREDICTIONS:
-            raise ConfigError(f"OracleConfig.predict={self.predict!r}: allowed {', '.join(PREDICTIONS)}")
+            raise ConfigError(f"oracle.predict={self.predict!r}: allowed {', '.join(PREDICTIONS)}")
         m = self.static_sonar_memory
         if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 0):
             raise ConfigError(
-                f"OracleConfig.static_sonar_memory={m!r}: give a number of steps >= 0 (an int) or None"
+                f"oracle.static_sonar_memory={m!r}: give a number of steps >= 0 (an int) or None"
             )
         if self.flow_radius is not None and not self.flow_radius >= 0:
-            raise ConfigError(
-                f"OracleConfig.flow_radius={self.flow_radius}: give a radius >= 0 (metres) or None"
-            )
+            raise ConfigError(f"oracle.flow_radius={self.flow_radius}: give a radius >= 0 (metres) or None")
 
 
 def obstacle_trajectories(cfg: EnvConfig, scene: Scene) -> np.ndarray:
@@ -236,7 +248,23 @@ def _rollout(
             pv = cv
             pth = cth
         x, y, th, v, _, _ = usv_move(
-            wp, x, y, th, v, dv, dth, flow_u, vort_pos, vort_str, src_pos, src_str, kx, ky, known_r, grid, gpose
+            wp,
+            x,
+            y,
+            th,
+            v,
+            dv,
+            dth,
+            flow_u,
+            vort_pos,
+            vort_str,
+            src_pos,
+            src_str,
+            kx,
+            ky,
+            known_r,
+            grid,
+            gpose,
         )
         hit = False
         for i in range(n_static):

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -25,9 +25,11 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 from marineformer.config import EVAL_SETS, env_config_for  # noqa: E402
-from marineformer.env import MarineNavEnv  # noqa: E402
 from marineformer.errors import ConfigError  # noqa: E402
-from marineformer.policies import make_policy  # noqa: E402
+from marineformer.registry import make_policy  # noqa: E402
+
+if TYPE_CHECKING:  # env.render() draws with this module: it imports the env only where it builds one
+    from marineformer.env import MarineNavEnv
 
 __all__ = [
     "OUT_SUFFIXES",
@@ -60,6 +62,8 @@ def record_episode(
     method: str, test_set: str, episode: int, checkpoint: str | Path | None = None
 ) -> EpisodeRecord:
     cfg = env_config_for(test_set)
+    from marineformer.env import MarineNavEnv
+
     env = MarineNavEnv(cfg, test_set=test_set)
     policy = make_policy(method, cfg, 1, checkpoint)
     obs, _ = env.reset(options={"episode": episode})

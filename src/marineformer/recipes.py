@@ -7,7 +7,9 @@ A recipe has one table per config dataclass it sets (``[network]``, ``[offpolicy
     marineformer train --config configs/mf-sac.toml --set offpolicy.batch=64 --out runs/x
 
 ``--set TABLE.KEY=VALUE`` overrides one value (parsed as TOML, so ``true``, ``1e-3`` and
-``"text"`` mean what they say; a bare word is taken as a string). Every key is checked against
+``"text"`` mean what they say; a bare word is taken as a string). A recipe may start from another:
+a top-level ``base = "m-dqn.toml"`` (a path relative to the recipe) loads that one first and
+merges this one's tables over it, key by key. Every key is checked against
 its dataclass (:func:`build_dataclass`): an unknown key, a wrong type or a value out of range is
 one error naming it; :func:`check_layout` checks the tables and the ``[run]`` keys.
 """
@@ -27,15 +29,30 @@ from marineformer.errors import ConfigError
 __all__ = ["load_recipe", "apply_sets", "check_layout", "build_dataclass", "reward_config"]
 
 
-def load_recipe(path: Path | str) -> dict[str, Any]:
-    """Parse a TOML recipe; a missing file or bad TOML is one ConfigError."""
+def load_recipe(path: Path | str, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """Parse a TOML recipe (and its ``base`` chain); a missing file, bad TOML or a base cycle is one ConfigError."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"recipe {p} does not exist: pass a file of configs/ (e.g. configs/mf-sac.toml)")
     try:
-        return tomllib.loads(p.read_text())
+        recipe = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"recipe {p} is not valid TOML: {exc}") from exc
+    base = recipe.pop("base", None)
+    if base is None:
+        return recipe
+    if not isinstance(base, str):
+        raise ConfigError(f"recipe {p}: base={base!r} should be a recipe's path (a string)")
+    base_path = (p.parent / base).resolve()
+    if base_path in _seen or base_path == p.resolve():
+        raise ConfigError(f"recipe {p}: base {base} leads back to itself")
+    out = load_recipe(base_path, (*_seen, p.resolve()))
+    for table, values in recipe.items():
+        if isinstance(values, dict) and isinstance(out.get(table), dict):
+            out[table] = {**out[table], **values}
+        else:
+            out[table] = values
+    return out
 
 
 def _parse_value(text: str) -> Any:
@@ -58,11 +75,16 @@ def apply_sets(recipe: dict[str, Any], sets: list[str]) -> dict[str, Any]:
 
 
 def check_layout(
-    recipe: dict[str, Any], algo_table: str, run_keys: set[str] | frozenset[str]
+    recipe: dict[str, Any],
+    algo_table: str,
+    run_keys: set[str] | frozenset[str],
+    *,
+    other_tables: tuple[str, ...] = ("network", "reward"),
 ) -> dict[str, Any]:
-    """The recipe's tables are [run], ``[algo_table]``, [network], [reward] and [notes], and its [run]
-    keys are among ``run_keys``; returns the [run] table. Anything else is one ConfigError."""
-    tables = ["run", algo_table, "network", "reward"]
+    """The recipe's tables are [run], ``[algo_table]``, ``other_tables`` ([network] and [reward]
+    unless given, e.g. ``("oracle", "network")`` for distill) and [notes], and its [run] keys are
+    among ``run_keys``; returns the [run] table. Anything else is one ConfigError."""
+    tables = ["run", algo_table, *other_tables]
     unknown = sorted(set(recipe) - {*tables, "notes"})
     if unknown:
         use = ", ".join(f"[{t}]" for t in tables)

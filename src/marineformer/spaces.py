@@ -32,7 +32,7 @@ import numpy as np
 
 from marineformer.config import EnvConfig
 
-__all__ = ["EGO_DIM", "OBS_KEYS", "mirror", "observation_space", "action_space", "obs_shapes"]
+__all__ = ["EGO_DIM", "OBS_KEYS", "observation_space", "action_space", "obs_shapes"]
 
 EGO_DIM = 9
 OBS_KEYS = ("ego", "so", "ao", "ao_mask", "cf")
@@ -69,33 +69,3 @@ def action_space(cfg: EnvConfig) -> gym.spaces.Box:
     w = cfg.world
     high = np.array([w.max_delta_v, w.max_delta_theta], dtype=np.float32)
     return gym.spaces.Box(low=-high, high=high, dtype=np.float32)
-
-
-def mirror(
-    obs: dict[str, np.ndarray], actions: np.ndarray, line_angle: float
-) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """The observations and actions of the mirror-image world, reflected in the line through the
-    origin at ``line_angle`` (rad, world frame). Any leading axes; returns new arrays.
-
-    In the USV frame a reflection only turns left into right: the sonar beams run the other way, the
-    tracks' and the flow's lateral (y) components change sign and the flow grid's columns (j, to
-    the left) reverse; Δθ changes sign. The world-frame ego vectors (position, velocity, goal,
-    heading) are reflected. The kinematics, the sensors and the reward are the same under it, so a
-    planner's action in a state mirrors to its action in the mirrored state. The mirrored scene
-    is one of the training distribution where that is symmetric in the line: the arena and start
-    circle (docs/spec.md §1) and the vortex and source signs (§3) are, the uniform stream's attack
-    angle range [a, b] is in the line at (a + b) / 2.
-    """
-    c, s = np.cos(2.0 * line_angle), np.sin(2.0 * line_angle)
-    ego = obs["ego"].copy()
-    for i in (0, 2, 4, 7):  # (p_x, p_y), (V_x, V_y), (g_x, g_y), (cos θ, sin θ)
-        x, y = obs["ego"][..., i], obs["ego"][..., i + 1]
-        ego[..., i], ego[..., i + 1] = c * x + s * y, s * x - c * y
-    ao = obs["ao"].copy()
-    ao[..., 1::2] *= -1.0  # y, vy and the predicted y_k: the odd features (the radius is the last, even)
-    cf = obs["cf"][..., ::-1, :].copy()
-    cf[..., 1] *= -1.0
-    out = {**obs, "ego": ego, "so": obs["so"][..., ::-1, :].copy(), "ao": ao, "cf": cf}
-    act = actions.copy()
-    act[..., 1] *= -1.0
-    return out, act

@@ -39,10 +39,10 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from marineformer.algos.ppo import PPO, PPOConfig, RolloutStats
+from marineformer.checkpoints import CHECKPOINT_FORMAT, read_checkpoint, resolve_checkpoint
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError, RunInterrupted
 from marineformer.nn.marineformer import NetworkConfig, RunningNorm, add_node_options, node_options
-from marineformer.policy import CHECKPOINT_FORMAT, read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
 
 __all__ = [
@@ -54,7 +54,7 @@ __all__ = [
     "METHOD_OF_ARCH",
 ]
 
-METHOD_OF_ARCH = {"marineformer": "mf-ppo", "gru": "ppo-gru", "mlp": "mlp-ppo"}
+METHOD_OF_ARCH = {"marineformer": "mf-ppo", "gru": "ppo-gru", "mlp": "mlp-ppo", "lin": "lin-ppo"}
 KEEP_CHECKPOINTS = 2
 
 
@@ -152,7 +152,7 @@ def load_training_state(ppo: PPO, ckpt_dir: Path) -> dict[str, Any]:
     ckpt = read_checkpoint(ckpt_dir)
     if ckpt.net_cfg != ppo.net_cfg:
         raise CheckpointError(f"{ckpt.path}: its network config {ckpt.net_cfg} differs from {ppo.net_cfg}")
-    from marineformer.policy import build_from_checkpoint
+    from marineformer.checkpoints import build_from_checkpoint
 
     ppo.policy.load_state_dict(build_from_checkpoint(ckpt).state_dict())
     try:
@@ -285,7 +285,7 @@ def train(
         if start_cfg is not None and "init" in start_cfg:
             meta["init"] = start_cfg["init"]
     if init_ckpt is not None:
-        from marineformer.policy import _check_obs_layout, build_from_checkpoint
+        from marineformer.checkpoints import _check_obs_layout, build_from_checkpoint
 
         _check_obs_layout(init_ckpt, env_cfg)
         ppo.policy.load_state_dict(build_from_checkpoint(init_ckpt).state_dict())
@@ -363,9 +363,10 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--algo",
-        choices=["ppo", "sac", "td3"],
+        choices=["ppo", "sac", "td3", "dqn", "iqn", "aciqn"],
         default=None,
-        help="ppo (default), or the off-policy sac / td3 (marineformer.training_offpolicy)",
+        help="ppo (default), or off-policy: sac / td3, and dqn / iqn / aciqn (Lin et al.'s agents, "
+        "with --arch lin) (marineformer.training_offpolicy)",
     )
     p.add_argument(
         "--config",

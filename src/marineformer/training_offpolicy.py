@@ -35,24 +35,29 @@ import numpy as np
 import torch
 from safetensors.torch import load_file
 
-from marineformer.algos.offpolicy import OffPolicy, OffPolicyConfig
+from marineformer.algos.offpolicy import ALGOS, OffPolicy, OffPolicyConfig
+from marineformer.checkpoints import read_checkpoint, resolve_checkpoint
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.demonstrations import run_demonstrations
 from marineformer.errors import CheckpointError, ConfigError, RunInterrupted
 from marineformer.nn.marineformer import NetworkConfig
-from marineformer.policy import read_checkpoint, resolve_checkpoint
 from marineformer.spaces import obs_shapes
 
-__all__ = ["train_offpolicy", "run_cli", "METHOD_OF"]
+__all__ = ["train_offpolicy", "run_cli", "method_of", "LIN_METHODS"]
 
-METHOD_OF = {
-    ("sac", "marineformer"): "mf-sac",
-    ("td3", "marineformer"): "mf-td3",
-    ("sac", "gru"): "gru-sac",
-    ("td3", "gru"): "gru-td3",
-    ("sac", "mlp"): "mlp-sac",
-    ("td3", "mlp"): "mlp-td3",
-}
+# Lin et al.'s agents (arch "lin"): the method of each algorithm; "+ velocity" (the flow grid
+# in the input, network.no_flow = false) appends "-vel"
+LIN_METHODS = {"dqn": "m-dqn", "iqn": "m-a-iqn", "aciqn": "m-ac-iqn", "sac": "m-sac"}
+_ARCH_PREFIX = {"marineformer": "mf", "gru": "gru", "mlp": "mlp"}
+
+
+def method_of(algo: str, net_cfg: NetworkConfig) -> str:
+    """The method name a trained run is registered under (``--method``, Table I)."""
+    if net_cfg.arch == "lin":
+        if algo not in LIN_METHODS:
+            raise ConfigError(f"network.arch='lin' runs {sorted(LIN_METHODS)}, not {algo!r}")
+        return LIN_METHODS[algo] + ("" if net_cfg.no_flow else "-vel")
+    return f"{_ARCH_PREFIX[net_cfg.arch]}-{algo}"
 
 
 def _learner_class(algo: str) -> type[OffPolicy]:
@@ -60,6 +65,14 @@ def _learner_class(algo: str) -> type[OffPolicy]:
         from marineformer.algos.sac import SAC
 
         return SAC
+    if algo in ("dqn", "iqn"):
+        from marineformer.algos.value import ValueLearner
+
+        return ValueLearner
+    if algo == "aciqn":
+        from marineformer.algos.aciqn import ACIQN
+
+        return ACIQN
     from marineformer.algos.td3 import TD3
 
     return TD3
@@ -76,7 +89,7 @@ def save_offpolicy_checkpoint(
     tensors, train_meta = learner.train_state()
     config = {
         "algo": learner.algo,
-        "method": METHOD_OF[(learner.algo, learner.net_cfg.arch)],
+        "method": method_of(learner.algo, learner.net_cfg),
         "network": learner.net_cfg.to_dict(),
         "env": env_cfg.to_dict(),
         "offpolicy": learner.cfg.to_dict(),
@@ -98,7 +111,7 @@ def save_offpolicy_checkpoint(
 
 
 def _load_offpolicy_state(learner: OffPolicy, ckpt_dir: Path) -> dict[str, Any]:
-    from marineformer.policy import build_from_checkpoint
+    from marineformer.checkpoints import build_from_checkpoint
 
     ckpt = read_checkpoint(ckpt_dir)
     learner.actor.load_state_dict(build_from_checkpoint(ckpt).state_dict())
@@ -161,7 +174,7 @@ def train_offpolicy(
     actor = None
     init_meta: dict[str, Any] | None = start_cfg.get("init") if start_cfg else None
     if init is not None and not resume:
-        from marineformer.policy import _check_obs_layout, build_from_checkpoint
+        from marineformer.checkpoints import _check_obs_layout, build_from_checkpoint
 
         ck = read_checkpoint(resolve_checkpoint(init))
         _check_obs_layout(ck, env_cfg)
@@ -321,9 +334,10 @@ def run_cli(args: argparse.Namespace) -> int:
         "threads": args.threads or None,
     }
     settings = {**RUN_DEFAULTS, **run, **{k: v for k, v in given.items() if v is not None}}
-    if settings["algo"] not in ("sac", "td3"):
+    if settings["algo"] not in ALGOS:
         raise ConfigError(
-            f"[run] algo={settings['algo']!r}: recipes and --set drive sac / td3 runs; PPO takes its options on the command line"
+            f"[run] algo={settings['algo']!r} is not an off-policy algorithm {ALGOS}; PPO recipes run through "
+            'marineformer train --config with [run] algo = "ppo"'
         )
     for key in ("steps", "num_envs", "checkpoint_every"):
         if not isinstance(settings[key], int) or isinstance(settings[key], bool) or settings[key] < 1:

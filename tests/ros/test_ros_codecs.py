@@ -195,7 +195,7 @@ def test_rebuilt_observation_equals_env_observation(test_set: str, episode: int)
     """The policy node's observation from the simulator's messages is the env's, bit for bit."""
     from marine_sim.core import SimCore
 
-    from marineformer.policies import make_policy
+    from marineformer.registry import make_policy
 
     core = SimCore(test_set, start=episode, count=1)
     core.next_episode()

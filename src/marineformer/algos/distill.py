@@ -1,10 +1,10 @@
 """DAgger from the privileged planner: a sensor-only student imitates :mod:`marineformer.oracle`.
 
 The oracle knows the obstacles' future, the whole current and every static
-obstacle; the student (MarineFormer, GRU or MLP) sees only the observation.
-Round 0 lets the oracle drive (behaviour cloning data), or an existing policy
-(``DistillConfig.first_driver``: the run then starts from the states that policy
-reaches, as when DAgger is warm-started from an earlier student); later rounds let the
+obstacle (the "privileged" teacher), or only what the student's sensors show (the
+"sensor" teacher, :data:`TEACHERS`); the student (MarineFormer, GRU or MLP) sees only
+the observation.
+Round 0 lets the oracle drive (behaviour cloning data); later rounds let the
 student drive and the oracle label the states the student reaches (Ross et al.,
 2011), so the student learns to recover from its own mistakes. Every round
 retrains on all data gathered so far.
@@ -24,9 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import warnings
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,46 +36,42 @@ from marineformer.algos.common.buffers import obs_to_tensor
 from marineformer.algos.common.distributions import scale_action
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
-from marineformer.nn.marineformer import ActorCritic, BinnedActionHead
+from marineformer.nn.marineformer import ActorCritic
 from marineformer.oracle import OracleConfig, OracleLabeler
-from marineformer.spaces import mirror, obs_shapes
+from marineformer.spaces import obs_shapes
 
 __all__ = [
-    "FIT_PRECISIONS",
     "LR_SCHEDULES",
+    "REMOVED_OPTIONS",
+    "TEACHERS",
     "DistillConfig",
     "Dataset",
     "Distiller",
     "Stopped",
-    "cpu_bf16_units",
+    "removed_options_in_use",
     "sample_windows",
+    "teacher_oracle",
 ]
 
 LR_SCHEDULES = ("constant", "cosine")
-FIT_PRECISIONS = ("fp32", "bf16")
-BF16_UNITS = ("avx512_bf16", "amx_bf16")
+# options tried and dropped (git history has them), as older runs record them, with the value that
+# left them off: DistillConfig.from_dict ignores them, removed_options_in_use names those a run used
+REMOVED_OPTIONS: dict[str, Any] = {
+    "student_noise": 0.0,
+    "first_driver": None,
+    "first_driver_rounds": 1,
+    "fit_precision": "fp32",
+    "mirror_prob": 0.0,
+    "newest_share": 0.0,
+}
 
 
-def cpu_bf16_units(cpuinfo: str = "/proc/cpuinfo") -> list[str] | None:
-    """The CPU's bfloat16 instruction sets named in ``cpuinfo`` (None: no such file, e.g. not Linux)."""
-    try:
-        with open(cpuinfo) as f:
-            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
-    except OSError:
-        return None
-    return [u for u in BF16_UNITS if u in flags]
-
-
-def warn_slow_bf16(units: list[str] | None) -> None:
-    """Warn that a bf16 fit on a CPU without BF16 units is emulated (several times slower than float32)."""
-    if units is not None and not units:
-        warnings.warn(
-            "--fit-precision bf16 on a CPU without BF16 units (/proc/cpuinfo names neither avx512_bf16 "
-            "nor amx_bf16): bfloat16 is emulated and a fit step runs several times slower than in float32 "
-            "(`python bench/distill.py` times both here); drop --fit-precision bf16 on this machine",
-            RuntimeWarning,
-            stacklevel=3,
-        )
+def removed_options_in_use(distill_cfg: dict[str, Any]) -> list[str]:
+    """``key=value`` of each removed option that a recorded ``distill`` config had on."""
+    used = [f"{k}={distill_cfg[k]!r}" for k, off in REMOVED_OPTIONS.items() if distill_cfg.get(k, off) != off]
+    if distill_cfg.get("first_driver") is None:  # the driver's rounds mean nothing without a driver
+        used = [u for u in used if not u.startswith("first_driver_rounds=")]
+    return used
 
 
 class Stopped(KeyboardInterrupt):
@@ -103,17 +97,11 @@ class DistillConfig:
     window: int = 32  # loss steps per window (after the context)
     learning_rate: float = 1e-3
     max_grad_norm: float = 1.0
-    student_noise: float = 0.0  # std of the student's action noise while it drives (pre-scaling units)
     # label Δv by the change it makes, clip(v + Δv, 0, v_max) − v: at full speed "+0.1" and "0" do the
     # same, and a planner returns either, which the student cannot tell apart. False in runs written
     # before the option existed (see from_dict): their data keeps the planner's own Δv.
     effective_labels: bool = True
     oracle: OracleConfig = OracleConfig(horizon=60, n_noisy=24, clearance=0.3)
-    # a checkpoint (directory) whose policy drives round 0 instead of the oracle; None: the oracle
-    first_driver: str | None = None
-    # rounds the first driver drives (0 .. first_driver_rounds-1): several rounds of its states,
-    # each checkpointed, so that a killed run gathering many labels loses one round's worth
-    first_driver_rounds: int = 1
     # gradient steps of round r: round_grad_steps[r], and grad_steps after its end (() : always
     # grad_steps). (0, 0, 0, 16000) gathers four rounds and fits once, on all of them
     round_grad_steps: tuple[int, ...] = ()
@@ -128,29 +116,11 @@ class DistillConfig:
     # (seed, round) and each such stretch of the fit from (seed, round, stretch): a run killed and
     # resumed then ends with the same weights as one never stopped (tested)
     fit_checkpoint_steps: int = 0
-    # the fits' forward and backward: "fp32", or "bf16" (CPU autocast: the matrix products in
-    # bfloat16, on the CPU's BF16/AMX units where it has them; weights, Adam, the input normaliser
-    # and the loss stay float32). Only the fits: the student drives and is saved in float32
-    fit_precision: str = "fp32"
-    # each window of a fit is, with this probability, replaced by its mirror image
-    # (:func:`marineformer.spaces.mirror`, in the line that halves the uniform stream's attack-angle
-    # range): labelled states the planner never had to visit, at no labelling cost. 0: off
-    mirror_prob: float = 0.0
-    # the share of each fit batch's windows drawn from the newest round's labels alone (the rest from
-    # all labels so far): the states the latest student drove through, nearest those it will meet.
-    # 0: every window from all labels
-    newest_share: float = 0.0
 
     def validate(self) -> DistillConfig:
         for name in ("num_envs", "first_round_labels", "round_labels", "rounds", "batch", "window"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"distill.{name}={getattr(self, name)} is invalid: allowed >= 1")
-        if not self.student_noise >= 0:
-            raise ConfigError(f"distill.student_noise={self.student_noise} is invalid: allowed >= 0")
-        if self.first_driver_rounds < 1:
-            raise ConfigError(
-                f"distill.first_driver_rounds={self.first_driver_rounds} is invalid: allowed >= 1"
-            )
         if any(n < 0 for n in self.round_grad_steps):
             raise ConfigError(f"distill.round_grad_steps={list(self.round_grad_steps)}: each must be >= 0")
         if self.lr_schedule not in LR_SCHEDULES:
@@ -162,14 +132,6 @@ class DistillConfig:
                 f"distill.min_learning_rate={self.min_learning_rate}: give 0 < min_learning_rate <= "
                 f"learning_rate ({self.learning_rate})"
             )
-        if self.fit_precision not in FIT_PRECISIONS:
-            raise ConfigError(
-                f"distill.fit_precision={self.fit_precision!r} is invalid: allowed {', '.join(FIT_PRECISIONS)}"
-            )
-        if not 0.0 <= self.newest_share <= 1.0:
-            raise ConfigError(f"distill.newest_share={self.newest_share} is invalid: allowed 0 .. 1")
-        if not 0.0 <= self.mirror_prob <= 1.0:
-            raise ConfigError(f"distill.mirror_prob={self.mirror_prob} is invalid: allowed 0 .. 1")
         if self.label_threads < 1:
             raise ConfigError(f"distill.label_threads={self.label_threads} is invalid: allowed >= 1")
         if self.fit_checkpoint_steps < 0:
@@ -196,7 +158,10 @@ class DistillConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DistillConfig:
-        d = dict(data)
+        """Inverse of :meth:`to_dict`. The removed options (:data:`REMOVED_OPTIONS`) an older run
+        records are dropped, whatever their value: the planner and the fit settings still read
+        (a resume refuses a run that had one on, see :func:`removed_options_in_use`)."""
+        d = {k: v for k, v in data.items() if k not in REMOVED_OPTIONS}
         d.setdefault("effective_labels", False)  # runs written before the option
         if "round_grad_steps" in d:
             d["round_grad_steps"] = tuple(int(n) for n in d["round_grad_steps"])
@@ -206,6 +171,44 @@ class DistillConfig:
                 o["noise"] = tuple(o["noise"])
             d["oracle"] = OracleConfig(**o)
         return cls(**d).validate()
+
+
+# the planner's knowledge of the world, by teacher ([oracle] teacher = "..." of a distill recipe,
+# ``--teacher``): each preset's values over DistillConfig().oracle (horizon 60, 24 noisy plans,
+# 0.3 m margin); any other [oracle] key overrides the preset's value
+TEACHERS: dict[str, dict[str, Any]] = {
+    # everything: the dynamic obstacles' recorded future, every static obstacle, the whole current
+    # (OracleConfig's defaults for what the planner knows)
+    "privileged": {},
+    # only what the student's sensors give (config.SensorConfig): the dynamic obstacles whose
+    # surface is within the tracker's 5 m, extrapolated at constant velocity as the tracker
+    # predicts them; the static obstacles within the sonar's 5 m that a beam returns from at this
+    # step; the current within 2.5 m of the USV (the flow grid covers 5 m x 5 m around it), and
+    # beyond that the current at the disc's nearest point. The teacher of every shipped mf-dagger
+    # student since models/mf-dagger2 (docs/experiments.md; experiments/failure_analysis.py section 4)
+    "sensor": {
+        "sense_radius": 5.0,
+        "predict": "constant_velocity",
+        "static_sense_radius": 5.0,
+        "static_sonar_memory": 0,
+        "flow_radius": 2.5,
+    },
+}
+
+
+def teacher_oracle(values: dict[str, Any]) -> OracleConfig:
+    """The planner of a distill recipe's ``[oracle]`` table: its ``teacher`` preset (:data:`TEACHERS`,
+    default "privileged") with the table's other keys over it, each checked (one ConfigError naming
+    ``oracle.KEY``)."""
+    from marineformer.recipes import build_dataclass
+
+    values = dict(values)
+    teacher = values.pop("teacher", "privileged")
+    if not isinstance(teacher, str) or teacher not in TEACHERS:
+        raise ConfigError(f"oracle.teacher={teacher!r} is unknown: allowed {', '.join(TEACHERS)}")
+    base = dataclasses.replace(DistillConfig().oracle, **TEACHERS[teacher])
+    oracle: OracleConfig = build_dataclass(OracleConfig, "oracle", values, base=base)
+    return oracle
 
 
 def sample_windows(
@@ -292,13 +295,11 @@ class Distiller:
         # fused: one kernel for all parameters (the per-tensor loop took ~4 ms of a ~90 ms CPU fit
         # step). A resumed run keeps the setting its checkpoint saved with its param groups.
         self.optimizer = torch.optim.Adam(policy.parameters(), lr=self.cfg.learning_rate, fused=True)
-        self.generator = torch.Generator().manual_seed(seed)
         self.rng = np.random.default_rng(seed)
         space = env.single_action_space
         self.low = space.low.astype(np.float32)
         self.high = space.high.astype(np.float32)
         self.labeler = OracleLabeler(env.world, self.cfg.oracle, threads=self.cfg.label_threads)
-        self._driver: Any = None
         self.env_steps = 0
         self.normalised = 0  # labelled steps already folded into the input normaliser
         self.round = 0
@@ -307,12 +308,6 @@ class Distiller:
         # the round in progress once its labels are in: collection record, fit steps done, and so on
         # (what a checkpoint inside the fit saves; set by a resume to continue that fit)
         self.fit_progress: dict[str, Any] | None = None
-        self.newest_from = 0  # where the newest round's labels begin in :attr:`data` (set by each round)
-        # label while the student (or a driver) acts, in a thread: the same labels and actions as
-        # one after the other (tested); off: on 2 cores the threads contend and it is slower
-        # (bench/distill.py's collect, 0.85x); it may pay where the planner's threads leave cores idle
-        self.overlap = False
-        self._labelling: ThreadPoolExecutor | None = None
         # set (by a SIGINT handler) to stop at the next safe point of a round with :class:`Stopped`
         self.stop = False
         self.progress = False  # a tqdm bar of the labelled steps on stderr while collecting
@@ -322,30 +317,18 @@ class Distiller:
         self.labeler.start(i, seed=self.seed * 7_919 + self._episodes_started)
         self._episodes_started += 1
 
-    def first_driver(self) -> Any:
-        """The policy of ``cfg.first_driver`` for this env's batch (refused if its observations differ)."""
-        from marineformer.policy import load_batch_policy
-
-        assert self.cfg.first_driver is not None
-        if self._driver is None:
-            self._driver = load_batch_policy(
-                self.cfg.first_driver, num_envs=self.env.num_envs, env_cfg=self.env_cfg
-            )
-        return self._driver
-
     @torch.inference_mode()
-    def collect(self, labels: int, oracle_drives: bool, driver: Any = None) -> dict[str, float]:
+    def collect(self, labels: int, oracle_drives: bool) -> dict[str, float]:
         """Run episodes until ``labels`` steps are labelled; complete episodes only (the last may be cut).
 
-        ``driver``: a :class:`marineformer.policies.BatchPolicy` that drives instead of the student.
-        With :attr:`progress`, a bar of the labelled steps on stderr; once :attr:`stop` is set, the
+        The oracle drives (``oracle_drives``) or the student does. With :attr:`progress`, a bar of the labelled steps on stderr; once :attr:`stop` is set, the
         next env step raises :class:`Stopped` with the data and counters as they were here.
         """
         from tqdm import tqdm
 
         self.policy.eval()
         at_start = (self.data.size, self.env_steps, self._episodes_started)
-        who = "the planner" if oracle_drives else "the first driver" if driver is not None else "the student"
+        who = "the planner" if oracle_drives else "the student"
         bar = tqdm(
             total=labels,
             desc=f"round {self.round}: labelled steps ({who} drives)",
@@ -355,14 +338,14 @@ class Distiller:
             dynamic_ncols=True,
         )
         try:
-            return self._collect(labels, oracle_drives, driver, bar)
+            return self._collect(labels, oracle_drives, bar)
         except Stopped:
             self.data.size, self.env_steps, self._episodes_started = at_start
             raise
         finally:
             bar.close()
 
-    def _collect(self, labels: int, oracle_drives: bool, driver: Any, bar: Any) -> dict[str, float]:
+    def _collect(self, labels: int, oracle_drives: bool, bar: Any) -> dict[str, float]:
         """:meth:`collect`'s episodes, its progress on ``bar``."""
         env, E = self.env, self.env.num_envs
         bb, pol = self.policy.backbone, self.policy
@@ -371,8 +354,6 @@ class Distiller:
             self._start(slot)
         state = bb.initial_state(E)
         starts = torch.ones(E, dtype=torch.bool)
-        if driver is not None:
-            driver.reset(np.ones(E, np.bool_))  # every env starts a new episode (the driver may be reused)
         ep_obs: list[list[dict[str, np.ndarray]]] = [[] for _ in range(E)]
         ep_lab: list[list[np.ndarray]] = [[] for _ in range(E)]
         got = 0
@@ -382,33 +363,13 @@ class Distiller:
             if self.stop:
                 raise Stopped
             live = env.live.copy()
-            # where the student or a driver acts, the planner labels the same states meanwhile, in a
-            # thread (its numba code releases the GIL): neither reads what the other computes
-            labelling = (
-                self._labels_pool().submit(self.labeler.act, live)
-                if self.overlap and not oracle_drives
-                else None
-            )
-            teacher = (
-                self._effective(self.labeler.act(live)) if labelling is None else None
-            )  # (E, 2) env units
-            if oracle_drives or driver is not None:
-                if self.cfg.student_noise > 0:  # the same draws as when the student drives
-                    torch.randn((E, 2), generator=self.generator)
-                if oracle_drives:
-                    assert teacher is not None
-                    act = teacher.astype(np.float32)
-                else:
-                    act = np.asarray(driver.act(obs), np.float32)
+            teacher = self._effective(self.labeler.act(live))  # (E, 2) env units
+            if oracle_drives:
+                act = teacher.astype(np.float32)
             else:
                 feat, state = bb.step(obs_to_tensor(obs), starts, state)
                 mean, _ = pol.heads(feat)
-                if self.cfg.student_noise > 0:
-                    mean = mean + self.cfg.student_noise * torch.randn(mean.shape, generator=self.generator)
                 act = scale_action(mean, self.low, self.high)
-            if labelling is not None:
-                teacher = self._effective(labelling.result())
-            assert teacher is not None
             u_teacher = np.clip((2.0 * (teacher - self.low) / (self.high - self.low) - 1.0), -1.0, 1.0)
             self.labeler.applied(act, live)
             for i in np.flatnonzero(live):
@@ -420,8 +381,6 @@ class Distiller:
             self.env_steps += int(live.sum())
             done = (term | trunc) & live
             starts = torch.as_tensor(done)
-            if driver is not None:
-                driver.reset(done)
             for i in np.flatnonzero(done):
                 self._flush(ep_obs, ep_lab, int(i))
                 o = int(info["outcome"][i])
@@ -441,11 +400,6 @@ class Distiller:
             teacher[:, 0] = np.clip(v + teacher[:, 0], 0.0, self.env_cfg.world.max_steer_speed) - v
         return teacher
 
-    def _labels_pool(self) -> ThreadPoolExecutor:
-        if self._labelling is None:
-            self._labelling = ThreadPoolExecutor(1, thread_name_prefix="labels")
-        return self._labelling
-
     def _flush(
         self, ep_obs: list[list[dict[str, np.ndarray]]], ep_lab: list[list[np.ndarray]], i: int
     ) -> None:
@@ -463,28 +417,9 @@ class Distiller:
         d, cfg = self.data, self.cfg
         rng = self.rng if rng is None else rng
         ctx = self.policy.backbone.context_len
-        # windows from the newest round alone (none while it is shorter than one window)
-        n_new = round(cfg.newest_share * cfg.batch) if d.size - self.newest_from >= ctx + cfg.window else 0
-        idx, starts_np, mask = sample_windows(d.starts[: d.size], ctx, cfg.window, cfg.batch - n_new, rng)
-        if n_new > 0:
-            at = self.newest_from
-            i2, s2, m2 = sample_windows(d.starts[at : d.size], ctx, cfg.window, n_new, rng)
-            idx, starts_np = np.concatenate([idx, i2 + at], 1), np.concatenate([starts_np, s2], 1)
-            mask = np.concatenate([mask, m2], 1)
-        obs_np = {k: v[idx] for k, v in d.obs.items()}
-        labels = d.labels[idx]
-        if cfg.mirror_prob > 0:  # (drawn only then: runs without it keep their batches)
-            flip = rng.random(cfg.batch) < cfg.mirror_prob
-            if flip.any():
-                lo, hi = self.env_cfg.flow.attack_angle_range
-                m_obs, m_lab = mirror(
-                    {k: v[:, flip] for k, v in obs_np.items()}, labels[:, flip], 0.5 * (lo + hi)
-                )
-                for k, v in m_obs.items():
-                    obs_np[k][:, flip] = v
-                labels[:, flip] = m_lab
-        obs = {k: torch.from_numpy(v) for k, v in obs_np.items()}
-        return obs, torch.from_numpy(starts_np), torch.from_numpy(labels), torch.from_numpy(mask)
+        idx, starts_np, mask = sample_windows(d.starts[: d.size], ctx, cfg.window, cfg.batch, rng)
+        obs = {k: torch.from_numpy(v[idx]) for k, v in d.obs.items()}
+        return obs, torch.from_numpy(starts_np), torch.from_numpy(d.labels[idx]), torch.from_numpy(mask)
 
     def fit(
         self,
@@ -513,11 +448,6 @@ class Distiller:
         losses: list[float] = []
         lr0, lr1 = self.cfg.learning_rate, self.cfg.min_learning_rate
         every = self.cfg.fit_checkpoint_steps
-        bf16 = self.cfg.fit_precision == "bf16"
-        if bf16 and grad_steps > start:
-            warn_slow_bf16(cpu_bf16_units())
-        head = pol.actor_mean
-        binned = isinstance(head, BinnedActionHead)
         rng = None
         for k in range(start, grad_steps):
             if self.stop:  # between two steps: save the ones done, then stop
@@ -532,18 +462,9 @@ class Distiller:
                 for group in self.optimizer.param_groups:
                     group["lr"] = lr1 + 0.5 * (lr0 - lr1) * (1.0 + math.cos(math.pi * k / grad_steps))
             obs, starts, y, mask = self._batch(rng)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                feat = bb.sequence(obs, starts)
-                # binned: cross-entropy over the action bins; else the action mean
-                out = head.loss(feat, y) if isinstance(head, BinnedActionHead) else head(feat)
-            if binned:
-                err = out.float()
-            else:
-                mean = out.float()  # the loss in float32
-                clipped = mean.clamp(-1.0, 1.0)
-                err = (clipped - y).square().sum(-1) + 0.01 * (mean.abs() - 1.0).clamp(min=0.0).square().sum(
-                    -1
-                )
+            mean = pol.actor_mean(bb.sequence(obs, starts))
+            clipped = mean.clamp(-1.0, 1.0)
+            err = (clipped - y).square().sum(-1) + 0.01 * (mean.abs() - 1.0).clamp(min=0.0).square().sum(-1)
             m = mask.float()
             loss = (err * m).sum() / m.sum().clamp(min=1.0)
             self.optimizer.zero_grad(set_to_none=True)
@@ -564,53 +485,23 @@ class Distiller:
         """Gradient steps after round ``r`` (``round_grad_steps``, then ``grad_steps``)."""
         return self.cfg.grad_steps_of(r)
 
-    def run_round(
-        self,
-        on_fit_checkpoint: Callable[[Distiller], None] | None = None,
-        reuse: tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, dict[str, float]] | None = None,
-    ) -> dict[str, float]:
+    def run_round(self, on_fit_checkpoint: Callable[[Distiller], None] | None = None) -> dict[str, float]:
         """One DAgger round: collect (oracle drives in round 0), then fit on everything.
 
         ``on_fit_checkpoint(self)`` is called inside the fit every ``cfg.fit_checkpoint_steps``
         steps, with :attr:`fit_progress` up to date (what a checkpoint there must keep). A round
         whose ``fit_progress`` a resume restored skips its collection and continues the fit.
-        ``reuse`` = (obs, starts, labels, that round's record): labels another run collected with
-        the same driver and planner take the place of the collection (its time is in the record).
         """
         t0 = time.perf_counter()
         part = self.fit_progress
-        if reuse is not None:
-            obs, starts, labels, done_rec = reuse
-            data_from = self.data.size
-            self.data.add_block(obs, starts, labels)
-            self.env_steps += int(labels.shape[0])
-            # the labeler seeds episodes by their count: go on as that run did (if it recorded it)
-            self._episodes_started = int(done_rec.get("episodes_started", self._episodes_started))
-            part = {
-                "round": self.round,
-                "data_from": data_from,
-                "collect": {
-                    "labels": float(labels.shape[0]),
-                    "success_rate": float(done_rec["driver_success_rate"]),
-                },
-                "collect_s": float(done_rec["collect_s"]),
-                "data_saved": True,
-                "step": 0,
-                "fit_s": 0.0,
-                "loss_sum": 0.0,
-                "loss_steps": 0,
-            }
-        elif part is None or int(part["round"]) != self.round:
+        if part is None or int(part["round"]) != self.round:
             first = self.round == 0
             n = self.cfg.first_round_labels if first else self.cfg.round_labels
             data_from = self.data.size
             if self.cfg.fit_checkpoint_steps > 0:  # as a resume reseeds them
                 self.rng = np.random.default_rng([self.seed, self.round])
-                self.generator.manual_seed(int(self.rng.integers(2**62)))
-            if self.cfg.first_driver is not None and self.round < self.cfg.first_driver_rounds:
-                col = self.collect(n, oracle_drives=False, driver=self.first_driver())
-            else:
-                col = self.collect(n, oracle_drives=first)
+                self.rng.integers(2**62)  # (this draw seeded a removed option: kept, so runs draw as before)
+            col = self.collect(n, oracle_drives=first)
             part = {
                 "round": self.round,
                 "data_from": data_from,
@@ -622,7 +513,6 @@ class Distiller:
                 "loss_steps": 0,
             }
         self.fit_progress = part
-        self.newest_from = int(part["data_from"])
         done, fit_s0 = int(part["step"]), float(part["fit_s"])
         loss0, n0 = float(part["loss_sum"]), int(part["loss_steps"])
         t1 = time.perf_counter()

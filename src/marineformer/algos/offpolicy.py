@@ -55,14 +55,15 @@ from marineformer.nn.marineformer import ActorCritic, Backbone, NetworkConfig, b
 
 __all__ = ["OffPolicyConfig", "OffPolicy", "TwinQ", "ALGOS"]
 
-ALGOS = ("sac", "td3")
+ALGOS = ("sac", "td3", "dqn", "iqn", "aciqn")
 
 
 @dataclass(frozen=True)
 class OffPolicyConfig:
-    """Hyperparameters of SAC and TD3 (one dataclass; ``algo`` picks the actor's rules)."""
+    """Hyperparameters of SAC, TD3 and Lin et al.'s DQN / IQN / AC-IQN (one dataclass; ``algo``
+    picks the learner: :mod:`.sac`, :mod:`.td3`, :mod:`.value`, :mod:`.aciqn`)."""
 
-    algo: str = "sac"  # "sac" or "td3"
+    algo: str = "sac"  # "sac", "td3", "dqn", "iqn" or "aciqn"
     gamma: float = 0.99  # discount
     tau: float = 0.005  # Polyak rate of the target networks
     actor_lr: float = 3e-4  # Adam learning rate of the actor (and its backbone)
@@ -92,6 +93,15 @@ class OffPolicyConfig:
     policy_noise: float = 0.2  # target-policy smoothing noise std
     noise_clip: float = 0.5  # its clip
     policy_delay: int = 2  # critic updates per actor (and target) update
+    # DQN / IQN / AC-IQN
+    n_quantiles: int = 32  # IQN: quantile fractions sampled per row, for the online and the target side
+    huber_kappa: float = 1.0  # the quantile (and DQN) Huber loss's threshold
+    epsilon_start: float = 1.0  # DQN / IQN: ε-greedy exploration, from this ...
+    epsilon_end: float = 0.05  # ... to this ...
+    epsilon_steps: int = 100_000  # ... linearly over these env steps
+    target_update: int = (
+        0  # DQN / IQN: copy the online net to the target every N gradient steps (0: Polyak tau)
+    )
 
     def validate(self) -> OffPolicyConfig:
         checks = {
@@ -121,6 +131,12 @@ class OffPolicyConfig:
             "policy_noise": self.policy_noise >= 0,
             "noise_clip": self.noise_clip >= 0,
             "policy_delay": self.policy_delay >= 1,
+            "n_quantiles": 1 <= self.n_quantiles <= 256,
+            "huber_kappa": self.huber_kappa > 0,
+            "epsilon_start": 0 <= self.epsilon_start <= 1,
+            "epsilon_end": 0 <= self.epsilon_end <= 1,
+            "epsilon_steps": self.epsilon_steps >= 1,
+            "target_update": self.target_update >= 0,
         }
         for name, ok in checks.items():
             if not ok:
@@ -194,10 +210,6 @@ class OffPolicy:
         self.env = env
         self.cfg = cfg.validate()
         self.net_cfg = (net_cfg or (actor.cfg if actor is not None else NetworkConfig())).validate()
-        if self.net_cfg.action_bins:
-            raise ConfigError(
-                f"network.action_bins={self.net_cfg.action_bins}: SAC/TD3 need a continuous actor head"
-            )
         self.num_envs = int(env.num_envs)
         obs_space, act_space = env.single_observation_space, env.single_action_space
         assert isinstance(act_space, gym.spaces.Box) and act_space.shape is not None
@@ -214,8 +226,9 @@ class OffPolicy:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(seed + 1)
                 critic_bb = Backbone(self.net_cfg, obs_space, env_cfg)
-        self.critic = TwinQ(critic_bb, self.action_dim, self.cfg.critic_hidden)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        # TwinQ, a QuantileCritic or (DQN / IQN) the actor itself: typed by what each learner reads
+        self.critic: Any = self._build_critic(critic_bb)
+        self.critic_target: Any = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_extra = nn.ModuleDict()  # algorithm-specific actor parameters (SAC's log-std head)
         self._build_actor_extra()
         self.actor_opt = torch.optim.Adam(
@@ -253,8 +266,36 @@ class OffPolicy:
         self.env_seed: int | None = seed
 
     # ------------------------------------------------------------------ algorithm hooks
+    def _build_critic(self, backbone: Backbone) -> nn.Module:
+        """The critic over its own ``backbone``: twin Q heads (AC-IQN: a quantile critic)."""
+        return TwinQ(backbone, self.action_dim, self.cfg.critic_hidden)
+
     def _build_actor_extra(self) -> None:
         pass
+
+    def random_actions(self, n: int) -> Tensor:
+        """Actions (n, A) of the random start (pre-scaling units): uniform in the box."""
+        return torch.rand((n, self.action_dim), generator=self.generator) * 2 - 1
+
+    def td_loss(
+        self,
+        feat_c: Tensor,
+        actions: Tensor,
+        feat_t: Tensor,
+        a_next: Tensor,
+        ent_next: Tensor,
+        reward: Tensor,
+        disc: Tensor,
+    ) -> tuple[Tensor, dict[str, float]]:
+        """The critic's loss on the trained rows: the critic's features (N, f) and stored actions,
+        the target critic's features at the bootstrap rows, the target actions there and their
+        entropy term, the scaled n-step rewards and the discounts (0 where the episode terminated)."""
+        with torch.no_grad():
+            q1_t, q2_t = self.critic_target.q(feat_t, a_next)
+            y = reward + disc * (torch.minimum(q1_t, q2_t) + ent_next)
+        q1, q2 = self.critic.q(feat_c, actions)
+        loss = ((q1 - y).square() + (q2 - y).square()).mean()
+        return loss, {"critic_loss": float(loss.detach()), "q": float(q1.detach().mean())}
 
     def explore(self, feat: Tensor) -> Tensor:  # noqa: ARG002 - per algorithm
         """Acting actions (pre-scaling units) from actor features (E, f)."""
@@ -325,7 +366,7 @@ class OffPolicy:
                     obs_to_tensor(self._last_obs), self._starts, self._state
                 )
                 if random_actions:
-                    u = torch.rand((self.num_envs, self.action_dim), generator=self.generator) * 2 - 1
+                    u = self.random_actions(self.num_envs)
                 else:
                     u = self.explore(feat)
                 u_np = u.numpy().astype(np.float32)
@@ -421,17 +462,20 @@ class OffPolicy:
             a_next, ent_next = self.target_actions(
                 obs, starts, feat_a.detach()[boot_t, bi] if feat_a is not None else None, boot_t, bi
             )
-            q1_t, q2_t = self.critic_target.q(feat_t[boot_t, bi], a_next)
-            q_next = torch.minimum(q1_t, q2_t) + ent_next
-            y = cfg.reward_scale * torch.from_numpy(ret)[ti, bi] + torch.from_numpy(disc)[ti, bi] * q_next
         fc = feat_c[ti, bi]
-        q1, q2 = self.critic.q(fc, actions_n)
-        critic_loss = ((q1 - y).square() + (q2 - y).square()).mean()
+        critic_loss, stats = self.td_loss(
+            fc,
+            actions_n,
+            feat_t[boot_t, bi],
+            a_next,
+            ent_next,
+            cfg.reward_scale * torch.from_numpy(ret)[ti, bi],
+            torch.from_numpy(disc)[ti, bi],
+        )
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
         self.critic_opt.step()
-        stats = {"critic_loss": float(critic_loss.detach()), "q": float(q1.detach().mean())}
         if actor_due:
             assert feat_a is not None
             # the actor's loss reads Q: only the actor's weights get gradients

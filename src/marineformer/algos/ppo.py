@@ -159,11 +159,6 @@ class PPO:
         self.bc_rng = np.random.default_rng([seed, 2])
         self.cfg = (cfg or PPOConfig()).validate()
         self.net_cfg = (net_cfg or (policy.cfg if policy is not None else NetworkConfig())).validate()
-        if self.net_cfg.action_bins:
-            raise ConfigError(
-                f"network.action_bins={self.net_cfg.action_bins}: PPO needs the Gaussian actor head; a "
-                "binned head is for students of `marineformer distill` (train PPO with action_bins=0)"
-            )
         self.num_envs = int(env.num_envs)
         obs_space = env.single_observation_space
         act_space = env.single_action_space

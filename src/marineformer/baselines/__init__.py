@@ -5,7 +5,7 @@ from __future__ import annotations
 from marineformer.baselines.apf import APFParams, APFPolicy
 from marineformer.baselines.mpc import MPCParams, MPCPolicy, ShieldedPolicy
 from marineformer.baselines.orca_policy import ORCAParams, ORCAPolicy
-from marineformer.policies import register_method
+from marineformer.registry import register_method
 
 __all__ = ["APFPolicy", "APFParams", "MPCParams", "MPCPolicy", "ORCAPolicy", "ORCAParams", "ShieldedPolicy"]
 

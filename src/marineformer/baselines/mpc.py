@@ -35,7 +35,7 @@ policy's action, held, over ``shield_horizon`` steps in the MPC's model (every
 obstacle grown by ``shield_margin``) and substitutes the MPC's action when that
 rollout collides.
 
-Defaults: the sensor-level planner of ``scripts/failure_analysis.py`` section 4
+Defaults: the sensor-level planner of ``experiments/failure_analysis.py`` section 4
 (horizon 60, 24 noisy plans, 0.6 m soft margin, smoothness 1, planned afresh each
 step). Chosen on the validation sets (``docs/experiments.md``, 2026-12-18): the
 fitted current (``flow_model="fit"``), the shield's 16-step (4 s) check and its
@@ -55,7 +55,7 @@ from marineformer.baselines.common import beam_angles
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
 from marineformer.oracle import _COLLIDE, _plan, _rollout, _seed
-from marineformer.policies import BatchPolicy
+from marineformer.registry import BatchPolicy
 from marineformer.sensors import nearest_obstacle_distances
 from marineformer.world import NO_GRID, world_params
 

@@ -15,7 +15,9 @@ Conventions (REP-103/105/117):
 
 * ``odom``: ``header.frame_id = map``, ``child_frame_id = base_link``; pose =
   USV position and yaw = steering heading θ; twist = ground velocity V_ego =
-  V_cf + V_steer expressed in ``base_link`` (REP-105: the twist is in the child frame).
+  V_cf + V_steer expressed in ``base_link`` (REP-105: the twist is in the child frame)
+  and ``angular.z`` = the heading rate over the last step (rad/s, counter-clockwise
+  positive); decoding reads the pose and the linear twist only.
 * ``water_speed``: TwistStamped in ``base_link``, ``linear.x`` = steering speed v.
 * ``sonar``: LaserScan, beams from ``angle_min = -fov/2`` to ``angle_max = +fov/2``;
   a beam without return is ``+inf``; ``-inf`` (too close, REP-117) reads as a hit at 0.
@@ -178,8 +180,9 @@ def _rotate(theta: float, x: float, y: float) -> tuple[float, float]:
 # ---------------------------------------------------------------------------- odom
 
 
-def encode_odom(stamp_ns: int, position: Any, theta: float, velocity: Any) -> Any:
-    """nav_msgs/Odometry: pose in ``map``; ``velocity`` (world, m/s) goes out in ``base_link``."""
+def encode_odom(stamp_ns: int, position: Any, theta: float, velocity: Any, yaw_rate: float = 0.0) -> Any:
+    """nav_msgs/Odometry: pose in ``map``; ``velocity`` (world, m/s) goes out in ``base_link``;
+    ``yaw_rate`` (rad/s, counter-clockwise positive, REP-103) is ``twist.angular.z``."""
     from nav_msgs.msg import Odometry
 
     msg = Odometry()
@@ -192,6 +195,7 @@ def encode_odom(stamp_ns: int, position: Any, theta: float, velocity: Any) -> An
     bx, by = _rotate(-float(theta), float(velocity[0]), float(velocity[1]))
     msg.twist.twist.linear.x = bx
     msg.twist.twist.linear.y = by
+    msg.twist.twist.angular.z = float(yaw_rate)
     return msg
 
 

@@ -1,4 +1,4 @@
-"""Registers the learned methods with :mod:`marineformer.policies`.
+"""Registers the learned methods with :mod:`marineformer.registry`.
 
 ============  ==============  ==================================================
 method        network arch    Table I row
@@ -11,6 +11,11 @@ method        network arch    Table I row
 ``mlp-dagger`` mlp            (the same with the MLP)
 ``mf-sac``    marineformer    MF-SAC (``marineformer train --algo sac``)
 ``mf-td3``    marineformer    MF-TD3 (``marineformer train --algo td3``)
+``m-dqn``     lin             M-DQN (Lin et al.; ``train --algo dqn --arch lin``)
+``m-a-iqn``   lin             M-A-IQN (``--algo iqn``)
+``m-ac-iqn``  lin             M-AC-IQN (``--algo aciqn``)
+``m-sac``     lin             M-SAC (``--algo sac --arch lin``)
+``*-vel``     lin             the same "+ velocity" (the flow grid in the input)
 ============  ==============  ==================================================
 
 A method name only picks the network a checkpoint must hold; the ``*-dagger``
@@ -33,7 +38,7 @@ from pathlib import Path
 from marineformer.config import EnvConfig
 from marineformer.errors import CheckpointError
 from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
-from marineformer.policies import BatchPolicy, register_method
+from marineformer.registry import BatchPolicy, register_method
 
 __all__ = [
     "UNTRAINED_SEED",
@@ -55,6 +60,7 @@ SHIPPED = {
     "mf-dagger": "mf-dagger5",
     "mf-sac": "mf-sac",
     "mf-td3": "mf-td3",
+    **{f"{m}{v}": f"{m}{v}" for m in ("m-dqn", "m-a-iqn", "m-ac-iqn", "m-sac") for v in ("", "-vel")},
 }
 # the default policy (the demo, policy_node's model:=default, bag-eval --policy default,
 # load_policy("default")): the best MarineFormer on the validation sets
@@ -70,6 +76,7 @@ METHOD_ARCH = {
     "mlp-dagger": "mlp",
     "mf-sac": "marineformer",
     "mf-td3": "marineformer",
+    **{f"{m}{v}": "lin" for m in ("m-dqn", "m-a-iqn", "m-ac-iqn", "m-sac") for v in ("", "-vel")},
 }
 
 
@@ -90,7 +97,7 @@ def shipped_checkpoint(method: str) -> Path:
 
 def untrained_policy(arch: str, cfg: EnvConfig, num_envs: int) -> BatchPolicy:
     """An untrained network of ``arch`` (weights seeded by UNTRAINED_SEED): for smoke tests and timing."""
-    from marineformer.policy import MarineBatchPolicy
+    from marineformer.checkpoints import MarineBatchPolicy
 
     return MarineBatchPolicy(
         build_actor_critic(NetworkConfig(arch=arch), cfg, seed=UNTRAINED_SEED), cfg, num_envs
@@ -101,7 +108,7 @@ def make_learned_policy(
     arch: str, cfg: EnvConfig, num_envs: int, checkpoint: Path | None, method: str | None = None
 ) -> BatchPolicy:
     """The trained policy at ``checkpoint``, or without one ``method``'s shipped policy."""
-    from marineformer.policy import load_batch_policy
+    from marineformer.checkpoints import load_batch_policy
 
     if checkpoint is None:
         checkpoint = shipped_checkpoint(method or "")

@@ -1,18 +1,20 @@
 #!/usr/bin/env python3
 """ROS latency benchmark: sensor messages in -> command out, inference alone, lock-step loop rate.
 
-    python bench/ros_latency.py [--steps 2000] [--model apf|mpc|DIR|""] [--shield mpc] [--out FILE.json]
+    python bench/ros_latency.py [--steps 2000] [--model default|apf|mpc|DIR] [--shield mpc]
+        [--executor single,events] [--out FILE.json]
 
 * ``sensor_to_cmd``: this process plays the lock-step simulator (the core env via
   ``marine_sim.core.SimCore``, test-2 episodes in order): it publishes one step's
   five sensor messages and times until the ``policy_node`` (a separate process,
   loopback DDS) answers with the command stamped for that step; p50 / p99 over
-  ``--steps`` steps (target p99 <= 5 ms).
+  ``--steps`` steps (target p99 <= 3 ms), under each ``--executor`` (rclpy's
+  SingleThreadedExecutor and EventsExecutor in the nodes and here; ratios against the first).
 * ``inference``: the policy's ``act`` alone at batch 1 on one torch thread, over the
   same observations (target p99 <= 2 ms): the node's model, and the MarineFormer
   network (its default config; untrained weights time like trained ones) when the
   node's model is a classical method.
-* ``loop_steps_per_second``: lock-step steps per second including the env step.
+* ``loop_steps_per_second``: lock-step steps per second including the env step (target >= 400).
 * ``decision``: the whole decision at batch 1 on one core over the same
   observations for the sensor-only MPC (``model:=mpc``) and for the node's
   policy with the MPC shield (``shield:=mpc``; target p99 <= 20 ms, the control
@@ -173,7 +175,7 @@ def lockstep_run(args: argparse.Namespace, executor: str) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=2000)
-    ap.add_argument("--model", default="", help="policy_node model (default: shipped MF-PPO, else apf)")
+    ap.add_argument("--model", default="default", help="policy_node model (default: the default policy)")
     ap.add_argument("--shield", default="", help="policy_node shield (mpc; default none)")
     ap.add_argument("--test-set", default="test-2")
     ap.add_argument(

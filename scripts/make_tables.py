@@ -70,6 +70,8 @@ ROWS = [
 DENSITY_ROWS = [
     ("apf", None),
     ("orca", None),
+    # the best of Lin et al.'s agents on the validation sets (mean SR of val-1 and val-2)
+    ("m-a-iqn-vel", "models/m-a-iqn-vel"),
     ("ppo-gru", "models/ppo-gru"),
     ("mf-ppo", "models/mf-ppo"),
     ("mf-dagger", "models/mf-dagger5"),
@@ -340,8 +342,35 @@ def _ros_line(b: dict, targets: bool = True) -> str:
         + f"; inference alone at batch 1, one thread: {inf}"
         + (f" (target p99 ≤ {b['targets']['inference_p99_ms']:g} ms)" if targets else "")
         + "; "
-        f"lock-step loop {b['loop_steps_per_second']:,.0f} steps/s." + _decision_text(b)
+        f"lock-step loop {b['loop_steps_per_second']:,.0f} steps/s"
+        + (
+            f" (target ≥ {b['targets']['loop_steps_per_second']:g})"
+            if targets and "loop_steps_per_second" in b["targets"]
+            else ""
+        )
+        + f" ({b.get('executor', 'single')} executor)."
+        + _executors_text(b)
+        + _decision_text(b)
     )
+
+
+def _executors_text(b: dict) -> str:
+    """The same loop under each executor the run compared (rclpy's SingleThreadedExecutor, EventsExecutor)."""
+    runs = b.get("executors") or {}
+    if len(runs) < 2:
+        return ""
+    base = next(iter(runs))
+    parts = [
+        f"{k}: p50 {r['sensor_to_cmd']['p50_ms']:.2f} / p99 {r['sensor_to_cmd']['p99_ms']:.2f} ms, "
+        f"{r['loop_steps_per_second']:,.0f} steps/s"
+        + (
+            ""
+            if k == base
+            else f" (loop rate ×{r[f'loop_rate_vs_{base}']:.2f}, p99 ×{r[f'p99_vs_{base}']:.2f})"
+        )
+        for k, r in runs.items()
+    ]
+    return " By executor (`MARINE_ROS_EXECUTOR`): " + "; ".join(parts) + "."
 
 
 def _soak_line(b: dict) -> str:

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from test_offpolicy import Chain  # tests/ is on sys.path (pytest prepend import mode)
 
 from marineformer.algos.offpolicy import OffPolicyConfig
 from marineformer.algos.value import ValueLearner, quantile_huber
@@ -51,27 +52,6 @@ def test_action_table_round_trips_through_its_index() -> None:
 
 
 # ----------------------------------------------------------------------------- toy envs
-class Chain2(gym.Env):
-    """Reward 1 a step for 4 steps, ended by termination or truncation; 2-D actions (ignored).
-    With γ = 0.5 the last step is worth 1 after a termination, 2 (1 + γ·2) when cut off."""
-
-    observation_space = gym.spaces.Box(0.0, 2.0, (1,), np.float32)
-    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-
-    def __init__(self, terminate: bool) -> None:
-        self.terminate, self.t = terminate, 0
-
-    def reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN201
-        super().reset(seed=seed)
-        self.t = 0
-        return np.array([0.0], np.float32), {}
-
-    def step(self, action):  # noqa: ANN001, ANN201
-        self.t += 1
-        end = self.t >= 4
-        return np.array([self.t / 4], np.float32), 1.0, end and self.terminate, end and not self.terminate, {}
-
-
 class Pick(gym.Env):
     """One step: the observation is one of the 9 table points (scaled by 0.5), the reward
     -|a - 2·x|²; the best discrete action is the table point itself."""
@@ -115,7 +95,9 @@ def _value_cfg(algo: str, **kw: float) -> OffPolicyConfig:
 @pytest.mark.parametrize("algo", ["dqn", "iqn"])
 @pytest.mark.parametrize("terminate, expected", [(True, 1.0), (False, 2.0)])
 def test_value_targets_bootstrap_through_truncation_only(algo: str, terminate: bool, expected: float) -> None:
-    agent = ValueLearner(_vec(lambda: Chain2(terminate)), _value_cfg(algo, gamma=0.5, segment=4), MLP, seed=0)
+    agent = ValueLearner(
+        _vec(lambda: Chain(terminate, action_dim=2)), _value_cfg(algo, gamma=0.5, segment=4), MLP, seed=0
+    )
     agent.learn(1500)
     with torch.no_grad():
         feat = agent.actor.backbone.sequence(torch.tensor([[[0.75]]]), torch.ones(1, 1, dtype=torch.bool))[0]

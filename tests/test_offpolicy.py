@@ -80,12 +80,13 @@ def test_replay_ring_keeps_whole_episodes_and_cuts_overwritten_ones() -> None:
 class Chain(gym.Env):
     """Reward 1 every step; the observation is the step index / 4; ends after 4 steps by
     termination or by truncation. With γ = 0.5 the value of the last step is 1 after a
-    termination and 2 (1 + γ · 2) when the episode is only cut off."""
+    termination and 2 (1 + γ · 2) when the episode is only cut off. Actions (``action_dim``-D)
+    are ignored."""
 
     observation_space = gym.spaces.Box(0.0, 2.0, (1,), np.float32)
-    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
 
-    def __init__(self, terminate: bool) -> None:
+    def __init__(self, terminate: bool, action_dim: int = 1) -> None:
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
         self.terminate = terminate
         self.t = 0
 

@@ -122,8 +122,13 @@ def run_node(
         # the context was shut down (SIGINT / SIGTERM) under a running callback: a normal stop
     finally:
         if node is not None:
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
+            close_node(node)
         rclpy.try_shutdown()
+
+
+def close_node(node: Any) -> None:
+    """The node's own ``close()`` (a recorder closes its bag), then ``destroy_node()``."""
+    close = getattr(node, "close", None)
+    if callable(close):
+        close()
+    node.destroy_node()

@@ -357,7 +357,7 @@ def train(
 def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "train",
-        help="train a policy with PPO (checkpoints, TensorBoard, resume)",
+        help="train a policy: PPO, or off-policy SAC, TD3, DQN, IQN, AC-IQN (recipes, checkpoints, resume)",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
+from marine_msgs_py.runtime import close_node
 from rclpy.qos import (
     DurabilityPolicy,
     QoSCompatibility,
@@ -48,10 +49,7 @@ def _node(make: Any, args: list[str] | None = None) -> Iterator[Any]:
         yield node
     finally:
         if node is not None:
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
+            close_node(node)
         rclpy.shutdown(context=ctx)
 
 

@@ -457,7 +457,6 @@ def main() -> None:
         run_density_evals(args.episodes, only=only)
     readme = ROOT / "README.md"
     text = _replace(readme.read_text(), "table1", table_md())
-    text = _replace(text, "validation", validation_md())
     text = _replace(text, "bench", bench_md(headline=True))
     text = _replace(text, "density", density_md())
     readme.write_text(text)
@@ -465,7 +464,11 @@ def main() -> None:
     benches.write_text(_replace(benches.read_text(), "bench", bench_md()))
     models = ROOT / "docs" / "models.md"  # the shipped policies' list: model details, not the README's
     models.write_text(
-        _replace(_replace(models.read_text(), "policies", policies_md()), "outcomes", outcomes_md())
+        _replace(
+            _replace(_replace(models.read_text(), "policies", policies_md()), "outcomes", outcomes_md()),
+            "validation",
+            validation_md(),
+        )
     )
     print(table_md())
     print(outcomes_md())

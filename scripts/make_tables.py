@@ -411,15 +411,14 @@ def policies_md() -> str:
         sr = ", ".join(f"{k} SR {v['success_rate'] * 100:.1f} %" for k, v in ev.items())
         m = r["machine"]
         stages = r.get("stages", [])
+        only = stages[0]["stage"] if stages else "PPO"  # a report without stages: a PPO run
         how = (
             " then ".join(
                 f"{st['stage']} ({st['env_steps'] / 1e6:.2f} M steps, {st['wall_clock_hours']:.2f} h)"
                 for st in stages
             )
             if len(stages) > 1
-            else {"distill": "DAgger from the privileged planner", "": "PPO"}.get(
-                stages[0]["stage"] if stages else "", stages[0]["stage"] if stages else "PPO"
-            )
+            else {"distill": "DAgger from the privileged planner"}.get(only, only)
         )
         rows.append(
             f"- **`models/{r['name']}`** ({r['arch']}, {r['parameters']:,} parameters): {how} on the "

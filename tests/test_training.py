@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -230,19 +231,28 @@ def _endless_run(out: Path, checkpoint_every: int, sigint: signal.Handlers) -> s
     )
 
 
+def _signal_when(proc: subprocess.Popen, sig: int, ready: Callable[[], None]) -> str:
+    """``ready()``, then ``sig`` to the run; its stderr. The run never outlives the test."""
+    try:
+        ready()
+        proc.send_signal(sig)
+        return proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 def test_ctrl_c_saves_a_checkpoint_and_resume_keeps_the_recorded_total(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = _endless_run(out, checkpoint_every=64, sigint=signal.SIG_DFL)  # as a terminal starts it
-    try:
+
+    def first_checkpoint() -> None:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None and not (out / "latest.json").exists():
             time.sleep(0.2)
         time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+
+    err = _signal_when(proc, signal.SIGINT, first_checkpoint)
     assert proc.returncode == 130, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "interrupted: saved" in lines[0] and f"--resume {out}" in lines[0], err
@@ -315,14 +325,12 @@ def test_sigterm_stops_a_run_like_ctrl_c(tmp_path: Path) -> None:
     background, where SIGINT is ignored."""
     out = tmp_path / "run"
     proc = _endless_run(out, checkpoint_every=100_000, sigint=signal.SIG_IGN)  # as `cmd &` starts it
-    try:
+
+    def running() -> None:
         time.sleep(8)
         assert proc.poll() is None
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+
+    err = _signal_when(proc, signal.SIGTERM, running)
     assert proc.returncode == 130, err
     assert "interrupted: saved" in err.strip().splitlines()[-1], err
     assert latest_config(out)["num_timesteps"] > 0

@@ -140,6 +140,7 @@ _LATER_OPTIONS: tuple[tuple[str, str], ...] = (
 
 def register_cli(subparsers: argparse._SubParsersAction) -> None:
     from marineformer.algos.distill import TEACHERS
+    from marineformer.recipes import add_recipe_options
 
     p = subparsers.add_parser(
         "distill",
@@ -148,20 +149,11 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     dc = DistillConfig()
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="a recipe (TOML, e.g. configs/mf-dagger.toml): tables [run], [distill], [oracle], [network]; "
+    add_recipe_options(
+        p,
+        "a recipe (TOML, e.g. configs/mf-dagger.toml): tables [run], [distill], [oracle], [network]; "
         "the options below override it (default: none, the defaults shown here)",
-    )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="TABLE.KEY=VALUE",
-        help="override one recipe value, e.g. --set oracle.clearance=0.6 or --set distill.rounds=3 "
-        "(repeatable; default: none)",
+        "--set oracle.clearance=0.6 or --set distill.rounds=3",
     )
     # new-run settings (a resumed run keeps its checkpoint's)
     p.add_argument(

@@ -26,7 +26,14 @@ import tomllib
 
 from marineformer.errors import ConfigError
 
-__all__ = ["load_recipe", "apply_sets", "check_layout", "build_dataclass", "reward_config"]
+__all__ = [
+    "load_recipe",
+    "apply_sets",
+    "check_layout",
+    "build_dataclass",
+    "reward_config",
+    "add_recipe_options",
+]
 
 
 def load_recipe(path: Path | str, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
@@ -167,3 +174,15 @@ def reward_config(recipe: dict[str, Any]) -> Any:
     if not values:
         return None
     return build_dataclass(RewardConfig, "reward", dict(values), base=RewardConfig())
+
+
+def add_recipe_options(parser: Any, recipe_help: str, set_example: str) -> None:
+    """``--config FILE`` and the repeatable ``--set TABLE.KEY=VALUE`` of a command that reads recipes."""
+    parser.add_argument("--config", type=Path, default=None, help=recipe_help)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="TABLE.KEY=VALUE",
+        help=f"override one recipe value, e.g. {set_example} (repeatable; default: none)",
+    )

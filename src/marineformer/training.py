@@ -38,11 +38,13 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from marineformer.algos.offpolicy import ALGOS as OFFPOLICY_ALGOS
 from marineformer.algos.ppo import PPO, PPOConfig, RolloutStats
 from marineformer.checkpoints import CHECKPOINT_FORMAT, read_checkpoint, resolve_checkpoint
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError, RunInterrupted
 from marineformer.nn.marineformer import NetworkConfig, RunningNorm, add_node_options, node_options
+from marineformer.recipes import add_recipe_options
 from marineformer.spaces import obs_shapes
 
 __all__ = [
@@ -363,22 +365,15 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--algo",
-        choices=["ppo", "sac", "td3", "dqn", "iqn", "aciqn"],
+        choices=["ppo", *OFFPOLICY_ALGOS],
         default=None,
         help="ppo (default), or off-policy: sac / td3, and dqn / iqn / aciqn (Lin et al.'s agents, "
         "with --arch lin) (marineformer.training_offpolicy)",
     )
-    p.add_argument(
-        "--config",
-        type=Path,
-        help="a recipe of configs/ (TOML): its [run] table and config tables; options given here override it",
-    )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="TABLE.KEY=VALUE",
-        help="override one recipe value, e.g. --set offpolicy.batch=64 (repeatable; sac / td3)",
+    add_recipe_options(
+        p,
+        "a recipe of configs/ (TOML): its [run] table and config tables; options given here override it",
+        "--set offpolicy.batch=64 (off-policy runs)",
     )
     p.add_argument(
         "--arch",

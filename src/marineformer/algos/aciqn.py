@@ -9,6 +9,8 @@ side; the actor ascends the critic's mean over sampled fractions, E_τ Z(s, π(s
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import Tensor, nn
 
@@ -40,8 +42,8 @@ class QuantileCritic(nn.Module):
 class ACIQN(TD3):
     algo = "aciqn"
 
-    def _build_critic(self, backbone: Backbone) -> nn.Module:
-        return QuantileCritic(backbone, self.action_dim, self.cfg.critic_hidden)
+    def _build_critic(self, new_backbone: Callable[[], Backbone]) -> nn.Module:
+        return QuantileCritic(new_backbone(), self.action_dim, self.cfg.critic_hidden)
 
     def _taus(self, n: int) -> Tensor:
         return torch.rand((n, self.cfg.n_quantiles), generator=self.generator)

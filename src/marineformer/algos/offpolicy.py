@@ -221,13 +221,17 @@ class OffPolicy:
         self.actor = actor or build_actor_critic(
             self.net_cfg, env_cfg=env_cfg, obs_space=obs_space, action_dim=self.action_dim, seed=seed
         )
-        critic_bb = copy.deepcopy(self.actor.backbone)
-        if actor is None:  # a fresh actor: the critic gets its own initial weights
+
+        def critic_backbone() -> Backbone:
+            """The critic's own backbone: a copy of a given actor's, else its own initial weights."""
+            if actor is not None:
+                return copy.deepcopy(self.actor.backbone)
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(seed + 1)
-                critic_bb = Backbone(self.net_cfg, obs_space, env_cfg)
+                return Backbone(self.net_cfg, obs_space, env_cfg)
+
         # TwinQ, a QuantileCritic or (DQN / IQN) the actor itself: typed by what each learner reads
-        self.critic: Any = self._build_critic(critic_bb)
+        self.critic: Any = self._build_critic(critic_backbone)
         self.critic_target: Any = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_extra = nn.ModuleDict()  # algorithm-specific actor parameters (SAC's log-std head)
         self._build_actor_extra()
@@ -266,9 +270,10 @@ class OffPolicy:
         self.env_seed: int | None = seed
 
     # ------------------------------------------------------------------ algorithm hooks
-    def _build_critic(self, backbone: Backbone) -> nn.Module:
-        """The critic over its own ``backbone``: twin Q heads (AC-IQN: a quantile critic)."""
-        return TwinQ(backbone, self.action_dim, self.cfg.critic_hidden)
+    def _build_critic(self, new_backbone: Callable[[], Backbone]) -> nn.Module:
+        """The critic over its own backbone (``new_backbone()`` builds it): twin Q heads (AC-IQN: a
+        quantile critic)."""
+        return TwinQ(new_backbone(), self.action_dim, self.cfg.critic_hidden)
 
     def _build_actor_extra(self) -> None:
         pass

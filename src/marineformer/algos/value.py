@@ -21,6 +21,7 @@ continuous).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -77,8 +78,8 @@ class ValueLearner(OffPolicy):
         if ACTION_TABLE.shape[1] != self.action_dim:
             raise ConfigError(f"{cfg.algo} acts on 2-D actions (Δv, Δθ); this env has {self.action_dim}")
 
-    def _build_critic(self, backbone: Backbone) -> nn.Module:  # noqa: ARG002 - the network is its own critic
-        return self.actor
+    def _build_critic(self, new_backbone: Callable[[], Backbone]) -> nn.Module:  # noqa: ARG002
+        return self.actor  # the network is its own critic: no second backbone is built
 
     @property
     def head(self) -> QHead:

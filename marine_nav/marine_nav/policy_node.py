@@ -188,9 +188,8 @@ class PolicyNode(Node):
         except Exception as exc:  # a message of the right type but unusable: never crash
             self._reject(name, f"{type(exc).__name__}: {exc}")
             return
-        if name == topics.GOAL:
-            return
-        self.first_rx.setdefault(stamp, t_rx)
+        if name != topics.GOAL:  # a goal that arrives after its step's sensors completes that step
+            self.first_rx.setdefault(stamp, t_rx)
         step = self.asm.pop_complete()
         if step is not None:
             self._act(step)

@@ -236,10 +236,16 @@ def _probe(ros_env: dict[str, str]):
 
 @contextmanager
 def _policy_probe(
-    ros_install: Path, ros_env: dict[str, str], tmp_path: Path, params: dict, wait: float = 20.0
+    ros_install: Path,
+    ros_env: dict[str, str],
+    tmp_path: Path,
+    params: dict,
+    wait: float = 20.0,
+    goal: bool = True,
 ):
-    """A policy_node with ``params`` and a probe node: yields (probe, executor, cmds, diags, sensor
-    publishers, the node's process) once the node subscribes to every sensor topic, with a goal published."""
+    """A policy_node with ``params`` and a probe node: yields (probe, executor, cmds, diags, sensor and
+    goal publishers, the node's process) once the node subscribes to every input topic, with a goal
+    published unless ``goal`` is false."""
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TwistStamped
 
@@ -263,8 +269,11 @@ def _policy_probe(
             goal_pub = node.create_publisher(
                 type(codecs.encode_goal(0, [0, 0])), topic("goal"), qos.LATCHED_QOS
             )
-            assert _wait_topic(node, ex, lambda: all(p.get_subscription_count() for p in pubs.values()), wait)
-            goal_pub.publish(codecs.encode_goal(0, [10.0, 5.0]))
+            everyone = [*pubs.values(), goal_pub]
+            assert _wait_topic(node, ex, lambda: all(p.get_subscription_count() for p in everyone), wait)
+            if goal:
+                goal_pub.publish(codecs.encode_goal(0, [10.0, 5.0]))
+            pubs["goal"] = goal_pub
             yield node, ex, cmds, diags, pubs, proc
     finally:
         assert rh.stop(proc) in (0, -2, 130), (tmp_path / "policy.log").read_text()[-2000:]
@@ -466,6 +475,28 @@ def test_policy_node_answers_a_restarted_simulator(
         for name, msg in _sensor_msgs(early).items():
             pubs[name].publish(msg)
         assert _wait_topic(node, ex, lambda: answered(early), 10.0)
+
+
+def test_a_goal_that_arrives_after_its_steps_sensors_completes_the_step(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """Discovery may deliver the latched goal after a step's sensors: the node acts on that step then
+    (it used to wait for the next step, which a lock-step simulator never sends)."""
+    from marineformer.contract import codecs
+
+    with _policy_probe(
+        ros_install, ros_env, tmp_path, {"model": "apf", "lock_step": True}, goal=False
+    ) as (node, ex, cmds, _, pubs, _):
+        stamp = 2_000_000_000
+
+        def answered() -> bool:
+            return any(codecs.stamp_to_ns(c.header.stamp) == stamp for c in cmds)
+
+        for name, msg in _sensor_msgs(stamp).items():
+            pubs[name].publish(msg)
+        assert not _wait_topic(node, ex, answered, 1.0)  # no goal: nothing to steer for
+        pubs["goal"].publish(codecs.encode_goal(0, [10.0, 5.0]))
+        assert _wait_topic(node, ex, answered, 10.0)
 
 
 def _sensor_msgs(stamp: int) -> dict:

@@ -2,14 +2,19 @@
 """ROS latency benchmark: sensor messages in -> command out, inference alone, lock-step loop rate.
 
     python bench/ros_latency.py [--steps 2000] [--model default|apf|mpc|DIR] [--shield mpc]
-        [--executor single,events] [--out FILE.json]
+        [--runs single/eager,events/traced] [--no-pin] [--out FILE.json]
 
 * ``sensor_to_cmd``: this process plays the lock-step simulator (the core env via
   ``marine_sim.core.SimCore``, test-2 episodes in order): it publishes one step's
   five sensor messages and times until the ``policy_node`` (a separate process,
   loopback DDS) answers with the command stamped for that step; p50 / p99 over
-  ``--steps`` steps (target p99 <= 3 ms), under each ``--executor`` (rclpy's
-  SingleThreadedExecutor and EventsExecutor in the nodes and here; ratios against the first).
+  ``--steps`` steps (target p99 <= 3 ms), for each of ``--runs``: an executor (rclpy's
+  SingleThreadedExecutor ``single`` or EventsExecutor ``events``, in the node and here) and the
+  node's forward (``eager``, or ``traced``: its ``traced`` parameter, marineformer.nn.traced).
+  The first run is the baseline of the ratios (what the node ran before the traced forward and
+  the EventsExecutor became its defaults); the top-level numbers are the node's defaults'.
+  With two or more cores the node runs pinned to one core and this process to another
+  (``--no-pin``: wherever the OS puts them), as a boat's computer gives the policy its own core.
 * ``inference``: the policy's ``act`` alone at batch 1 on one torch thread, over the
   same observations (target p99 <= 2 ms): the node's model, and the MarineFormer
   network (its default config; untrained weights time like trained ones) when the
@@ -27,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -66,10 +72,9 @@ def inference_latency(policy, observations: list[dict], repeats: int = 1) -> dic
     return _pct(times)
 
 
-def lockstep_run(args: argparse.Namespace, executor: str) -> dict:
-    """One lock-step run against a policy_node spinning in ``executor`` (this process spins in the same kind)."""
-    import os
-
+def lockstep_run(args: argparse.Namespace, executor: str, forward: str) -> dict:
+    """One lock-step run against a policy_node spinning in ``executor`` (this process spins in the same
+    kind) with its ``forward`` ("eager" or "traced")."""
     import rclpy
     from geometry_msgs.msg import TwistStamped
     from marine_msgs_py.runtime import EXECUTOR_ENV, make_executor
@@ -87,11 +92,20 @@ def lockstep_run(args: argparse.Namespace, executor: str) -> dict:
     proc = rosnodes.start(
         "marine_nav",
         "policy_node",
-        {"model": args.model, "shield": args.shield, "test_set": args.test_set, "lock_step": True},
+        {
+            "model": args.model,
+            "shield": args.shield,
+            "test_set": args.test_set,
+            "lock_step": True,
+            "traced": forward == "traced",
+        },
         env,
         install,
         log,
+        prefix=["taskset", "-c", "1"] if args.pin else None,
     )
+    if args.pin:
+        os.sched_setaffinity(0, {0})
     rclpy.init()
     node = rclpy.create_node("ros_latency_bench")
     ex = make_executor()
@@ -105,6 +119,16 @@ def lockstep_run(args: argparse.Namespace, executor: str) -> dict:
         cmd_msgs.setdefault(s, msg)
 
     node.create_subscription(TwistStamped, topics.topic(topics.CMD), on_cmd, qos.CMD_QOS)
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    node_side: dict[str, float] = {}  # the node's own view (its last "inference" diagnostic)
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name.endswith("inference"):
+                node_side.update({kv.key: float(kv.value) for kv in st.values if kv.key.endswith("_ms")})
+
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS_QOS)
     pubs = {
         n: node.create_publisher(rosnodes_msg(n), topics.topic(n), qos.LOCKSTEP_SENSOR_QOS)
         for n in topics.SENSOR_TOPICS
@@ -159,6 +183,10 @@ def lockstep_run(args: argparse.Namespace, executor: str) -> dict:
             stamp += 250_000_000
             steps += 1
         loop_rate = steps / (time.perf_counter() - t_loop)
+        t_diag = time.monotonic() + 3.0  # the node's next diagnostics report covers the last steps
+        node_side.clear()
+        while not node_side and time.monotonic() < t_diag:
+            ex.spin_once(timeout_sec=0.05)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -167,6 +195,7 @@ def lockstep_run(args: argparse.Namespace, executor: str) -> dict:
         "lat": lat,
         "timeouts": timeouts,
         "loop_rate": loop_rate,
+        "node_side": dict(node_side),
         "observations": observations,
         "core": core,
     }
@@ -179,15 +208,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shield", default="", help="policy_node shield (mpc; default none)")
     ap.add_argument("--test-set", default="test-2")
     ap.add_argument(
-        "--executor",
-        default="single,events",
-        help="executors to run the lock-step loop in, comma-separated (rclpy's SingleThreadedExecutor "
-        "'single', its EventsExecutor 'events'); the first is the baseline of the ratios",
+        "--runs",
+        default="single/eager,single/traced,events/eager,events/traced",
+        help="the lock-step runs, comma-separated EXECUTOR/FORWARD: executor 'single' (rclpy's "
+        "SingleThreadedExecutor) or 'events' (its EventsExecutor), forward 'eager' or 'traced' (the "
+        "node's traced parameter); the first is the baseline of the ratios",
+    )
+    ap.add_argument(
+        "--pin",
+        action=argparse.BooleanOptionalAction,
+        default=(os.cpu_count() or 1) >= 2,
+        help="the node on core 1, this process on core 0 (default: with two or more cores)",
     )
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
-
-    import os
+    runs_wanted = [tuple(r.split("/")) for r in args.runs.split(",")]
+    if any(
+        len(r) != 2 or r[0] not in ("single", "events") or r[1] not in ("eager", "traced")
+        for r in runs_wanted
+    ):
+        ap.error(f"--runs {args.runs!r}: give EXECUTOR/FORWARD items, e.g. single/eager,events/traced")
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ["ROS_DOMAIN_ID"] = str(rosnodes.domain_id())
@@ -195,9 +235,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from marineformer.bag_eval import make_node_policy
 
-    runs = {kind: lockstep_run(args, kind) for kind in args.executor.split(",")}
+    runs = {f"{ex}/{fw}": lockstep_run(args, ex, fw) for ex, fw in runs_wanted}
     base = next(iter(runs))
-    executor = DEFAULT_EXECUTOR if DEFAULT_EXECUTOR in runs else base  # what the nodes spin in by default
+    default = f"{DEFAULT_EXECUTOR}/traced"  # what the node runs by default
+    top = default if default in runs else base
     core, observations = runs[base]["core"], runs[base]["observations"]
     for r in runs.values():
         r["p99"] = float(np.percentile(r["lat"], 99))
@@ -213,25 +254,33 @@ def main(argv: list[str] | None = None) -> int:
         label += f" + shield {args.shield}"
     from marineformer.evaluation import cpu_name
 
+    inference = {label: inference_latency(policy, observations, repeats=4)}
+    if hasattr(policy, "trace"):  # the node's default forward (the shield, if any, wraps it)
+        traced, _, _ = make_node_policy(args.model, core.cfg)
+        inference[f"{label} (traced)"] = inference_latency(traced.trace(), observations, repeats=4)
+
     result = {
         "machine": {"cpu": cpu_name(), "cores": os.cpu_count()},
         "policy": label,
         "steps": args.steps,
-        "executor": executor,
-        "sensor_to_cmd": _pct(runs[executor]["lat"]),
-        "cmd_timeouts": runs[executor]["timeouts"],
-        "loop_steps_per_second": runs[executor]["loop_rate"],
-        "executors": {
+        "run": top,
+        "pinned": bool(args.pin),
+        "sensor_to_cmd": _pct(runs[top]["lat"]),
+        "cmd_timeouts": runs[top]["timeouts"],
+        "loop_steps_per_second": runs[top]["loop_rate"],
+        "in_the_node": runs[top]["node_side"],
+        "runs": {
             k: {
                 "sensor_to_cmd": _pct(r["lat"]),
                 "cmd_timeouts": r["timeouts"],
                 "loop_steps_per_second": r["loop_rate"],
-                f"loop_rate_vs_{base}": r["loop_rate"] / runs[base]["loop_rate"],
-                f"p99_vs_{base}": r["p99"] / runs[base]["p99"],
+                "in_the_node": r["node_side"],
+                f"loop_rate_vs_{base.replace('/', '_')}": r["loop_rate"] / runs[base]["loop_rate"],
+                f"p99_vs_{base.replace('/', '_')}": r["p99"] / runs[base]["p99"],
             }
             for k, r in runs.items()
         },
-        "inference": {label: inference_latency(policy, observations, repeats=4)},
+        "inference": inference,
         "decision": decision,
         "targets": {
             "sensor_to_cmd_p99_ms": 3.0,

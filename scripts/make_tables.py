@@ -348,29 +348,38 @@ def _ros_line(b: dict, targets: bool = True) -> str:
             if targets and "loop_steps_per_second" in b["targets"]
             else ""
         )
-        + f" ({b.get('executor', 'single')} executor)."
+        + f" ({_run_name(b)})."
         + _executors_text(b)
         + _decision_text(b)
     )
 
 
+def _run_name(b: dict) -> str:
+    """The executor and forward of a bench/ros_latency.py run, and whether its processes were pinned."""
+    ex, _, fw = b.get("run", b.get("executor", "single") + "/eager").partition("/")
+    pinned = ", node and simulator each pinned to a core" if b.get("pinned") else ""
+    return f"{ex} executor, {fw or 'eager'} forward{pinned}"
+
+
 def _executors_text(b: dict) -> str:
-    """The same loop under each executor the run compared (rclpy's SingleThreadedExecutor, EventsExecutor)."""
-    runs = b.get("executors") or {}
+    """The same loop for each executor (rclpy's SingleThreadedExecutor, EventsExecutor) and forward
+    (eager, traced) the run compared, with ratios against its first."""
+    runs = b.get("runs") or b.get("executors") or {}
     if len(runs) < 2:
         return ""
     base = next(iter(runs))
+    key = base.replace("/", "_")
     parts = [
         f"{k}: p50 {r['sensor_to_cmd']['p50_ms']:.2f} / p99 {r['sensor_to_cmd']['p99_ms']:.2f} ms, "
         f"{r['loop_steps_per_second']:,.0f} steps/s"
         + (
             ""
             if k == base
-            else f" (loop rate ×{r[f'loop_rate_vs_{base}']:.2f}, p99 ×{r[f'p99_vs_{base}']:.2f})"
+            else f" (loop rate ×{r[f'loop_rate_vs_{key}']:.2f}, p99 ×{r[f'p99_vs_{key}']:.2f})"
         )
         for k, r in runs.items()
     ]
-    return " By executor (`MARINE_ROS_EXECUTOR`): " + "; ".join(parts) + "."
+    return " By executor / forward (`MARINE_ROS_EXECUTOR`, the node's `traced`): " + "; ".join(parts) + "."
 
 
 def _soak_line(b: dict) -> str:

@@ -62,12 +62,14 @@ def start(
     install: Path | None,
     log: Path | None = None,
     namespace: str = "",
+    prefix: list[str] | None = None,
 ) -> subprocess.Popen:
-    """Start a node in its own process group (``namespace``: its ``-r __ns:=…``; "" for the default)."""
+    """Start a node in its own process group (``namespace``: its ``-r __ns:=…``; "" for the default;
+    ``prefix``: a command that runs it, e.g. ``["taskset", "-c", "1"]``)."""
     if install is not None and (install / pkg / "lib" / pkg / exe).exists():
-        cmd = [str(install / pkg / "lib" / pkg / exe)]
+        cmd = [*(prefix or []), str(install / pkg / "lib" / pkg / exe)]
     else:
-        cmd = [sys.executable, "-m", _MODULES[(pkg, exe)]]
+        cmd = [*(prefix or []), sys.executable, "-m", _MODULES[(pkg, exe)]]
     cmd.append("--ros-args")
     for k, v in params.items():
         if isinstance(v, bool):

@@ -312,3 +312,34 @@ def test_running_norm_matches_numpy() -> None:
         rn.update(torch.from_numpy(chunk))
     np.testing.assert_allclose(rn.mean.numpy(), data.mean(0), rtol=1e-6)
     np.testing.assert_allclose(rn.var.numpy(), data.var(0), rtol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["marineformer", "gru", "deep-nodes", "lin-iqn"])
+def test_traced_step_acts_as_the_eager_one(name: str) -> None:
+    """The ROS node's traced forward: the same actions as the eager policy over episodes with 0-6
+    tracked obstacles and an episode start (the trace computes every slot; the eager one only those used)."""
+    from marineformer.checkpoints import MarineBatchPolicy
+
+    cfg = NetworkConfig(arch="lin", q_head="iqn", n_quantiles=8) if name == "lin-iqn" else VARIANTS[name]
+    eager = MarineBatchPolicy(build_actor_critic(cfg, ENV_CFG, seed=0), ENV_CFG, 1)
+    traced = MarineBatchPolicy(build_actor_critic(cfg, ENV_CFG, seed=0), ENV_CFG, 1).trace()
+    assert traced.traced and not eager.traced
+    for t in range(40):
+        if t == 25:
+            eager.reset()
+            traced.reset()
+        obs = {k: v.numpy() for k, v in random_obs((1,), seed=100 + t).items()}
+        np.testing.assert_allclose(traced.act(obs), eager.act(obs), atol=1e-5)
+
+
+def test_a_trace_that_does_not_reproduce_the_eager_step_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Traced with the used-slots shortcut on, the trace bakes in one obstacle count: its check refuses it."""
+    from marineformer.nn.encoders import MarineEncoder
+    from marineformer.nn.traced import TraceError, trace_step
+
+    monkeypatch.setattr(
+        MarineEncoder, "all_slots", property(lambda self: False, lambda self, v: None), raising=False
+    )
+    net = build_actor_critic(NetworkConfig(), ENV_CFG, seed=0)
+    with pytest.raises(TraceError, match="differs from the eager one"):
+        trace_step(net, ENV_CFG)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -215,6 +216,48 @@ def test_cli_ppo_options_are_checked(trained_run: Path, tmp_path: Path, capsys) 
     assert main(["train", "--out", str(tmp_path / "r"), "--steps", "10", "--node-heads", "3"]) == 2
     assert "node_heads=3 is invalid" in capsys.readouterr().err
     assert not (tmp_path / "r" / "checkpoints").exists()
+
+
+def test_ppo_and_network_options_are_generated_from_their_dataclasses(tmp_path: Path) -> None:
+    """One option per PPOConfig field (the old short forms too), its help the field's comment and its
+    default the dataclass's; a given option reaches the run's recorded config."""
+    import argparse
+    import dataclasses
+
+    from marineformer.cli import build_parser, main
+    from marineformer.nn.config import NODE_OPTIONS, NetworkConfig
+    from marineformer.recipes import field_docs
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    by_dest = {a.dest: a for a in sub.choices["train"]._actions}
+    docs = field_docs(PPOConfig)
+    for f in dataclasses.fields(PPOConfig):
+        action = by_dest[f"ppo.{f.name}"]
+        assert "--" + f.name.replace("_", "-") in action.option_strings
+        assert f"default {getattr(PPOConfig(), f.name)}" in action.help, action.help
+        assert docs[f.name] in action.help
+    assert {"--lr", "--rollout-steps", "--critic-warmup"} <= set(sub.choices["train"]._option_string_actions)
+    for name in NODE_OPTIONS:
+        assert f"default {getattr(NetworkConfig(), name)}" in by_dest[name].help
+    out = tmp_path / "r"
+    args = ["train", "--arch", "mlp", "--out", str(out), "--steps", "32", "--num-envs", "2", "--threads", "1"]
+    assert main([*args, "--rollout-steps", "16", "--vf-coef", "0.7", "--no-anneal-lr", "--no-progress"]) == 0
+    ppo = latest_config(out)["ppo"]
+    assert (ppo["n_steps"], ppo["vf_coef"], ppo["anneal_lr"]) == (16, 0.7, False)
+
+
+def test_field_docs_read_the_comment_on_a_fields_line_or_above_it() -> None:
+    from marineformer.recipes import field_docs
+
+    @dataclasses.dataclass
+    class Toy:
+        a: int = 1  # the first
+        # the second, told
+        # over two lines
+        b: float = 2.0
+        c: str = ""
+
+    assert field_docs(Toy) == {"a": "the first", "b": "the second, told over two lines"}
 
 
 def _endless_run(out: Path, checkpoint_every: int, sigint: signal.Handlers) -> subprocess.Popen[str]:

@@ -67,7 +67,7 @@ def declare(
 
 EXECUTOR_ENV = "MARINE_ROS_EXECUTOR"  # "single": rclpy's SingleThreadedExecutor; "events": its EventsExecutor
 EXECUTORS = ("single", "events")
-DEFAULT_EXECUTOR = "single"
+DEFAULT_EXECUTOR = "events"
 
 
 def make_executor() -> Any:

@@ -11,3 +11,4 @@
     stale_periods: 2.0      # control periods without input before the safe command
     diagnostics_period: 1.0 # s
     threads: 1              # torch threads
+    traced: true            # a learned model acts with its traced forward (false: eager)

@@ -32,7 +32,8 @@ after start-up the parameter reads what the node resolved it to), shield
 ("" = none, or mpc), test_set (the
 env config whose sensor layout and limits to use; a checkpoint brings its own),
 lock_step (reliable sensor QoS), control_rate (Hz), stale_periods,
-diagnostics_period (s), threads (torch threads, default 1).
+diagnostics_period (s), threads (torch threads, default 1), traced (a learned model acts with its
+traced forward, :mod:`marineformer.nn.traced`; default true).
 """
 
 from __future__ import annotations
@@ -95,6 +96,8 @@ class PolicyNode(Node):
                 read_only=False, low=0.5, high=1000.0)  # fmt: skip
         declare(self, "diagnostics_period", 1.0, "s between /diagnostics reports", low=0.01, high=3600.0)
         declare(self, "threads", 1, "torch threads of a learned model", low=1, high=256)
+        declare(self, "traced", True, "a learned model acts with its traced forward (marineformer.nn.traced: the "
+                "same actions up to float rounding, ~2.5x faster); false: the eager forward")  # fmt: skip
         p = self.get_parameter
         for name in ("control_rate", "stale_periods", "diagnostics_period"):
             if not float(p(name).value) > 0:
@@ -106,6 +109,14 @@ class PolicyNode(Node):
         cfg = env_config_for(str(p("test_set").value))
         self.policy, self.policy_name, self.cfg = make_node_policy(str(p("model").value), cfg)
         resolved = self.policy_name.removeprefix("checkpoint ")  # the checkpoint directory or the method
+        if bool(p("traced").value) and hasattr(self.policy, "trace"):
+            from marineformer.nn.traced import TraceError
+
+            try:
+                self.policy.trace()
+                self.policy_name += " (traced)"
+            except TraceError as exc:  # this network's trace did not check out: act eagerly, and say so
+                self.get_logger().warn(f"{exc}; acting with the eager forward")
         shield = str(p("shield").value).strip()
         self.policy = with_shield(self.policy, shield, self.cfg, 1)
         self.shield: Any = self.policy if shield else None  # the ShieldedPolicy, for its diagnostics
@@ -117,6 +128,10 @@ class PolicyNode(Node):
         self.shield_ms: deque[float] = deque(maxlen=2000)  # the shield's time per step
         self.layout = SensorLayout.from_config(self.cfg)
         _warm_up(self.policy, self.cfg)
+        import gc
+
+        gc.collect()
+        gc.freeze()  # what start-up made (torch, the network) leaves the collector's scans: shorter pauses
         self.asm = StepAssembler(self.layout)
         self.period = 1.0 / float(p("control_rate").value)
         self.stale_after = float(p("stale_periods").value) * self.period
@@ -165,6 +180,7 @@ class PolicyNode(Node):
                 "lock_step",
                 "control_rate",
                 "threads",
+                "traced",
             ):
                 return SetParametersResult(successful=False, reason=f"{prm.name} is fixed at start-up")
             if prm.name in ("stale_periods", "diagnostics_period") and not float(prm.value) > 0:

@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 
-from marineformer.algos.distill import LR_SCHEDULES, DistillConfig, Stopped
+from marineformer.algos.distill import DistillConfig, Stopped
 from marineformer.checkpoints import (
     read_checkpoint,
     resolve_checkpoint,
@@ -137,10 +137,16 @@ _LATER_OPTIONS: tuple[tuple[str, str], ...] = (
     ("fit_checkpoint_steps", "fit_checkpoint_steps"),
 )
 
+# option dest -> [distill] key of the generated DistillConfig options
+_OPTION_DESTS = {
+    **{d: k for d, t, k in _NEW_RUN_OPTIONS if t == "distill"},
+    **dict(_LATER_OPTIONS),
+}
+
 
 def register_cli(subparsers: argparse._SubParsersAction) -> None:
     from marineformer.algos.distill import TEACHERS
-    from marineformer.recipes import add_recipe_options
+    from marineformer.recipes import add_config_options, add_recipe_options
 
     p = subparsers.add_parser(
         "distill",
@@ -148,7 +154,6 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         description=_DISTILL_DOC,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    dc = DistillConfig()
     add_recipe_options(
         p,
         "a recipe (TOML, e.g. configs/mf-dagger.toml): tables [run], [distill], [oracle], [network]; "
@@ -169,87 +174,21 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     add_node_options(p)
     p.add_argument("--test-set", default=None, help="scene distribution (training seeds) (default test-2)")
     p.add_argument("--seed", type=int, default=None, help="seed of the run (default 0)")
-    p.add_argument(
-        "--first-labels",
-        type=int,
-        default=None,
-        help=f"steps of round 0, the oracle drives (default {dc.first_round_labels})",
-    )
-    p.add_argument("--num-envs", type=int, default=None, help=f"parallel envs (default {dc.num_envs})")
     p.add_argument("--out", type=Path, default=None, help="run directory of a new run (default: none)")
     p.add_argument(
         "--resume", type=Path, default=None, help="continue the run in this directory (default: none)"
     )
-    # these also apply to the rounds a resumed run has still to do
-    p.add_argument(
-        "--rounds", type=int, default=None, help=f"rounds in all, round 0 included (default {dc.rounds})"
-    )
-    p.add_argument(
-        "--round-labels",
-        type=int,
-        default=None,
-        help=f"steps of each later round (default {dc.round_labels})",
-    )
-    p.add_argument(
-        "--grad-steps",
-        type=int,
-        default=None,
-        help=f"gradient steps after each round (default {dc.grad_steps})",
-    )
-    p.add_argument(
-        "--lr", type=float, default=None, help=f"Adam learning rate of the fits (default {dc.learning_rate})"
-    )
-    p.add_argument(
-        "--batch",
-        type=int,
-        default=None,
-        metavar="B",
-        help=f"windows per gradient step, each from its own random place in the data (default {dc.batch})",
-    )
-    p.add_argument(
-        "--window",
-        type=int,
-        default=None,
-        metavar="W",
-        help=f"loss steps per window, after the student's context of --tau - 1 steps (default {dc.window}; "
-        "consecutive steps are 0.25 s apart, so a long window adds steps much like the ones before)",
-    )
-    p.add_argument(
-        "--lr-schedule",
-        choices=LR_SCHEDULES,
-        default=None,
-        help=f"learning rate within each round's fit (default {dc.lr_schedule}; cosine: from --lr down to "
-        "--min-lr over the round's steps)",
-    )
-    p.add_argument(
-        "--min-lr",
-        type=float,
-        default=None,
-        help=f"end of the cosine schedule (default {dc.min_learning_rate})",
-    )
-    p.add_argument(
-        "--round-grad-steps",
-        type=_int_list,
-        default=None,
-        metavar="N,N,...",
-        help="gradient steps of rounds 0, 1, ... (then --grad-steps): 0,0,0,16000 gathers four rounds and "
-        "fits once on all of them (default: none, --grad-steps after every round)",
-    )
-    p.add_argument(
-        "--label-threads",
-        type=int,
-        default=None,
-        help=f"threads that run the planner (default {dc.label_threads}). A new run given this option (or "
-        "distill.label_threads) seeds each plan from its episode and step, so its labels are the same for "
-        "any thread count",
-    )
-    p.add_argument(
-        "--fit-checkpoint-steps",
-        type=int,
-        default=None,
-        metavar="N",
-        help="also write a checkpoint (and a progress line) every N gradient steps inside a fit, so that "
-        f"a killed run resumes there (default {dc.fit_checkpoint_steps}: after each round only)",
+    # generated from DistillConfig's fields (their comments are the help): the first two set up a new
+    # run, the others also apply to the rounds a resumed run has still to do
+    group = p.add_argument_group("distillation (the [distill] table of a recipe)")
+    add_config_options(
+        group,
+        DistillConfig,
+        "distill",
+        [key for _, table, key in _NEW_RUN_OPTIONS if table == "distill"]
+        + [key for _, key in _LATER_OPTIONS],
+        aliases={k: "--" + d.replace("_", "-") for d, k in _OPTION_DESTS.items() if d != k},
+        dests={k: d for d, k in _OPTION_DESTS.items()},
     )
     p.add_argument(
         "--threads",
@@ -264,13 +203,6 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         "default: the bar)",
     )
     p.set_defaults(func=_run)
-
-
-def _int_list(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r}: give whole numbers separated by commas") from exc
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -16,7 +16,12 @@ one error naming it; :func:`check_layout` checks the tables and the ``[run]`` ke
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import functools
+import inspect
+import io
+import tokenize
 import types
 import typing
 from pathlib import Path
@@ -27,6 +32,9 @@ import tomllib
 from marineformer.errors import ConfigError
 
 __all__ = [
+    "add_config_options",
+    "config_options",
+    "field_docs",
     "load_recipe",
     "apply_sets",
     "check_layout",
@@ -186,3 +194,122 @@ def add_recipe_options(parser: Any, recipe_help: str, set_example: str) -> None:
         metavar="TABLE.KEY=VALUE",
         help=f"override one recipe value, e.g. {set_example} (repeatable; default: none)",
     )
+
+
+# --------------------------------------------------------------------------- options from dataclasses
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """Each field's comment in ``cls``'s source: the one on its line, else the comment lines just
+    above it (the dataclasses document their fields that way; one source for code and ``--help``)."""
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    names = {f.name for f in dataclasses.fields(cls)}
+    inline: dict[int, str] = {}
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.COMMENT:
+            inline[tok.start[0]] = tok.string.lstrip("#").strip()
+    lines = source.splitlines()
+    docs: dict[str, str] = {}
+    block: list[str] = []
+    for no, line in enumerate(lines, 1):
+        text = line.strip()
+        if text.startswith("#"):
+            block.append(text.lstrip("#").strip())
+            continue
+        name = text.split(":", 1)[0].strip() if ":" in text else ""
+        if name in names and name not in docs and not text.startswith(("def ", "@")):
+            own = inline.get(no) if "#" in line else None
+            doc = own or " ".join(block)
+            if doc and "fmt:" not in doc:
+                docs[name] = doc
+        block = []
+    return docs
+
+
+def _option_type(hint: Any) -> Any:
+    """(argparse type, choices-free) of a field's type hint, or None for one the command line cannot give."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _option_type(args[0]) if len(args) == 1 else None
+    if hint in (int, float, str):
+        return hint
+    if hint is bool:
+        return bool
+    if origin is tuple and typing.get_args(hint)[-1:] == (Ellipsis,) and typing.get_args(hint)[0] is int:
+        return "int-list"
+    return None
+
+
+def _int_list(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: give whole numbers separated by commas") from exc
+
+
+def add_config_options(
+    parser: Any,
+    cls: type,
+    table: str,
+    names: typing.Iterable[str] | None = None,
+    aliases: dict[str, str] | None = None,
+    dests: dict[str, str] | None = None,
+) -> list[str]:
+    """One option per field of the config dataclass ``cls`` (``names``: those fields, default every
+    field the command line can give): ``--field-name`` (plus ``aliases[field]``), typed from the
+    field, its help the field's comment (:func:`field_docs`) and its default the dataclass's.
+    Options default to None (not given): the recipe's or the dataclass's value stands; the values
+    are checked by :func:`build_dataclass`. Returns the fields added (read back with
+    :func:`config_options`)."""
+    hints = typing.get_type_hints(cls)
+    defaults = cls()
+    docs = field_docs(cls)
+    aliases = aliases or {}
+    dests = dests or {}
+    added = []
+    for f in dataclasses.fields(cls):
+        if names is not None and f.name not in names:
+            continue
+        kind = _option_type(hints[f.name])
+        if kind is None:
+            if names is not None:
+                raise TypeError(f"{cls.__name__}.{f.name}: no command-line form for {hints[f.name]}")
+            continue
+        default = getattr(defaults, f.name)
+        shown = (",".join(map(str, default)) or "none") if isinstance(default, tuple) else default
+        what = docs.get(f.name, f.name.replace("_", " "))
+        flags = ["--" + f.name.replace("_", "-")]
+        if f.name in aliases:
+            flags.insert(0, aliases[f.name])
+        kwargs: dict[str, Any] = {
+            "default": None,
+            "dest": dests.get(f.name, f"{table}.{f.name}"),
+            "help": f"{what} ({table}.{f.name}; default {shown})".replace("%", "%%"),
+        }
+        if kind is bool:
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif kind == "int-list":
+            kwargs.update(type=_int_list, metavar="N,N,...")
+        else:
+            kwargs.update(type=kind, metavar={int: "N", float: "X", str: "TEXT"}[kind])
+        parser.add_argument(*flags, **kwargs)
+        added.append(f.name)
+    return added
+
+
+def config_options(
+    args: Any, table: str, names: typing.Iterable[str], dests: dict[str, str] | None = None
+) -> dict[str, Any]:
+    """The options of :func:`add_config_options` that were given, as ``{field: value}``."""
+    dests = dests or {}
+    out = {}
+    for name in names:
+        value = getattr(args, dests.get(name, f"{table}.{name}"), None)
+        if value is not None:
+            out[name] = value
+    return out

@@ -25,6 +25,7 @@ disjoint from every test-set seed (see :mod:`marineformer.scenes`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -44,7 +45,7 @@ from marineformer.checkpoints import CHECKPOINT_FORMAT, read_checkpoint, resolve
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import CheckpointError, ConfigError, RunInterrupted
 from marineformer.nn.marineformer import NetworkConfig, RunningNorm, add_node_options, node_options
-from marineformer.recipes import add_recipe_options
+from marineformer.recipes import add_config_options, add_recipe_options
 from marineformer.spaces import obs_shapes
 
 __all__ = [
@@ -395,24 +396,10 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--checkpoint-every", type=int, default=None, help="env steps between checkpoints (default 100,000)"
     )
-    p.add_argument(
-        "--rollout-steps",
-        type=int,
-        default=None,
-        help=f"steps per env per update (default {PPOConfig.n_steps})",
-    )
     add_node_options(p)
-    # PPO hyperparameters of a new run (a resumed run keeps its checkpoint's)
-    p.add_argument(
-        "--lr", type=float, default=None, help=f"learning rate (default {PPOConfig.learning_rate})"
-    )
-    p.add_argument("--gamma", type=float, default=None, help=f"discount (default {PPOConfig.gamma})")
-    p.add_argument(
-        "--ent-coef", type=float, default=None, help=f"entropy bonus (default {PPOConfig.ent_coef})"
-    )
-    p.add_argument(
-        "--n-epochs", type=int, default=None, help=f"epochs per update (default {PPOConfig.n_epochs})"
-    )
+    # PPO's settings of a new run, one option per PPOConfig field (a resumed run keeps its checkpoint's)
+    ppo_opts = p.add_argument_group("PPO (the [ppo] table of a recipe; a resumed run keeps its own)")
+    add_config_options(ppo_opts, PPOConfig, "ppo", aliases=PPO_ALIASES)
     p.add_argument(
         "--init",
         type=Path,
@@ -422,25 +409,10 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         "--init-log-std", type=float, default=None, help="with --init: the actor's starting log-std"
     )
     p.add_argument(
-        "--critic-warmup", type=int, default=None, help="first updates fit only the critic head (default 0)"
-    )
-    p.add_argument(
         "--demo-episodes",
         type=int,
         default=None,
         help="episodes of the sensor-only MPC collected as demonstrations (PPO: for --bc-coef; default 0)",
-    )
-    p.add_argument(
-        "--bc-coef",
-        type=float,
-        default=None,
-        help=f"PPO: DAPG-style behaviour-cloning weight on the demonstrations (default {PPOConfig.bc_coef})",
-    )
-    p.add_argument(
-        "--bc-decay",
-        type=float,
-        default=None,
-        help=f"PPO: its decay per update (default {PPOConfig.bc_decay})",
     )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -510,30 +482,16 @@ def _train_command(args: argparse.Namespace) -> int:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     args.seed = 0 if args.seed is None else args.seed
-    overrides = {
-        k: v
-        for k, v in (
-            ("learning_rate", args.lr),
-            ("gamma", args.gamma),
-            ("ent_coef", args.ent_coef),
-            ("n_epochs", args.n_epochs),
-            ("critic_warmup_updates", args.critic_warmup),
-        )
-        if v is not None
-    }
+    from marineformer.recipes import build_dataclass, config_options
+
+    overrides = config_options(args, "ppo", [f.name for f in dataclasses.fields(PPOConfig)])
     if args.resume and overrides:
         raise ConfigError(
-            f"{', '.join(overrides)}: a resumed run keeps its checkpoint's PPO settings; "
+            f"{', '.join('ppo.' + k for k in overrides)}: a resumed run keeps its checkpoint's PPO settings; "
             "drop these options (or start a new run with --out)"
         )
     if args.init_log_std is not None and args.init is None:
         raise ConfigError("--init-log-std needs --init")
-    if args.rollout_steps is not None:
-        overrides["n_steps"] = args.rollout_steps
-    for key, value in (("bc_coef", args.bc_coef), ("bc_decay", args.bc_decay)):
-        if value is not None:
-            overrides[key] = value
-    from marineformer.recipes import build_dataclass
 
     ppo_cfg = build_dataclass(PPOConfig, "ppo", {**recipe.get("ppo", {}), **overrides})
     net_cfg = build_dataclass(
@@ -573,6 +531,12 @@ def _train_command(args: argparse.Namespace) -> int:
     return 0
 
 
+# the short forms the PPO options had before they were generated from PPOConfig (still accepted)
+PPO_ALIASES = {
+    "learning_rate": "--lr",
+    "n_steps": "--rollout-steps",
+    "critic_warmup_updates": "--critic-warmup",
+}
 PPO_RUN_KEYS = {
     "algo", "arch", "test_set", "steps", "seed", "num_envs", "checkpoint_every", "init",
     "init_log_std", "threads", "demo_episodes",

@@ -399,6 +399,7 @@ def test_policy_node_model_reports_what_it_resolved(
         fut = cli.call_async(GetParameters.Request(names=["model"]))
         assert _wait_topic(node, ex, fut.done, 10.0)
         assert fut.result().values[0].string_value == "models/mf-ppo"
+        assert "checkpoint models/mf-ppo (traced)" in (tmp_path / "policy.log").read_text()  # its forward
         # what `ros2 param describe` shows: a description for each, read-only start-up ones, ranges
         from rcl_interfaces.srv import DescribeParameters, ListParameters
 
@@ -411,7 +412,8 @@ def test_policy_node_model_reports_what_it_resolved(
         fut = desc.call_async(DescribeParameters.Request(names=names))
         assert _wait_topic(node, ex, fut.done, 10.0)
         got = {d.name: d for d in fut.result().descriptors}
-        assert {"model", "shield", "test_set", "control_rate", "stale_periods", "threads"} <= set(got)
+        assert {"model", "shield", "test_set", "control_rate", "stale_periods", "threads", "traced"} <= set(got)
+        assert got["traced"].read_only
         assert all(d.description for d in got.values()), [n for n, d in got.items() if not d.description]
         assert (
             got["test_set"].read_only and got["control_rate"].read_only and not got["stale_periods"].read_only
@@ -484,9 +486,14 @@ def test_a_goal_that_arrives_after_its_steps_sensors_completes_the_step(
     (it used to wait for the next step, which a lock-step simulator never sends)."""
     from marineformer.contract import codecs
 
-    with _policy_probe(
-        ros_install, ros_env, tmp_path, {"model": "apf", "lock_step": True}, goal=False
-    ) as (node, ex, cmds, _, pubs, _):
+    with _policy_probe(ros_install, ros_env, tmp_path, {"model": "apf", "lock_step": True}, goal=False) as (
+        node,
+        ex,
+        cmds,
+        _,
+        pubs,
+        _,
+    ):
         stamp = 2_000_000_000
 
         def answered() -> bool:

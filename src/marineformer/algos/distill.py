@@ -88,15 +88,15 @@ class Stopped(KeyboardInterrupt):
 
 @dataclass(frozen=True)
 class DistillConfig:
-    num_envs: int = 16
+    num_envs: int = 16  # parallel envs of the collection
     first_round_labels: int = 100_000  # round 0: the oracle drives
     round_labels: int = 50_000  # later rounds: the student drives
     rounds: int = 10  # rounds in all (round 0 included)
     grad_steps: int = 400  # gradient steps after each round
-    batch: int = 64  # windows per gradient step
-    window: int = 32  # loss steps per window (after the context)
-    learning_rate: float = 1e-3
-    max_grad_norm: float = 1.0
+    batch: int = 64  # windows per gradient step, each from its own random place in the data
+    window: int = 32  # loss steps per window, after the student's context of tau - 1 steps (0.25 s apart)
+    learning_rate: float = 1e-3  # Adam learning rate of the fits
+    max_grad_norm: float = 1.0  # gradient norm clipping of the fits
     # label Δv by the change it makes, clip(v + Δv, 0, v_max) − v: at full speed "+0.1" and "0" do the
     # same, and a planner returns either, which the student cannot tell apart. False in runs written
     # before the option existed (see from_dict): their data keeps the planner's own Δv.
@@ -108,7 +108,7 @@ class DistillConfig:
     # learning rate within each round's fit: "constant", or "cosine" from learning_rate down to
     # min_learning_rate over the round's steps (each round's fit restarts at learning_rate)
     lr_schedule: str = "constant"
-    min_learning_rate: float = 1e-5
+    min_learning_rate: float = 1e-5  # the end of the cosine schedule
     # threads that run the planner (labels are the same for any count: needs oracle.per_step_seeds)
     label_threads: int = 1
     # a checkpoint every this many gradient steps inside a round's fit (0: after each round only),

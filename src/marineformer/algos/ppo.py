@@ -52,22 +52,22 @@ class PPOConfig:
     """
 
     n_steps: int = 64  # steps per env per rollout chunk
-    n_epochs: int = 5
+    n_epochs: int = 5  # epochs over each rollout per update
     n_minibatches: int = 2  # temporal policies: env-column groups; others: shuffled samples
-    learning_rate: float = 3e-4
+    learning_rate: float = 3e-4  # Adam learning rate (at the start, with anneal_lr)
     anneal_lr: bool = True  # linear decay to 0 over the run
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    clip_range_vf: float | None = None  # None: no value clipping
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    normalize_advantage: bool = True  # per minibatch
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.95  # GAE lambda
+    clip_range: float = 0.2  # PPO's ratio clipping
+    clip_range_vf: float | None = None  # clipping of the value updates (None: none)
+    ent_coef: float = 0.0  # entropy bonus
+    vf_coef: float = 0.5  # weight of the value loss
+    max_grad_norm: float = 0.5  # gradient norm clipping
+    normalize_advantage: bool = True  # normalise the advantages per minibatch
     norm_reward: bool = True  # divide rewards by the running std of the discounted return
-    reward_clip: float = 10.0
+    reward_clip: float = 10.0  # clip of the normalised rewards
     target_kl: float | None = None  # stop the epochs early past this approx. KL
-    adam_eps: float = 1e-5
+    adam_eps: float = 1e-5  # Adam's epsilon
     critic_warmup_updates: int = 0  # first updates fit only the critic head (fine-tuning an imitated actor)
     bc_coef: float = 0.0  # DAPG-style weight of the behaviour-cloning loss on demonstrations at update 0
     bc_decay: float = 0.99  # that weight is bc_coef * bc_decay ** update

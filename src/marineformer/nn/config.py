@@ -120,23 +120,12 @@ NODE_OPTIONS = ("node_heads", "node_layers", "head_hidden", "d_model", "node_hid
 
 
 def add_node_options(parser: Any) -> None:
-    """``--node-heads / --node-layers / --head-hidden / --d-model / --node-hidden / --tau / --d-ff`` for a CLI that builds a new network."""
-    nc = NetworkConfig()
-    for name, what in zip(
-        NODE_OPTIONS,
-        (
-            "node attention heads",
-            "per-node encoder layers",
-            "actor head hidden width, 0: linear",
-            "width of the queries, node messages and the transformer",
-            "width of the per-beam and per-obstacle hidden layers",
-            "the transformer's window of past steps",
-            "the transformer's feed-forward width",
-        ),
-        strict=True,
-    ):
-        flag = "--" + name.replace("_", "-")
-        parser.add_argument(flag, type=int, default=None, help=f"{what} (default {getattr(nc, name)})")
+    """``--node-heads / --node-layers / --head-hidden / --d-model / --node-hidden / --tau / --d-ff`` for a
+    CLI that builds a new network (generated from the fields: their comments are the help)."""
+    from marineformer.recipes import add_config_options
+
+    group = parser.add_argument_group("network (the [network] table of a recipe; a new run only)")
+    add_config_options(group, NetworkConfig, "network", NODE_OPTIONS, dests={k: k for k in NODE_OPTIONS})
 
 
 def node_options(args: Any) -> dict[str, Any]:

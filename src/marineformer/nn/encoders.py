@@ -85,6 +85,9 @@ class MarineEncoder(nn.Module):
         self.scaling = InputScaling(env_cfg)
         self.ego_norm = RunningNorm(EGO_FEATURES, enabled=cfg.norm_obs)
         self.max_tracked = s.max_tracked
+        # every obstacle slot, masked, instead of the batch's used ones: a shape that does not depend
+        # on the data, for a traced forward (nn.traced); the same result up to float rounding
+        self.all_slots = False
 
         # ego -> Q_cf = Φ_Q^cf(N_ego) (without the flow node: the ego embedding, query source)
         self.ego_net = _mlp([EGO_FEATURES, d, d])
@@ -209,11 +212,11 @@ class MarineEncoder(nn.Module):
         # typically 3-10x cheaper: few of the 30 slots are ever filled).
         mask = obs["ao_mask"] > 0.5
         q_ao = self.ao_q(eps_cf)
-        used = mask.any(0).nonzero()
-        if used.numel() == 0:
+        used = None if self.all_slots else mask.any(0).nonzero()
+        if used is not None and used.numel() == 0:
             attn_ao = torch.zeros_like(q_ao)  # nothing tracked: a finite zero message
         else:
-            m_eff = int(used.max()) + 1
+            m_eff = mask.shape[1] if used is None else int(used.max()) + 1
             m = mask[:, :m_eff]
             o = self.scaling.ao(obs["ao"][:, :m_eff], m)
             h = self.ao_in_obs(o)

@@ -237,8 +237,8 @@ def main(argv: list[str] | None = None) -> int:
 
     runs = {f"{ex}/{fw}": lockstep_run(args, ex, fw) for ex, fw in runs_wanted}
     base = next(iter(runs))
-    default = f"{DEFAULT_EXECUTOR}/traced"  # what the node runs by default
-    top = default if default in runs else base
+    # what the node runs by default (a classical model's forward is the same either way)
+    top = next((k for k in (f"{DEFAULT_EXECUTOR}/traced", f"{DEFAULT_EXECUTOR}/eager") if k in runs), base)
     core, observations = runs[base]["core"], runs[base]["observations"]
     for r in runs.values():
         r["p99"] = float(np.percentile(r["lat"], 99))

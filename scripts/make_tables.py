@@ -315,7 +315,10 @@ def bench_md(headline: bool = False) -> str:
             "- **ROS soak** (`python bench/ros_soak.py --out results/bench-ros-soak.json`): "
             + _soak_line(json.loads(p.read_text()))
         )
-    for name, flags in (("mpc", "--model mpc"), ("shield", "--model models/mf-dagger5 --shield mpc")):
+    for name, flags in (
+        ("mpc", "--model mpc --runs single/eager,events/eager"),
+        ("shield", "--model models/mf-dagger5 --shield mpc --runs single/eager,events/traced"),
+    ):
         p = RESULTS / f"bench-ros-{name}.json"
         if p.exists() and not headline:
             out.append(
@@ -349,6 +352,7 @@ def _ros_line(b: dict, targets: bool = True) -> str:
             else ""
         )
         + f" ({_run_name(b)})."
+        + _node_view_text(b)
         + _executors_text(b)
         + _decision_text(b)
     )
@@ -359,6 +363,19 @@ def _run_name(b: dict) -> str:
     ex, _, fw = b.get("run", b.get("executor", "single") + "/eager").partition("/")
     pinned = ", node and simulator each pinned to a core" if b.get("pinned") else ""
     return f"{ex} executor, {fw or 'eager'} forward{pinned}"
+
+
+def _node_view_text(b: dict) -> str:
+    """What the policy node itself measured in that run (its /diagnostics): first sensor message in ->
+    command published, and its inference."""
+    v = b.get("in_the_node") or {}
+    if "sensor_to_cmd_p50_ms" not in v:
+        return ""
+    return (
+        f" In the node (its diagnostics): first message in → command published p50 {v['sensor_to_cmd_p50_ms']:.2f} / "
+        f"p99 {v['sensor_to_cmd_p99_ms']:.2f} ms, inference p50 {v['inference_p50_ms']:.2f} / p99 "
+        f"{v['inference_p99_ms']:.2f} ms."
+    )
 
 
 def _executors_text(b: dict) -> str:

@@ -357,6 +357,8 @@ def write_card(dest: Path) -> Path:
                 f"The run went on to {total:,} steps; the checkpoint at {done:,} was chosen on the validation "
                 f"sets, and `--set run.steps={done}` ends the run there (its settings do not depend on the total)."
             )
+        if rep.get("recipe_note"):  # how the recipe relates to a run made before recipe files
+            lines += ["", rep["recipe_note"]]
     else:
         lines.append("No recipe file: the command that trained it is in the budget notes above.")
     if init:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -106,3 +107,47 @@ def test_load_policy_acts_in_the_scalar_env(model: Path):
         obs, _, term, trunc, _ = env.step(a)
         if term or trunc:
             break
+
+
+@pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)
+def test_each_shipped_policy_names_a_recipe_that_builds_its_recorded_settings(model: Path):
+    """``models/NAME/README.md``'s Reproduce command: its recipe sets what the policy's run recorded
+    (network, the algorithm's table, test set, seed, envs, steps). The distill recipe of the default
+    student is checked in tests/test_distill.py."""
+    from marineformer.algos.offpolicy import OffPolicyConfig
+    from marineformer.algos.ppo import PPOConfig
+    from marineformer.nn.config import NetworkConfig
+    from marineformer.recipes import build_dataclass, load_recipe
+
+    rep = json.loads((model / "report.json").read_text())
+    cfg = json.loads((model / "config.json").read_text())
+    path = MODELS.parent / rep["recipe"]
+    recipe = load_recipe(path)
+    run = recipe["run"]
+    if cfg["algo"] == "distill":
+        assert run.get("algo") is None and path.name == "mf-dagger.toml"
+        return
+    arch = run.get("arch", recipe.get("network", {}).get("arch", "marineformer"))
+    assert run["algo"] == cfg["algo"] and arch == cfg["network"]["arch"]
+    assert (run.get("test_set", "test-2"), run.get("seed", 0)) == (cfg["test_set"], cfg["seed"])
+    if "num_envs" in run:
+        assert run["num_envs"] == cfg["num_envs"]
+    assert run["steps"] >= cfg["num_timesteps"]  # a longer recipe: the card's --set run.steps=N cuts it
+    net = NetworkConfig.from_dict({**recipe.get("network", {}), "arch": cfg["network"]["arch"]})
+    if "init" in run:  # a run from a checkpoint's weights takes its network
+        net = NetworkConfig.from_dict(
+            json.loads((MODELS.parent / run["init"] / "config.json").read_text())["network"]
+        )
+    if cfg["algo"] in ("dqn", "iqn"):  # the value learners give the network their own head (algos/value.py)
+        net = dataclasses.replace(net, q_head=cfg["algo"])
+    assert net == NetworkConfig.from_dict(cfg["network"])
+    if cfg["algo"] == "ppo":
+        assert build_dataclass(PPOConfig, "ppo", recipe.get("ppo", {})) == PPOConfig.from_dict(cfg["ppo"])
+    else:
+        want = OffPolicyConfig.from_dict(cfg["offpolicy"])
+        got = build_dataclass(
+            OffPolicyConfig, "offpolicy", {**recipe.get("offpolicy", {}), "algo": run["algo"]}
+        )
+        assert got == want
+    if "init" in run:
+        assert Path(run["init"]).name == Path(cfg["init"]["checkpoint"]).name

@@ -412,7 +412,8 @@ def test_policy_node_model_reports_what_it_resolved(
         fut = desc.call_async(DescribeParameters.Request(names=names))
         assert _wait_topic(node, ex, fut.done, 10.0)
         got = {d.name: d for d in fut.result().descriptors}
-        assert {"model", "shield", "test_set", "control_rate", "stale_periods", "threads", "traced"} <= set(got)
+        want = {"model", "shield", "test_set", "control_rate", "stale_periods", "threads", "traced"}
+        assert want <= set(got)
         assert got["traced"].read_only
         assert all(d.description for d in got.values()), [n for n, d in got.items() if not d.description]
         assert (

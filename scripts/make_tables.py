@@ -360,9 +360,9 @@ def _ros_line(b: dict, targets: bool = True) -> str:
 
 def _run_name(b: dict) -> str:
     """The executor and forward of a bench/ros_latency.py run, and whether its processes were pinned."""
-    ex, _, fw = b.get("run", b.get("executor", "single") + "/eager").partition("/")
+    ex, _, fw = b["run"].partition("/")
     pinned = ", node and simulator each pinned to a core" if b.get("pinned") else ""
-    return f"{ex} executor, {fw or 'eager'} forward{pinned}"
+    return f"{ex} executor, {fw} forward{pinned}"
 
 
 def _node_view_text(b: dict) -> str:
@@ -381,7 +381,7 @@ def _node_view_text(b: dict) -> str:
 def _executors_text(b: dict) -> str:
     """The same loop for each executor (rclpy's SingleThreadedExecutor, EventsExecutor) and forward
     (eager, traced) the run compared, with ratios against its first."""
-    runs = b.get("runs") or b.get("executors") or {}
+    runs = b["runs"]
     if len(runs) < 2:
         return ""
     base = next(iter(runs))

@@ -38,6 +38,7 @@ traced forward, :mod:`marineformer.nn.traced`; default true).
 
 from __future__ import annotations
 
+import gc
 import time
 from collections import deque
 from typing import Any
@@ -128,8 +129,6 @@ class PolicyNode(Node):
         self.shield_ms: deque[float] = deque(maxlen=2000)  # the shield's time per step
         self.layout = SensorLayout.from_config(self.cfg)
         _warm_up(self.policy, self.cfg)
-        import gc
-
         gc.collect()
         gc.freeze()  # what start-up made (torch, the network) leaves the collector's scans: shorter pauses
         self.asm = StepAssembler(self.layout)

@@ -185,8 +185,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         group,
         DistillConfig,
         "distill",
-        [key for _, table, key in _NEW_RUN_OPTIONS if table == "distill"]
-        + [key for _, key in _LATER_OPTIONS],
+        list(_OPTION_DESTS.values()),
         aliases={k: "--" + d.replace("_", "-") for d, k in _OPTION_DESTS.items() if d != k},
         dests={k: d for d, k in _OPTION_DESTS.items()},
     )

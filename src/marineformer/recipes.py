@@ -222,8 +222,7 @@ def field_docs(cls: type) -> dict[str, str]:
             continue
         name = text.split(":", 1)[0].strip() if ":" in text else ""
         if name in names and name not in docs and not text.startswith(("def ", "@")):
-            own = inline.get(no) if "#" in line else None
-            doc = own or " ".join(block)
+            doc = inline.get(no) or " ".join(block)
             if doc and "fmt:" not in doc:
                 docs[name] = doc
         block = []

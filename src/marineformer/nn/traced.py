@@ -61,9 +61,8 @@ class _Step(nn.Module):
 class TracedStep:
     """The traced step of ``net`` at batch ``num_envs``: ``step(obs, starts, state) -> (mean, state)``."""
 
-    def __init__(self, module: Any, num_envs: int) -> None:
+    def __init__(self, module: Any) -> None:
         self.module = module
-        self.num_envs = num_envs
 
     def __call__(
         self, obs: dict[str, Tensor], starts: Tensor, state: MemoryState
@@ -115,7 +114,7 @@ def trace_step(net: ActorCritic, env_cfg: EnvConfig, num_envs: int = 1, check_st
     finally:
         if had is not None:
             encoder.all_slots = had
-    step = TracedStep(traced, num_envs)
+    step = TracedStep(traced)
     worst = 0.0
     s_eager, s_traced = state0, state0
     with torch.inference_mode():

@@ -165,7 +165,15 @@ def test_a_recipe_killed_with_sigkill_in_a_collection_and_in_a_fit_resumes_to_th
     assert not (killed / "data" / "round-0000.npz").exists()
     proc = _cli(killed, "--resume", str(killed))
     deadline = time.monotonic() + 300
-    inside = lambda: any(p.name.startswith("round-0001-step-") for p in (killed / "checkpoints").glob("*"))  # noqa: E731
+
+    def inside() -> bool:  # latest.json names a checkpoint inside round 1's fit (its directory alone
+        try:  # can be there a moment before latest.json names it)
+            return json.loads((killed / "latest.json").read_text())["checkpoint"].startswith(
+                "checkpoints/round-0001-step-"
+            )
+        except (OSError, ValueError, KeyError):
+            return False
+
     while time.monotonic() < deadline and proc.poll() is None and not inside():
         time.sleep(0.01)
     assert proc.poll() is None, proc.communicate()[0]

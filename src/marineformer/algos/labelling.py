@@ -284,7 +284,7 @@ def run_chunk(
             live = env.live.copy()
             replaying = np.array([r is not None and rpos[i] < len(r) for i, r in enumerate(replay)], np.bool_)
             labelled = live & ~replaying
-            label = teacher.act(labelled if k_back > 0 else live, obs)
+            label = teacher.act(labelled, obs)  # every live step unless a restart replays it
             if dcfg.effective_labels:
                 v = env.world.usv_v
                 label[:, 0] = np.clip(v + label[:, 0], 0.0, vmax) - v

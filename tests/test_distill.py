@@ -829,6 +829,21 @@ def test_the_mf_dagger_recipe_builds_the_configs_models_mf_dagger5_records():
     assert recipe["oracle"]["teacher"] == "sensor"
 
 
+def test_the_mpc_teacher_recipe_is_the_long_recipe_with_only_its_teacher_changed():
+    """configs/mf-dagger-mpc.toml compares the MPC's students with mf-dagger-long's on the same budget."""
+    from marineformer.recipes import load_recipe
+    from marineformer.train.cli import recipe_configs
+
+    mpc, planner = (load_recipe(ROOT / "configs" / f"{n}.toml") for n in ("mf-dagger-mpc", "mf-dagger-long"))
+    assert {k: v for k, v in mpc.items() if k != "oracle"} == {
+        k: v for k, v in planner.items() if k != "oracle"
+    }
+    assert mpc["oracle"] == {"teacher": "mpc"} and planner["oracle"]["teacher"] == "sensor"
+    (_, a, _), (_, b, _) = recipe_configs(mpc), recipe_configs(planner)
+    assert a.mpc is not None and b.mpc is None
+    assert dataclasses.replace(a, mpc=None, oracle=b.oracle) == b
+
+
 def test_distill_help_shows_every_option_with_its_default():
     import argparse
 

@@ -216,6 +216,8 @@ def run_chunk(
     # after T > k steps runs again on its scene, its first T - k actions replayed unlabelled, then the
     # student drives from that state (its memory reset there) with the teacher labelling, to the end
     k_back = int(getattr(dcfg, "restart_steps", 0))
+    # CritiQ (dcfg.agree_threshold > 0): a student step within this of the teacher's label is stored unlabelled
+    agree = float(getattr(dcfg, "agree_threshold", 0.0))
     scene_of: list[Any] = [None] * n_slots
     acts_log: list[list[np.ndarray]] = [[] for _ in range(n_slots)]
     replay: list[np.ndarray | None] = [None] * n_slots
@@ -298,7 +300,6 @@ def run_chunk(
                 act[i] = replay[i][rpos[i]]  # type: ignore[index]
                 rpos[i] += 1
             u = np.clip(2.0 * (label - low) / (high - low) - 1.0, -1.0, 1.0).astype(np.float32)
-            agree = float(getattr(dcfg, "agree_threshold", 0.0))
             if agree > 0 and policy is not None:  # CritiQ: where the student acts as the teacher would,
                 student = mean.clamp(-1.0, 1.0).numpy()  # the step is stored without a label
                 u[np.abs(u - student).max(-1) <= agree] = np.nan

@@ -516,7 +516,7 @@ def test_ctrl_c_during_a_collection_exits_130_with_one_line_and_the_run_resumes(
         while not (run / "latest.json").is_file():  # the first checkpoint: round 0's end
             assert proc.poll() is None and time.monotonic() - t0 < 300, "no checkpoint appeared"
             time.sleep(0.05)
-        time.sleep(0.5)
+        time.sleep(3.0)  # round 1's collection (minutes) has started and drawn its bar, on a slow machine too
         proc.send_signal(getattr(signal, signame))
         out, err = proc.communicate(timeout=120)
     finally:

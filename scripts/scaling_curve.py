@@ -10,12 +10,19 @@ its labelled steps so far (``labels`` of its config) and the gradient steps of a
 and of val-2 (``marineformer.evaluation.episodes.evaluate``; validation sets only, never a test set). Each
 evaluation is kept under ``results/val/scaling/<run>/`` and reused, so a later call evaluates only
 the new rounds. Writes the figure and ``results/val/scaling/curve.json`` (every point).
+
+What the curve extrapolates to: for each run with at least three rounds, a straight line in
+log10(compute) through the later half of its rounds (the trend where it stands now, least squares)
+on each validation set, the compute at which that line reaches ``--target`` (the sensor-only MPC's
+500-episode report on that set, ``results/val/mpc-<set>.json``, by default), and that as a multiple
+of the run's last round. Written to ``results/val/scaling/trend.json``, drawn dotted on the figure.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -26,6 +33,45 @@ ROOT = Path(__file__).resolve().parents[1]
 
 SETS = ("val-1", "val-2")
 CACHE = ROOT / "results" / "val" / "scaling"
+TARGET_REPORT = ROOT / "results" / "val" / "mpc-{}.json"
+
+
+def compute(p: dict) -> int:
+    return max(1, p["labels"] * p["fit_steps"])
+
+
+def trend(mine: list[dict], vs: str, target: float) -> dict:
+    """A least-squares line of SR against log10(compute) through the later half of one run's points
+    (sorted by compute), and where it reaches `target`: ``None`` when its slope is not positive."""
+    import numpy as np
+
+    later = mine[len(mine) // 2 :]
+    x = np.log10([compute(p) for p in later])
+    y = np.array([p[vs] for p in later])
+    slope, intercept = np.polyfit(x, y, 1)
+    resid = y - (slope * x + intercept)
+    # the slope's standard error (n - 2 degrees of freedom): 500-episode rates scatter by about 2 points
+    se = (
+        math.sqrt(float(resid @ resid) / (len(x) - 2) / float(((x - x.mean()) ** 2).sum()))
+        if len(x) > 2
+        else math.nan
+    )
+    out = {
+        "set": vs,
+        "fit_on": [p["checkpoint"] for p in later],
+        "points_per_decade": round(100 * float(slope), 2),
+        "points_per_decade_se": round(100 * se, 2),
+        "intercept": float(intercept),
+        "target": target,
+        "last_compute": compute(mine[-1]),
+        "reaches_target_at": None,
+        "times_last": None,
+    }
+    if slope > 0:
+        at = 10 ** ((target - intercept) / slope)
+        out["reaches_target_at"] = float(f"{at:.3g}")
+        out["times_last"] = float(f"{at / compute(mine[-1]):.3g}")
+    return out
 
 
 def budget(config: dict) -> tuple[int, int]:
@@ -61,7 +107,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--cache", type=Path, default=CACHE, help="where the evaluations are kept (default %(default)s)"
     )
+    ap.add_argument(
+        "--target",
+        type=float,
+        nargs=2,
+        metavar=("VAL1", "VAL2"),
+        help="success rates (0-1) the trend is extrapolated to (default: the MPC's val-1 / val-2 reports)",
+    )
     args = ap.parse_args(argv)
+    if args.target is not None:
+        targets = dict(zip(SETS, args.target, strict=True))
+    else:
+        targets = {
+            vs: json.loads(Path(str(TARGET_REPORT).format(vs)).read_text())["summary"]["success_rate"]
+            for vs in SETS
+        }
     points = []
     for run in args.run:
         rounds = sorted(p for p in (run / "checkpoints").glob("round-[0-9][0-9][0-9][0-9]") if p.is_dir())
@@ -81,11 +141,31 @@ def main(argv: list[str] | None = None) -> int:
     import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(7.5, 4.8), dpi=110)
+    trends = {}
     for name in dict.fromkeys(p["run"] for p in points):
-        mine = sorted((p for p in points if p["run"] == name), key=lambda p: p["labels"] * p["fit_steps"])
-        x = [max(1, p["labels"] * p["fit_steps"]) for p in mine]
+        mine = sorted((p for p in points if p["run"] == name), key=compute)
+        x = [compute(p) for p in mine]
         for vs, style in zip(SETS, ("-o", "--s"), strict=True):
-            ax.plot(x, [100 * p[vs] for p in mine], style, label=f"{name} {vs}")
+            (line,) = ax.plot(x, [100 * p[vs] for p in mine], style, label=f"{name} {vs}")
+            if len(mine) < 3:
+                continue
+            t = trend(mine, vs, targets[vs])
+            trends.setdefault(name, []).append(t)
+            xs = [compute(next(p for p in mine if p["checkpoint"] == t["fit_on"][0]))]
+            xs.append(min(t["reaches_target_at"] or math.inf, x[-1] * 100))  # at most two decades on
+            ys = [t["points_per_decade"] * math.log10(v) + 100 * t["intercept"] for v in xs]
+            ax.plot(xs, ys, ":", color=line.get_color(), linewidth=1)
+    for vs, style in zip(SETS, ("-", "--"), strict=True):
+        ax.axhline(100 * targets[vs], color="grey", linestyle=style, linewidth=0.8)
+        ax.annotate(
+            f"target {vs} {100 * targets[vs]:.1f} %",
+            (0.01, 100 * targets[vs]),
+            xycoords=("axes fraction", "data"),
+            fontsize=7,
+            color="grey",
+            va="bottom",
+        )
+    (args.cache / "trend.json").write_text(json.dumps(trends, indent=1))
     ax.set_xscale("log")
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # decades only: no crowded labels
     ax.set_xlabel("labelled steps × gradient steps of the fits")
@@ -100,6 +180,17 @@ def main(argv: list[str] | None = None) -> int:
             f"{p['run']} {p['checkpoint']}: {p['labels']:,} labels, {p['fit_steps']:,} fit steps: "
             f"val-1 {100 * p['val-1']:.1f} %, val-2 {100 * p['val-2']:.1f} %"
         )
+    for name, ts in trends.items():
+        for t in ts:
+            where = (
+                f"reaches {100 * t['target']:.1f} % at {t['reaches_target_at']:.3g} ({t['times_last']:.3g}x the last round)"
+                if t["reaches_target_at"]
+                else "does not rise"
+            )
+            print(
+                f"{name} {t['set']} trend over {t['fit_on'][0]}..{t['fit_on'][-1]}: "
+                f"{t['points_per_decade']:+.2f} ± {t['points_per_decade_se']:.2f} points per decade of compute; {where}"
+            )
     print(f"wrote {args.out}")
     return 0
 

@@ -882,6 +882,31 @@ def test_the_scaling_curve_takes_each_finished_round_with_its_labels_and_fit_ste
     assert (tmp_path / "s.png").stat().st_size > 0
 
 
+def test_the_scaling_trend_is_fit_on_the_later_half_and_says_where_it_reaches_the_target():
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import scaling_curve
+
+    # compute 1e10 .. 1e15; SR flat at 0.5 for the first three, then +3 points per decade
+    sr = [0.5, 0.5, 0.5, 0.53, 0.56, 0.59]
+    pts = [
+        {"checkpoint": f"round-{i:04d}", "labels": 10**5, "fit_steps": 10 ** (5 + i), "val-1": v}
+        for i, v in enumerate(sr)
+    ]
+    t = scaling_curve.trend(pts, "val-1", 0.65)
+    assert t["fit_on"] == ["round-0003", "round-0004", "round-0005"]
+    assert t["points_per_decade"] == pytest.approx(3.0) and t["points_per_decade_se"] == pytest.approx(
+        0.0, abs=1e-6
+    )
+    assert t["reaches_target_at"] == pytest.approx(1e17, rel=1e-3) and t["times_last"] == pytest.approx(
+        100, rel=1e-3
+    )
+    falling = [dict(p, **{"val-1": 0.6 - 0.01 * i}) for i, p in enumerate(pts)]
+    t = scaling_curve.trend(falling, "val-1", 0.65)
+    assert t["points_per_decade"] < 0 and t["reaches_target_at"] is None and t["times_last"] is None
+
+
 def test_near_obstacle_windows_are_drawn_by_their_weight_and_weight_one_draws_as_before():
     from marineformer.algos.distill import window_cdf
 

@@ -4,7 +4,9 @@
     python scripts/scaling_curve.py --run runs/mf-dagger-long [--run RUN ...] [--model models/mf-dagger5] \
         --out docs/scaling.png
 
-Every finished round of each run (``RUN/checkpoints/round-NNNN``) and each ``--model`` is a point:
+Every finished round of each run (``RUN/checkpoints/round-NNNN``), every checkpoint inside a fit
+kept there (``round-NNNN-step-SSSSSSS``: a run keeps only its latest, so a series of them is one
+copied aside into a directory of the same layout) and each ``--model`` is a point:
 its labelled steps so far (``labels`` of its config) and the gradient steps of all its fits so far
 (the rounds' ``grad_steps`` in its ``history``), against its success rate on 500 episodes of val-1
 and of val-2 (``marineformer.evaluation.episodes.evaluate``; validation sets only, never a test set). Each
@@ -75,8 +77,10 @@ def trend(mine: list[dict], vs: str, target: float) -> dict:
 
 
 def budget(config: dict) -> tuple[int, int]:
-    """(labelled steps, gradient steps of every fit so far) of a distill checkpoint's config."""
+    """(labelled steps, gradient steps of every fit so far) of a distill checkpoint's config: a
+    checkpoint inside a fit (``round-NNNN-step-SSSSSSS``) counts that fit's steps so far."""
     steps = sum(int(h.get("grad_steps", 0)) for h in config.get("history", []))
+    steps += int((config.get("fit_progress") or {}).get("step", 0))
     return int(config.get("labels", config.get("env_steps", 0))), steps
 
 
@@ -124,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         }
     points = []
     for run in args.run:
-        rounds = sorted(p for p in (run / "checkpoints").glob("round-[0-9][0-9][0-9][0-9]") if p.is_dir())
+        rounds = sorted(p for p in (run / "checkpoints").glob("round-[0-9][0-9][0-9][0-9]*") if p.is_dir())
         if not rounds:
             print(f"scaling_curve: {run} has no finished round yet", file=sys.stderr)
         points += [point(run.name, ckpt, args.episodes, args.cache) for ckpt in rounds]

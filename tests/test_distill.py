@@ -902,6 +902,10 @@ def test_the_scaling_trend_is_fit_on_the_later_half_and_says_where_it_reaches_th
     assert t["reaches_target_at"] == pytest.approx(1e17, rel=1e-3) and t["times_last"] == pytest.approx(
         100, rel=1e-3
     )
+    # a checkpoint inside a fit counts that fit's steps so far, a finished round its history only
+    hist = {"labels": 900, "history": [{"grad_steps": 10.0}, {"grad_steps": 5.0}]}
+    assert scaling_curve.budget(hist) == (900, 15)
+    assert scaling_curve.budget({**hist, "fit_progress": {"round": 2, "step": 7}}) == (900, 22)
     falling = [dict(p, **{"val-1": 0.6 - 0.01 * i}) for i, p in enumerate(pts)]
     t = scaling_curve.trend(falling, "val-1", 0.65)
     assert t["points_per_decade"] < 0 and t["reaches_target_at"] is None and t["times_last"] is None

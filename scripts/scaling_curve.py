@@ -4,9 +4,9 @@
     python scripts/scaling_curve.py --run runs/mf-dagger-long [--run RUN ...] [--model models/mf-dagger5] \
         --out docs/scaling.png
 
-Every finished round of each run (``RUN/checkpoints/round-NNNN``), every checkpoint inside a fit
-kept there (``round-NNNN-step-SSSSSSS``: a run keeps only its latest, so a series of them is one
-copied aside into a directory of the same layout) and each ``--model`` is a point:
+Every finished round of each run (``RUN/checkpoints/round-NNNN``), each checkpoint of a
+``--fit-series`` directory (checkpoints copied aside from inside a fit, ``round-NNNN-step-SSSSSSS``:
+a run keeps only its latest) and each ``--model`` is a point:
 its labelled steps so far (``labels`` of its config) and the gradient steps of all its fits so far
 (the rounds' ``grad_steps`` in its ``history``), against its success rate on 500 episodes of val-1
 and of val-2 (``marineformer.evaluation.episodes.evaluate``; validation sets only, never a test set). Each
@@ -106,6 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", type=Path, action="append", default=[], help="a distill run directory")
     ap.add_argument("--model", type=Path, action="append", default=[], help="a shipped distill student")
+    ap.add_argument(
+        "--fit-series",
+        type=Path,
+        action="append",
+        default=[],
+        help="a directory of checkpoints copied from inside a run's fits: one series, named as the directory",
+    )
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "scaling.png")
     ap.add_argument(
@@ -128,13 +135,18 @@ def main(argv: list[str] | None = None) -> int:
         }
     points = []
     for run in args.run:
-        rounds = sorted(p for p in (run / "checkpoints").glob("round-[0-9][0-9][0-9][0-9]*") if p.is_dir())
+        rounds = sorted(p for p in (run / "checkpoints").glob("round-[0-9][0-9][0-9][0-9]") if p.is_dir())
         if not rounds:
             print(f"scaling_curve: {run} has no finished round yet", file=sys.stderr)
         points += [point(run.name, ckpt, args.episodes, args.cache) for ckpt in rounds]
+    for series in args.fit_series:
+        kept = sorted(p for p in series.iterdir() if (p / "config.json").is_file())
+        if not kept:
+            print(f"scaling_curve: {series} holds no checkpoint", file=sys.stderr)
+        points += [point(series.name, ckpt, args.episodes, args.cache) for ckpt in kept]
     points += [point(m.name, m, args.episodes, args.cache) for m in args.model]
     if not points:
-        print("scaling_curve: no point: give --run or --model", file=sys.stderr)
+        print("scaling_curve: no point: give --run, --fit-series or --model", file=sys.stderr)
         return 2
     args.cache.mkdir(parents=True, exist_ok=True)
     (args.cache / "curve.json").write_text(json.dumps(points, indent=1))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -867,13 +868,18 @@ def test_the_scaling_curve_takes_each_finished_round_with_its_labels_and_fit_ste
     run = tmp_path / "tiny"
     distill(run, cfg=TINY, seed=1, progress=False)
     cache = tmp_path / "cache"
-    assert (
-        scaling_curve.main(
-            ["--run", str(run), "--episodes", "1", "--cache", str(cache), "--out", str(tmp_path / "s.png")]
-        )
-        == 0
-    )
+    # a checkpoint copied aside from inside a fit (the run keeps only its latest): a series of its own
+    series = tmp_path / "tiny-fit"
+    shutil.copytree(run / "checkpoints" / "round-0001", series / "round-0001-step-0000002")
+    cfg1 = json.loads((series / "round-0001-step-0000002" / "config.json").read_text())
+    cfg1["history"] = cfg1["history"][:-1]
+    cfg1["fit_progress"] = {"round": 1, "step": 2}
+    (series / "round-0001-step-0000002" / "config.json").write_text(json.dumps(cfg1))
+    args = ["--run", str(run), "--fit-series", str(series), "--episodes", "1", "--cache", str(cache)]
+    assert scaling_curve.main([*args, "--out", str(tmp_path / "s.png")]) == 0
     points = json.loads((cache / "curve.json").read_text())
+    assert [(p["run"], p["fit_steps"]) for p in points][2:] == [("tiny-fit", 5)]
+    points = points[:2]
     assert [p["checkpoint"] for p in points] == ["round-0000", "round-0001"]
     assert points[0]["labels"] < points[1]["labels"] and [p["fit_steps"] for p in points] == [3, 6]
     assert all(0.0 <= p["val-1"] <= 1.0 and 0.0 <= p["val-2"] <= 1.0 for p in points)

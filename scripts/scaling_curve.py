@@ -14,8 +14,8 @@ evaluation is kept under ``results/val/scaling/<run>/`` and reused, so a later c
 the new rounds. Writes the figure and ``results/val/scaling/curve.json`` (every point).
 
 What the curve extrapolates to: for each run with at least three rounds, a straight line in
-log10(compute) through the later half of its rounds (the trend where it stands now, least squares)
-on each validation set, the compute at which that line reaches ``--target`` (the sensor-only MPC's
+log10(compute) through the later half of its rounds, at least three (the trend where it stands
+now, least squares) on each validation set, the compute at which that line reaches ``--target`` (the sensor-only MPC's
 500-episode report on that set, ``results/val/mpc-<set>.json``, by default), and that as a multiple
 of the run's last round. Written to ``results/val/scaling/trend.json``, drawn dotted on the figure.
 """
@@ -44,10 +44,10 @@ def compute(p: dict) -> int:
 
 def trend(mine: list[dict], vs: str, target: float) -> dict:
     """A least-squares line of SR against log10(compute) through the later half of one run's points
-    (sorted by compute), and where it reaches `target`: ``None`` when its slope is not positive."""
+    (sorted by compute; at least three), and where it reaches `target`: ``None`` when its slope is not positive."""
     import numpy as np
 
-    later = mine[len(mine) // 2 :]
+    later = mine[min(len(mine) // 2, len(mine) - 3) :]  # at least three points
     x = np.log10([compute(p) for p in later])
     y = np.array([p[vs] for p in later])
     slope, intercept = np.polyfit(x, y, 1)

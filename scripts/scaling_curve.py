@@ -18,6 +18,7 @@ log10(compute) through the later half of its rounds, at least three (the trend w
 now, least squares) on each validation set, the compute at which that line reaches ``--target`` (the sensor-only MPC's
 500-episode report on that set, ``results/val/mpc-<set>.json``, by default), and that as a multiple
 of the run's last round. Written to ``results/val/scaling/trend.json``, drawn dotted on the figure.
+A fit series has none: its checkpoints sit at different points of one learning-rate schedule.
 """
 
 from __future__ import annotations
@@ -158,12 +159,13 @@ def main(argv: list[str] | None = None) -> int:
 
     fig, ax = plt.subplots(figsize=(7.5, 4.8), dpi=110)
     trends = {}
+    in_fit = {series.name for series in args.fit_series}
     for name in dict.fromkeys(p["run"] for p in points):
         mine = sorted((p for p in points if p["run"] == name), key=compute)
         x = [compute(p) for p in mine]
         for vs, style in zip(SETS, ("-o", "--s"), strict=True):
             (line,) = ax.plot(x, [100 * p[vs] for p in mine], style, label=f"{name} {vs}")
-            if len(mine) < 3:
+            if len(mine) < 3 or name in in_fit:  # a fit's checkpoints sit at points of one lr schedule
                 continue
             t = trend(mine, vs, targets[vs])
             trends.setdefault(name, []).append(t)

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """The compute-scaling curve of the DAgger students: validation SR against labels × fit steps.
 
-    python scripts/scaling_curve.py --run runs/mf-dagger-long [--run RUN ...] [--model models/mf-dagger5] \
-        --out docs/scaling.png
+    python scripts/scaling_curve.py --run runs/mf-dagger-long [--run RUN ...] [--fit-series DIR ...] \
+        [--model models/mf-dagger5] --out docs/scaling.png
 
 Every finished round of each run (``RUN/checkpoints/round-NNNN``), each checkpoint of a
 ``--fit-series`` directory (checkpoints copied aside from inside a fit, ``round-NNNN-step-SSSSSSS``:
@@ -15,9 +15,9 @@ the new rounds. Writes the figure and ``results/val/scaling/curve.json`` (every 
 
 What the curve extrapolates to: for each run with at least three rounds, a straight line in
 log10(compute) through the later half of its rounds, at least three (the trend where it stands
-now, least squares) on each validation set, the compute at which that line reaches ``--target`` (the sensor-only MPC's
-500-episode report on that set, ``results/val/mpc-<set>.json``, by default), and that as a multiple
-of the run's last round. Written to ``results/val/scaling/trend.json``, drawn dotted on the figure.
+now, least squares) on each validation set, the compute at which that line reaches ``--target``
+(the sensor-only MPC's 500-episode report on that set, ``results/val/mpc-<set>.json``, by
+default), and that as a multiple of the run's last round. Written to ``results/val/scaling/trend.json``, drawn dotted on the figure.
 A fit series has none: its checkpoints sit at different points of one learning-rate schedule.
 """
 
@@ -45,7 +45,8 @@ def compute(p: dict) -> int:
 
 def trend(mine: list[dict], vs: str, target: float) -> dict:
     """A least-squares line of SR against log10(compute) through the later half of one run's points
-    (sorted by compute; at least three), and where it reaches `target`: ``None`` when its slope is not positive."""
+    (sorted by compute; at least three), and where it reaches `target` (``None`` when its slope is
+    not positive)."""
     import numpy as np
 
     later = mine[min(len(mine) // 2, len(mine) - 3) :]  # at least three points
@@ -128,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     if args.target is not None:
+        if not all(0.0 < t <= 1.0 for t in args.target):
+            ap.error(
+                f"--target {args.target[0]} {args.target[1]}: give success rates in (0, 1], e.g. 0.892 0.86"
+            )
         targets = dict(zip(SETS, args.target, strict=True))
     else:
         targets = {
@@ -141,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"scaling_curve: {run} has no finished round yet", file=sys.stderr)
         points += [point(run.name, ckpt, args.episodes, args.cache) for ckpt in rounds]
     for series in args.fit_series:
+        if not series.is_dir():
+            ap.error(f"--fit-series {series}: no such directory (give one holding copied checkpoints)")
         kept = sorted(p for p in series.iterdir() if (p / "config.json").is_file())
         if not kept:
             print(f"scaling_curve: {series} holds no checkpoint", file=sys.stderr)

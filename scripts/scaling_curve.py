@@ -17,8 +17,8 @@ What the curve extrapolates to: for each run with at least three rounds, a strai
 log10(compute) through the later half of its rounds, at least three (the trend where it stands
 now, least squares) on each validation set, the compute at which that line reaches ``--target``
 (the sensor-only MPC's 500-episode report on that set, ``results/val/mpc-<set>.json``, by
-default), and that as a multiple of the run's last round. Written to ``results/val/scaling/trend.json``, drawn dotted on the figure.
-A fit series has none: its checkpoints sit at different points of one learning-rate schedule.
+default), and that as a multiple of the run's last round. Written to
+``results/val/scaling/trend.json``, drawn dotted on the figure. A fit series has none: its checkpoints sit at different points of one learning-rate schedule.
 """
 
 from __future__ import annotations
@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             t = trend(mine, vs, targets[vs])
             trends.setdefault(name, []).append(t)
-            xs = [compute(next(p for p in mine if p["checkpoint"] == t["fit_on"][0]))]
+            xs = [x[len(x) - len(t["fit_on"])]]  # the first point the line was fitted on
             xs.append(min(t["reaches_target_at"] or math.inf, x[-1] * 100))  # at most two decades on
             ys = [t["points_per_decade"] * math.log10(v) + 100 * t["intercept"] for v in xs]
             ax.plot(xs, ys, ":", color=line.get_color(), linewidth=1)

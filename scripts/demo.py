@@ -4,7 +4,7 @@
     scripts/build_ros.sh && python scripts/demo.py
 
 Runs a few lock-step test-2 episodes with sim_node + policy_node (the default
-policy, ``default``: models/mf-dagger5, APF only if that directory is missing) +
+policy, ``default``: models/mf-dagger-long, APF only if that directory is missing) +
 recorder_node, each its own process, and writes under bags/: the MCAP bag, its
 evaluation JSON (``marineformer bag-eval``) and a PNG with one panel per episode,
 drawn as ``marineformer plot-episode`` draws one (current, obstacles and their
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--policy",
         default="",
-        help="checkpoint dir, method, or default (default: the default policy, models/mf-dagger5, else apf)",
+        help="checkpoint dir, method, or default (default: the default policy, models/mf-dagger-long, else apf)",
     )
     ap.add_argument("--test-set", default="test-2")
     ap.add_argument("--start", type=int, default=2)

@@ -12,7 +12,8 @@ shipped policy's test sets: ``models/<name>/eval-<set>.json``, the report of its
 validation sets under ``results/val/``). The validation table is what choices between
 policies read; the test sets are reported, not selected on. The
 benchmark section renders ``results/bench-sim.json`` (``python bench/sim.py
---out results/bench-sim.json``) and ``results/bench-train.json`` when present.
+--out results/bench-sim.json``), ``results/bench-train.json``, ``results/bench-eval.json`` and the
+other ``results/bench-*.json`` when present.
 """
 
 from __future__ import annotations
@@ -52,13 +53,13 @@ ROWS = [
     ("MF-TD3", "mf-td3", "models/mf-td3", 92, 60.28, 86, 61.37),
     # not in the paper: MarineFormer imitating the privileged planner (DAgger, `marineformer distill`): the best
     # student on the validation sets (the earlier students' rows are in docs/experiments.md)
-    ("MF-DAgger (not in the paper)", "mf-dagger", "models/mf-dagger5", None, None, None, None),
+    ("MF-DAgger (not in the paper)", "mf-dagger", "models/mf-dagger-long", None, None, None, None),
     # not in the paper: a learned policy drives, the MPC's model checks its action near obstacles.
-    # MF-DAgger 5 is the best MarineFormer on the validation sets (the validation table)
+    # MF-DAgger (models/mf-dagger-long) is the best MarineFormer on the validation sets (the validation table)
     (
         "MF-DAgger + MPC shield (not in the paper)",
         "mf-dagger",
-        "models/mf-dagger5",
+        "models/mf-dagger-long",
         None,
         None,
         None,
@@ -75,7 +76,7 @@ DENSITY_ROWS = [
     ("m-a-iqn-vel", "models/m-a-iqn-vel"),
     ("ppo-gru", "models/ppo-gru"),
     ("mf-ppo", "models/mf-ppo"),
-    ("mf-dagger", "models/mf-dagger5"),
+    ("mf-dagger", "models/mf-dagger-long"),
 ]
 DENSITY_DIR = ROOT / "results" / "density"
 SETS = ("test-1", "test-2")
@@ -381,6 +382,21 @@ def bench_md(headline: bool = False) -> str:
             f"(target 1.8×); sensor-only MPC {lab['mpc']['one']:,} / {lab['mpc']['two']:,}, ratio "
             f"{lab['mpc']['ratio']:.2f}× (identical labels: "
             f"{'yes' if lab['sensor']['identical_labels'] and lab['mpc']['identical_labels'] else 'no'})."
+        )
+    p = RESULTS / "bench-eval.json"
+    if p.exists():
+        b = json.loads(p.read_text())
+        sets = [k for k in b if isinstance(b[k], dict) and "ratio" in b[k]]
+        out.append(
+            f"- **Evaluation cost** (`python bench/eval_cost.py --out results/bench-eval.json`, {b['machine']['cpu']}, "
+            f"one torch thread, {b['episodes']} episodes per set, each report's `wall_seconds`): "
+            + "; ".join(
+                f"{s}: {b['policy']} {b[s]['default']['wall_seconds']:.1f} s, under the MPC shield "
+                f"{b[s]['default+shield-mpc']['wall_seconds']:.1f} s, the MPC {b[s]['mpc']['wall_seconds']:.1f} s: "
+                f"ratio **{b[s]['ratio']:.0f}×** (shielded {b[s]['shield_ratio']:.1f}×)"
+                for s in sets
+            )
+            + " (target 10×)."
         )
     p = RESULTS / "bench-ros.json"
     if p.exists():

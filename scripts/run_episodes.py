@@ -263,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--policy",
         default="",
-        help="checkpoint dir, method, or default (default: the default policy, models/mf-dagger5, else apf)",
+        help="checkpoint dir, method, or default (default: the default policy, models/mf-dagger-long, else apf)",
     )
     ap.add_argument(
         "--bag", type=Path, default=None, help="bag directory to create (default bags/run-<time>)"

@@ -347,9 +347,12 @@ def write_card(dest: Path) -> Path:
         for k, pc in enumerate(pieces):
             m = pc.get("machine", {})
             where = f"{m.get('cpu', '?')} ({m.get('cpu_capability', '?')}), {m.get('cores', '?')} cores, {pc.get('device', 'cpu')}"
+            rounds = (cfg.get("distill") or {}).get("rounds")
             span = (
                 [
-                    f"round {x['round']}" + (f" step {x['fit_step']:,}" if x.get("fit_step") else "")
+                    f"the end ({rounds} rounds)"
+                    if x["round"] == rounds and not x.get("fit_step")
+                    else f"round {x['round']}" + (f" step {x['fit_step']:,}" if x.get("fit_step") else "")
                     for x in (pc["from"], pc["to"])
                 ]
                 if "round" in pc["from"]

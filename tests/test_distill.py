@@ -830,6 +830,29 @@ def test_the_mf_dagger_recipe_builds_the_configs_models_mf_dagger5_records():
     assert recipe["oracle"]["teacher"] == "sensor"
 
 
+def test_the_long_recipe_builds_the_configs_the_default_policy_records():
+    """configs/mf-dagger-long.toml, run from its start to its end, made models/mf-dagger-long (the default)."""
+    from marineformer.config import EnvConfig
+    from marineformer.policies.catalog import DEFAULT_POLICY
+    from marineformer.recipes import load_recipe
+    from marineformer.train.cli import recipe_configs
+
+    assert DEFAULT_POLICY == "mf-dagger-long"
+    settings, cfg, net = recipe_configs(load_recipe(ROOT / "configs" / "mf-dagger-long.toml"))
+    shipped = json.loads((ROOT / "models" / "mf-dagger-long" / "config.json").read_text())
+    assert shipped["recipe"]["file"] == "configs/mf-dagger-long.toml" and "data_from" not in shipped
+    assert (settings["test_set"], settings["seed"]) == (shipped["test_set"], shipped["seed"])
+    assert cfg == DistillConfig.from_dict(shipped["distill"])
+    assert net == NetworkConfig.from_dict(shipped["network"])
+    assert EnvConfig.from_dict(shipped["env"]) == env_config_for(settings["test_set"])
+    # the recipe ran to its end: every round, every fit step, the labels its rounds add up to
+    assert shipped["round"] == cfg.rounds == len(shipped["history"])
+    assert sum(h["grad_steps"] for h in shipped["history"]) == sum(cfg.round_grad_steps)
+    assert (
+        shipped["labels"] == shipped["history"][-1]["data"] >= cfg.first_round_labels + 8 * cfg.round_labels
+    )
+
+
 def test_the_mpc_teacher_recipe_is_the_long_recipe_with_only_its_teacher_changed():
     """configs/mf-dagger-mpc.toml compares the MPC's students with mf-dagger-long's on the same budget."""
     from marineformer.recipes import load_recipe

@@ -497,3 +497,36 @@ def test_draw_episodes_makes_one_panel_per_episode_under_one_flow_colour_bar():
         assert len(labels) == len(set(labels))  # one legend for the figure, each entry once
     finally:
         plt.close(fig)
+
+
+def test_the_evaluation_cost_bench_times_the_default_policy_the_shield_and_the_mpc_on_one_set(tmp_path):
+    """bench/eval_cost.py on two episodes: every run's seconds and success rate, and the ratios of them."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from marineformer.policies.catalog import DEFAULT_POLICY
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "bench-eval.json"
+    cmd = [
+        sys.executable,
+        str(root / "bench" / "eval_cost.py"),
+        "--sets",
+        "val-1",
+        "--episodes",
+        "2",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    b = json.loads(out.read_text())
+    assert b["policy"] == f"models/{DEFAULT_POLICY}" and b["episodes"] == 2
+    row = b["val-1"]
+    assert set(row) == {"default", "default+shield-mpc", "mpc", "ratio", "shield_ratio"}
+    assert all(row[k]["wall_seconds"] > 0 and 0 <= row[k]["success_rate"] <= 1 for k in ("default", "mpc"))
+    assert math.isclose(row["ratio"], row["mpc"]["wall_seconds"] / row["default"]["wall_seconds"])
+    assert math.isclose(
+        row["shield_ratio"], row["mpc"]["wall_seconds"] / row["default+shield-mpc"]["wall_seconds"]
+    )
+    assert "val-1, 2 episodes:" in proc.stdout

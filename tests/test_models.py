@@ -29,7 +29,14 @@ FILES = (
 
 
 def test_the_readme_policies_are_shipped():
-    assert {p.name for p in SHIPPED} >= {"mf-ppo", "ppo-gru", "mf-dagger5", "mf-sac", "mf-td3"}
+    assert {p.name for p in SHIPPED} >= {
+        "mf-ppo",
+        "ppo-gru",
+        "mf-dagger5",
+        "mf-dagger-long",
+        "mf-sac",
+        "mf-td3",
+    }
 
 
 @pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)
@@ -130,8 +137,8 @@ def test_load_policy_acts_in_the_scalar_env(model: Path):
 @pytest.mark.parametrize("model", SHIPPED, ids=lambda p: p.name)
 def test_each_shipped_policy_names_a_recipe_that_builds_its_recorded_settings(model: Path):
     """``models/NAME/README.md``'s Reproduce command: its recipe sets what the policy's run recorded
-    (network, the algorithm's table, test set, seed, envs, steps). The distill recipe of the default
-    student is checked in tests/test_distill.py."""
+    (network, the algorithm's table, test set, seed, envs, steps). The distill recipes of the
+    students are checked in tests/test_distill.py."""
     from marineformer.algos.offpolicy import OffPolicyConfig
     from marineformer.algos.ppo import PPOConfig
     from marineformer.nn.config import NetworkConfig
@@ -142,8 +149,8 @@ def test_each_shipped_policy_names_a_recipe_that_builds_its_recorded_settings(mo
     path = MODELS.parent / rep["recipe"]
     recipe = load_recipe(path)
     run = recipe["run"]
-    if cfg["algo"] == "distill":
-        assert run.get("algo") is None and path.name == "mf-dagger.toml"
+    if cfg["algo"] == "distill":  # checked in tests/test_distill.py
+        assert run.get("algo") is None and path.name in ("mf-dagger.toml", "mf-dagger-long.toml")
         return
     arch = run.get("arch", recipe.get("network", {}).get("arch", "marineformer"))
     assert run["algo"] == cfg["algo"] and arch == cfg["network"]["arch"]

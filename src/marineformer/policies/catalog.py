@@ -47,7 +47,7 @@ __all__ = [
 MODELS_DIR = Path(__file__).resolve().parents[3] / "models"  # the repository's shipped policies
 # the default policy (the demo, policy_node's model:=default, bag-eval --policy default,
 # load_policy("default")): the best MarineFormer on the validation sets
-DEFAULT_POLICY = "mf-dagger5"
+DEFAULT_POLICY = "mf-dagger-long"
 
 CLASSICAL = ("apf", "orca", "mpc")
 # the method of a run, by trainer and network

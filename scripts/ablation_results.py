@@ -3,7 +3,9 @@
     python scripts/ablation_results.py --sweep runs/ablations [--out results/ablations]
 
 Copies each finished trial's eval reports (``<variant>-seed<S>/eval-<set>.json``) and the sweep's
-table (``sweep-<name>.json``), and writes the paired comparison of every variant with the full method
+table (``sweep-<name>.json``), the full method's trained policy (its final checkpoint's ``config.json`` and
+``model.safetensors``: ``marineformer eval --method mf-ppo --checkpoint results/ablations/full-seed0``), and
+writes the paired comparison of every variant with the full method
 of the same seed on each set (``compare-<variant>-seed<S>-<set>.json``: ``marineformer compare``'s
 numbers, the exact McNemar test over the same episodes). ``python scripts/make_tables.py --no-eval``
 then renders Table II from them. A trial without ``done.json`` is left out and named.
@@ -18,9 +20,11 @@ import shutil
 from pathlib import Path
 
 from marineformer.evaluation.episodes import paired_comparison
+from marineformer.policies.checkpoints import resolve_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 FULL = "full"  # the variant every other is compared with
+WEIGHTS = ("config.json", "model.safetensors")  # what a policy directory holds (as models/<name>/)
 _TRIAL = re.compile(r"^(?P<variant>[\w.-]+)-seed(?P<seed>\d+)$")
 
 
@@ -41,6 +45,10 @@ def collect(sweep: Path, out: Path) -> list[str]:
         dest.mkdir(exist_ok=True)
         for f in [trial / "done.json", *sorted(trial.glob("eval-*.json"))]:
             shutil.copy2(f, dest / f.name)
+        if m["variant"] == FULL:  # the full method's trained policy: its weights and config, no optimizer
+            ckpt = resolve_checkpoint(trial)
+            for f in WEIGHTS:
+                shutil.copy2(ckpt / f, dest / f)
         done[(m["variant"], int(m["seed"]))] = dest
     for (variant, seed), dest in sorted(done.items()):
         full = done.get((FULL, seed))

@@ -45,8 +45,19 @@ def test_collected_trials_are_compared_with_the_full_method_and_rendered(tmp_pat
             (run / f"eval-{ts}.json").write_text(json.dumps(rep))
         if variant != "no-flow":  # an unfinished trial is left out
             (run / "done.json").write_text(json.dumps({"steps": 10_000_000}))
+        for step in (1, 2):  # the run's checkpoints; latest.json names the last
+            ckpt = run / "checkpoints" / f"step-{step}"
+            ckpt.mkdir(parents=True)
+            for f in ("config.json", "model.safetensors", "optimizer.safetensors"):
+                (ckpt / f).write_text(f"{variant} {step} {f}")
+        (run / "latest.json").write_text(json.dumps({"checkpoint": "checkpoints/step-2"}))
     out = tmp_path / "results"
     assert sorted(ablation_results.collect(sweep, out)) == ["full-seed0", "no-r_cf-seed0"]
+    # the full method's policy comes with its reports: the latest checkpoint's weights, no optimizer
+    assert (out / "full-seed0" / "model.safetensors").read_text() == "full 2 model.safetensors"
+    assert (out / "full-seed0" / "config.json").read_text() == "full 2 config.json"
+    assert not (out / "full-seed0" / "optimizer.safetensors").exists()
+    assert not (out / "no-r_cf-seed0" / "model.safetensors").exists()
     c = json.loads((out / "compare-no-r_cf-seed0-test-1.json").read_text())
     a = json.loads((sweep / "full-seed0" / "eval-test-1.json").read_text())["summary"]["success_rate"]
     b = json.loads((sweep / "no-r_cf-seed0" / "eval-test-1.json").read_text())["summary"]["success_rate"]

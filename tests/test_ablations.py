@@ -30,6 +30,32 @@ def test_the_ablation_sweep_is_six_variants_of_one_recipe_differing_only_in_the_
     assert sweep.episodes == 500
 
 
+def test_the_second_seed_reruns_the_full_method_and_the_largest_drop_on_validation_with_seed_1():
+    """configs/sweeps/ablations-seed1.toml: seed 0's sweep for two of its variants, training seed 1; the
+    variant is the one whose seed-0 run lost most of the full method's mean validation SR (results/)."""
+    root = Path(__file__).resolve().parents[1]
+    base = load_sweep(root / "configs" / "sweeps" / "ablations.toml")
+    second = load_sweep(root / "configs" / "sweeps" / "ablations-seed1.toml")
+    assert second.seeds == (1,) and (second.recipe, second.eval_sets, second.episodes) == (
+        base.recipe,
+        base.eval_sets,
+        base.episodes,
+    )
+    variants = {v.name: v.sets for v in base.variants}
+    assert {v.name: v.sets for v in second.variants} == {n: variants[n] for n in ("full", "no-alignment")}
+    results = root / "results" / "ablations"
+
+    def val_sr(variant: str) -> float:
+        reps = [
+            json.loads((results / f"{variant}-seed0" / f"eval-{s}.json").read_text())
+            for s in ("val-1", "val-2")
+        ]
+        return sum(r["summary"]["success_rate"] for r in reps) / 2
+
+    drops = {n: val_sr("full") - val_sr(n) for n in variants if n != "full"}
+    assert max(drops, key=drops.__getitem__) == "no-alignment"
+
+
 def test_collected_trials_are_compared_with_the_full_method_and_rendered(tmp_path):
     import ablation_results
     import make_tables

@@ -262,7 +262,32 @@ def table2_md(root: Path = ABLATION_DIR, seed: int = 0) -> str:
         "successes. *vs full*: the change of SR against the full method over the same episodes and the "
         "exact McNemar p (`marineformer compare`). The paper's numbers are its Table II (test-1)."
     )
+    for other in sorted(int(p.name.removeprefix("full-seed")) for p in root.glob("full-seed*") if p.is_dir()):
+        if other != seed:
+            lines += ["", _other_seed_line(root, other)]
     return "\n".join(lines)
+
+
+def _other_seed_line(root: Path, seed: int) -> str:
+    """The variants run again with another training seed (configs/sweeps/ablations-seed<S>.toml), one line."""
+    runs = []
+    for variant, what, _, _ in ABLATIONS:
+        run = root / f"{variant}-seed{seed}"
+        if not (run / "done.json").is_file():
+            continue
+        cells = []
+        for ts in ("test-1", "test-2"):
+            sr = json.loads((run / f"eval-{ts}.json").read_text())["summary"]["success_rate"]
+            c = root / f"compare-{variant}-seed{seed}-{ts}.json"
+            vs = ""
+            if c.is_file():
+                d = json.loads(c.read_text())
+                vs = f" ({100 * (d['success_rate_b'] - d['success_rate_a']):+.1f} pts, p = {d['mcnemar_p']:.2g})"
+            cells.append(f"{ts} {100 * sr:.1f} %{vs}")
+        runs.append(
+            f"without {what}: {', '.join(cells)}" if variant != "full" else f"{what}: {', '.join(cells)}"
+        )
+    return f"Training seed {seed} (`configs/sweeps/ablations-seed{seed}.toml`): " + "; ".join(runs) + "."
 
 
 def outcomes_md() -> str:

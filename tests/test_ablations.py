@@ -95,4 +95,31 @@ def test_collected_trials_are_compared_with_the_full_method_and_rendered(tmp_pat
     assert f"{100 * (b - a):+.1f} pts" in rows["r_cf (stagnation penalty)"]
     assert rows["the current-flow measurement"].count("—") == 4  # not finished: no numbers
     assert "10 M env steps each" in table
+    assert "Training seed" not in table
     assert make_tables.table2_md(tmp_path / "none").startswith("Not run here yet")
+    # a second seed's trials (their own sweep) add one line under the table, seed 0's rows unchanged
+    second = tmp_path / "ablations-seed1"
+    second.mkdir()
+    (second / "sweep.json").write_text("{}")
+    for variant, method in (("full", "orca"), ("no-r_cf", "apf")):
+        run = second / f"{variant}-seed1"
+        (run / "checkpoints" / "step-1").mkdir(parents=True)
+        for f in ("config.json", "model.safetensors"):
+            (run / "checkpoints" / "step-1" / f).write_text(f)
+        (run / "latest.json").write_text(json.dumps({"checkpoint": "checkpoints/step-1"}))
+        for ts in ("test-1", "test-2"):
+            (run / f"eval-{ts}.json").write_text(json.dumps(evaluate(method, ts, episodes=12, num_envs=12)))
+        (run / "done.json").write_text(json.dumps({"steps": 10_000_000}))
+    ablation_results.collect(second, out)
+    with_seed1 = make_tables.table2_md(out)
+    assert with_seed1.startswith(table)
+    line = with_seed1.splitlines()[-1]
+    c1 = json.loads((out / "compare-no-r_cf-seed1-test-2.json").read_text())
+    assert line.startswith(
+        "Training seed 1 (`configs/sweeps/ablations-seed1.toml`): nothing (the full method): test-1 "
+    )
+    assert "; without r_cf (stagnation penalty): test-1 " in line
+    assert (
+        f"test-2 {100 * c1['success_rate_b']:.1f} % ({100 * (c1['success_rate_b'] - c1['success_rate_a']):+.1f} pts"
+        in line
+    )

@@ -344,10 +344,10 @@ def write_card(dest: Path) -> Path:
             "| piece | started (UTC) | machine | from | to | wall clock (h) |",
             "|---|---|---|---|---|---|",
         ]
+        rounds = (cfg.get("distill") or {}).get("rounds")  # a distill run's last piece ends its recipe
         for k, pc in enumerate(pieces):
             m = pc.get("machine", {})
             where = f"{m.get('cpu', '?')} ({m.get('cpu_capability', '?')}), {m.get('cores', '?')} cores, {pc.get('device', 'cpu')}"
-            rounds = (cfg.get("distill") or {}).get("rounds")
             span = (
                 [
                     f"the end ({rounds} rounds)"

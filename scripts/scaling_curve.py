@@ -165,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(7.5, 4.8), dpi=110)
+    ax.set_prop_cycle(color=plt.get_cmap("tab20").colors)  # 20 colours: a run and its sets stay apart
     trends = {}
     in_fit = {series.name for series in args.fit_series}
     for name in dict.fromkeys(p["run"] for p in points):

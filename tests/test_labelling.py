@@ -270,3 +270,57 @@ def test_steps_where_the_student_agrees_with_the_teacher_are_stored_without_a_la
     assert np.isfinite(d.fit(3)["loss"])
     with pytest.raises(ConfigError, match="agree_threshold"):
         DistillConfig(agree_threshold=0.2).validate()  # needs chunks
+
+
+def test_a_run_branched_after_round_0_takes_restarts_for_its_later_rounds_but_not_midway(tmp_path, monkeypatch):
+    """``--resume DIR --restart-steps K`` (or ``--agree-threshold``): the rounds still to do collect
+    with the new setting, so a copy of a run's round 0 branched that way is the run made with it
+    from the start (round 0's teacher drives: no restarts there); a resume inside a collection with
+    chunks saved refuses a change, one line that says what to do."""
+    import shutil
+
+    import marineformer.train.distill as train_distill
+
+    # the untrained tiny student collides: restarts change round 1
+    cfg = dataclasses.replace(CHUNKED, round_labels=400)
+    whole = distill(tmp_path / "whole", cfg=dataclasses.replace(cfg, restart_steps=4), seed=2, progress=False)
+    plain = distill(tmp_path / "plain", cfg=cfg, seed=2, progress=False)
+    assert whole.data.size != plain.data.size
+    first = distill(tmp_path / "first", cfg=dataclasses.replace(cfg, rounds=1), seed=2, progress=False)
+    assert first.round == 1
+    from marineformer.cli import main
+
+    assert main(["distill", "--resume", str(tmp_path / "first"), "--rounds", "2", "--restart-steps", "4",
+                 "--no-progress"]) == 0  # fmt: skip
+    with (
+        np.load(tmp_path / "whole" / "data" / "round-0001.npz") as x,
+        np.load(tmp_path / "first" / "data" / "round-0001.npz") as y,
+    ):
+        assert x.files == y.files and all(np.array_equal(x[k], y[k], equal_nan=True) for k in x.files)
+    a, b = _weights(tmp_path / "whole"), _weights(tmp_path / "first")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    conf = json.loads((tmp_path / "first" / "checkpoints" / "round-0001" / "config.json").read_text())
+    assert conf["distill"]["restart_steps"] == 4
+
+    # stopped inside round 1's collection with one chunk saved: the change is refused, nothing lost
+    shutil.copytree(tmp_path / "first", tmp_path / "mid", ignore=shutil.ignore_patterns("round-0001*"))
+    (tmp_path / "mid" / "latest.json").write_text(json.dumps({"checkpoint": "checkpoints/round-0000"}))
+    saved = train_distill.save_chunk
+
+    class Killed(Exception):
+        pass
+
+    def save_then_die(run_dir, res):
+        saved(run_dir, res)
+        raise Killed
+
+    monkeypatch.setattr(train_distill, "save_chunk", save_then_die)
+    with pytest.raises(Killed):
+        distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"rounds": 2}, progress=False)
+    monkeypatch.setattr(train_distill, "save_chunk", saved)
+    assert len(load_chunks(tmp_path / "mid", 1, 2)) == 1
+    with pytest.raises(ConfigError, match=r"inside round 1's collection \(1 chunks saved\); restart_steps 0 -> 4"):
+        distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"restart_steps": 4}, progress=False)  # fmt: skip
+    assert len(load_chunks(tmp_path / "mid", 1, 2)) == 1
+    plain_again = distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"rounds": 2}, progress=False)
+    _same_run(plain, plain_again)

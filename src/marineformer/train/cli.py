@@ -151,6 +151,8 @@ _LATER_OPTIONS: tuple[tuple[str, str], ...] = (
     ("label_threads", "label_threads"),
     ("label_workers", "label_workers"),
     ("fit_checkpoint_steps", "fit_checkpoint_steps"),
+    ("restart_steps", "restart_steps"),
+    ("agree_threshold", "agree_threshold"),
 )
 
 # option dest -> [distill] key of the generated DistillConfig options

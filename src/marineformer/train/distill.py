@@ -317,6 +317,24 @@ def _same_fit(old: DistillConfig, new: DistillConfig, r: int, step: int) -> None
         )
 
 
+# the settings of a collection that a run resumed inside it must keep (its saved chunks were made with them)
+_COLLECT_FIELDS = ("restart_steps", "agree_threshold")
+
+
+def _same_collection(old: DistillConfig, new: DistillConfig, r: int, chunks: int) -> None:
+    """Refuse new settings that would change round ``r``'s collection once ``chunks`` of it are saved."""
+    changed = [
+        f"{f} {getattr(old, f)} -> {getattr(new, f)}"
+        for f in _COLLECT_FIELDS
+        if getattr(old, f) != getattr(new, f)
+    ]
+    if chunks and changed:
+        raise ConfigError(
+            f"the run stopped inside round {r}'s collection ({chunks} chunks saved); {', '.join(changed)} would "
+            "change that round midway: resume with its settings (give later rounds theirs once it has ended)"
+        )
+
+
 def distill(
     out: Path | str,
     arch: str = "marineformer",
@@ -385,6 +403,8 @@ def distill(
         _restore(d, out)
         if d.fit_progress is not None and prior is not None:
             _same_fit(DistillConfig.from_dict(prior["distill"]), cfg, d.round, int(d.fit_progress["step"]))
+        if prior is not None:
+            _same_collection(DistillConfig.from_dict(prior["distill"]), cfg, d.round, len(d.have_chunks))
         wall = float(prior["wall_clock_s"]) if prior else 0.0
         for group in d.optimizer.param_groups:  # the rounds to come use this run's (maybe new) rate
             group["lr"] = cfg.learning_rate

@@ -235,6 +235,32 @@ def test_a_collision_restarts_its_episode_from_the_state_k_steps_before_with_the
     assert re.size > plain.size
 
 
+def test_a_restart_counts_as_a_restart_and_its_original_as_the_plain_chunks_episode():
+    """The outcomes of a chunk with restarts: success / collision / timeout are its original episodes'
+    (those of the chunk without restarts), ``restarts`` / ``restart_successes`` the restarts' own.
+    A trained student (the shipped default) restarted 16 steps before its collisions gets some of them
+    home, so a restart's outcome counted as its original's (the slot's next episode is loaded inside
+    env.step) shows in the counts."""
+    from safetensors.torch import load_file
+
+    cfg = env_config_for("test-2")
+    model = REPO / "models" / "mf-dagger-long"
+    net_cfg = NetworkConfig.from_dict(json.loads((model / "config.json").read_text())["network"])
+    state = load_file(str(model / "model.safetensors"))
+    base = DistillConfig(num_envs=8, chunk_episodes=16, oracle=OracleConfig(horizon=20, n_noisy=4))
+    spec = ChunkSpec(1, 0, 16, teacher_drives=False)
+    plain = run_chunk(cfg, base, net_cfg, state, 5, spec)
+    k = 16
+    re = run_chunk(cfg, dataclasses.replace(base, restart_steps=k), net_cfg, state, 5, spec)
+    assert {o: re.outcomes[o] for o in ("success", "collision", "timeout")} == plain.outcomes
+    lengths = _lengths(plain.starts)
+    assert plain.outcomes["collision"] > 0
+    restarted = sum(1 for r in re.episode_rows if r[1] == 1)  # one restart per collision after > k steps
+    assert re.outcomes["restarts"] == restarted > 0
+    assert restarted <= plain.outcomes["collision"] and max(lengths) > k
+    assert 0 <= re.outcomes["restart_successes"] <= restarted
+
+
 def _lengths(starts: np.ndarray) -> list[int]:
     idx = np.flatnonzero(starts)
     return list(np.diff(np.append(idx, len(starts))))

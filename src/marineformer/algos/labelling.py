@@ -312,6 +312,9 @@ def run_chunk(
             if k_back > 0:
                 for i in np.flatnonzero(live):
                     acts_log[i].append(np.array(act[i], np.float32))
+            # a slot that ends its episode in this step loads the next one (or its restart) inside
+            # env.step, which sets is_restart for that one: the episode that ended is counted by this
+            was_restart = is_restart.copy()
             obs, _, term, trunc, info = env.step(act)
             teacher.step_done()
             done = (term | trunc) & live
@@ -320,7 +323,7 @@ def run_chunk(
             starts = torch.as_tensor(done | (ends & replaying & ~done))
             for i in np.flatnonzero(done):
                 o = {1: "success", 2: "collision", 3: "timeout"}[int(info["outcome"][i])]
-                restarted_here = bool(is_restart[i])
+                restarted_here = bool(was_restart[i])
                 if ep_lab[i]:
                     done_obs.append({k: np.stack([x[k] for x in ep_obs[i]]) for k in ep_obs[i][0]})
                     done_lab.append(np.stack(ep_lab[i]))

@@ -327,6 +327,15 @@ def test_a_run_branched_after_round_0_takes_restarts_for_its_later_rounds_but_no
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     conf = json.loads((tmp_path / "first" / "checkpoints" / "round-0001" / "config.json").read_text())
     assert conf["distill"]["restart_steps"] == 4
+    # scripts/restart_check.py reruns round 1's first chunk with the student that drove it
+    script = [sys.executable, str(REPO / "scripts" / "restart_check.py"), "--run", str(tmp_path / "first")]
+    out = subprocess.run([*script, "--round", "1", "--chunks", "1"], capture_output=True, text=True, check=True)
+    got = json.loads(out.stdout)
+    assert got["restart_steps"] == 4 and got["originals_unchanged"] and got["episodes"] == 2
+    assert got["with_restarts"]["restarts"] <= got["plain"]["collision"]
+    assert got["labels"]["with_restarts"] >= got["labels"]["plain"] > 0
+    bad = subprocess.run([*script, "--round", "0", "--chunks", "1"], capture_output=True, text=True)
+    assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "give a round >= 1" in bad.stderr
 
     # stopped inside round 1's collection with one chunk saved: the change is refused, nothing lost
     shutil.copytree(tmp_path / "first", tmp_path / "mid", ignore=shutil.ignore_patterns("round-0001*"))

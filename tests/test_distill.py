@@ -490,9 +490,12 @@ def default_sigint():
     signal.signal(signal.SIGINT, old)
 
 
-@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
-def test_ctrl_c_during_a_collection_exits_130_with_one_line_and_the_run_resumes(tmp_path, signame):
-    """Ctrl-C, and SIGTERM (``kill PID``) alike: the run stops at the next safe point, saved."""
+@pytest.mark.parametrize(
+    ("signame", "sigint"), [("SIGINT", "SIG_DFL"), ("SIGTERM", "SIG_DFL"), ("SIGTERM", "SIG_IGN")]
+)
+def test_ctrl_c_during_a_collection_exits_130_with_one_line_and_the_run_resumes(tmp_path, signame, sigint):
+    """Ctrl-C, and SIGTERM (``kill PID``) alike: the run stops at the next safe point, saved; SIGTERM
+    too in a job started with SIGINT ignored (``marineformer distill ... &`` from a script)."""
     import signal
     import subprocess
     import sys
@@ -510,7 +513,8 @@ def test_ctrl_c_during_a_collection_exits_130_with_one_line_and_the_run_resumes(
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as a terminal starts it
+        # SIG_DFL as a terminal starts it, SIG_IGN as a script's `cmd &` does
+        preexec_fn=lambda: signal.signal(signal.SIGINT, getattr(signal, sigint)),
     )
     try:
         t0 = time.monotonic()

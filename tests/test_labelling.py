@@ -114,14 +114,17 @@ def test_bad_label_settings_are_refused_naming_the_field():
         DistillConfig(chunk_episodes=-1).validate()
 
 
+TINY_RECIPE = (  # a chunked recipe of two short rounds
+    "[run]\nseed = 3\nthreads = 1\ncheckpoint_minutes = 0.002\n"
+    "[distill]\nnum_envs = 4\nfirst_round_labels = 2000\nround_labels = 300\nrounds = 2\n"
+    "round_grad_steps = [40, 200]\nbatch = 8\nwindow = 8\nchunk_episodes = 2\nfit_checkpoint_steps = 1000\n"
+    '[oracle]\nteacher = "sensor"\nhorizon = 30\nn_noisy = 4\nper_step_seeds = true\n'
+)
+
+
 def _cli(run: Path, *args: str) -> subprocess.Popen:
     recipe = run.parent / "tiny.toml"
-    recipe.write_text(
-        "[run]\nseed = 3\nthreads = 1\ncheckpoint_minutes = 0.002\n"
-        "[distill]\nnum_envs = 4\nfirst_round_labels = 2000\nround_labels = 300\nrounds = 2\n"
-        "round_grad_steps = [40, 200]\nbatch = 8\nwindow = 8\nchunk_episodes = 2\nfit_checkpoint_steps = 1000\n"
-        '[oracle]\nteacher = "sensor"\nhorizon = 30\nn_noisy = 4\nper_step_seeds = true\n'
-    )
+    recipe.write_text(TINY_RECIPE)
     cmd = [sys.executable, "-m", "marineformer", "distill", "--no-progress", *args]
     if "--resume" not in args:
         cmd += ["--config", str(recipe), "--out", str(run)]
@@ -359,3 +362,30 @@ def test_a_run_branched_after_round_0_takes_restarts_for_its_later_rounds_but_no
     assert len(load_chunks(tmp_path / "mid", 1, 2)) == 1
     plain_again = distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"rounds": 2}, progress=False)
     _same_run(plain, plain_again)
+
+
+def test_a_run_stopped_at_once_in_a_chunked_collection_says_which_chunks_it_kept(tmp_path, monkeypatch, capsys):
+    """A second Ctrl-C (or one before the run installed its handler) stops at once; the line names the
+    finished chunks of the collection, kept on disk, that the resumed run does not collect again."""
+    import marineformer.train.distill as train_distill
+    from marineformer.cli import main
+
+    run = tmp_path / "run"
+    (tmp_path / "tiny.toml").write_text(TINY_RECIPE)
+    saved = train_distill.save_chunk
+
+    def save_then_interrupt(run_dir, res):
+        saved(run_dir, res)
+        if res.spec.chunk == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_distill, "save_chunk", save_then_interrupt)
+    code = main(["distill", "--config", str(tmp_path / "tiny.toml"), "--out", str(run), "--no-progress"])
+    assert code == 130
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last == (
+        f"marineformer distill: interrupted: at once: the work since {run}/checkpoints/start was not saved, "
+        "except the 3 finished chunks of round 0's collection (kept: not collected again); continue with "
+        f"marineformer distill --resume {run}"
+    )
+    assert len(load_chunks(run, 0, 2)) == 3

@@ -257,8 +257,24 @@ def _distill_main(args: argparse.Namespace) -> int:
         if kept is None:
             raise  # nothing was saved
         raise RunInterrupted(
-            f"at once: the work since {kept} was not saved; continue with marineformer distill --resume {run}"
+            f"at once: the work since {kept} was not saved{_chunks_kept(Path(run))}; continue with marineformer "
+            f"distill --resume {run}"
         ) from None
+
+
+def _chunks_kept(run: Path) -> str:
+    """", except N chunks of round R's collection" where a chunked collection had saved some."""
+    from marineformer.train.distill import load_chunks
+
+    folders = sorted((run / "data").glob("round-*.chunks"))
+    if not folders:
+        return ""
+    r = int(folders[-1].name[len("round-") : -len(".chunks")])
+    try:
+        n = len(load_chunks(run, r, json.loads(next(folders[-1].glob("chunk-*.json")).read_text())["spec"]["episodes"]))
+    except (StopIteration, OSError, ValueError, KeyError, CheckpointError):
+        return ""
+    return f", except the {n} finished chunks of round {r}'s collection (kept: not collected again)" if n else ""
 
 
 def recorded_run(run: Path) -> dict[str, Any]:

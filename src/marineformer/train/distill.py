@@ -507,10 +507,11 @@ def distill(
 def _stop_on_sigint(d: Distiller) -> Iterator[None]:
     """Inside: a first Ctrl-C or SIGTERM sets ``d.stop`` (the round stops at its next safe point), a
     second one raises KeyboardInterrupt at once. Only in the main thread under Python's default SIGINT
-    handler (outside, :func:`marineformer.train.runs.sigterm_interrupts` makes SIGTERM a Ctrl-C)."""
-    if (
-        threading.current_thread() is not threading.main_thread()
-        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    handler, or with SIGINT ignored (a job a script started with ``&``: then SIGTERM alone, SIGINT stays
+    ignored); outside, :func:`marineformer.train.runs.sigterm_interrupts` makes SIGTERM a Ctrl-C."""
+    sigint = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or (
+        sigint is not signal.default_int_handler and sigint != signal.SIG_IGN
     ):
         yield
         return
@@ -521,11 +522,12 @@ def _stop_on_sigint(d: Distiller) -> Iterator[None]:
         d.stop = True
 
     old_term = signal.signal(signal.SIGTERM, handler)
-    signal.signal(signal.SIGINT, handler)
+    if sigint is signal.default_int_handler:
+        signal.signal(signal.SIGINT, handler)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGINT, sigint)
         signal.signal(signal.SIGTERM, old_term)
 
 

@@ -7,8 +7,10 @@ seed, R and the chunk: ``marineformer.algos.labelling``) with the student that d
 checkpoint ``round-{R-1}``) and its teacher, once without restarts and once restarting each collision
 after more than K steps from the state K steps before it (K: RUN's latest ``restart_steps``, or
 the option). Prints the outcomes of the original episodes and of the restarts, and the labelled steps of
-each, as JSON. It drives and labels on this process, one chunk at a time; nothing is written but
-``--out``.
+each, as JSON (``originals_unchanged``: whether the original episodes ended as without restarts; the
+student's batched float32 forward can differ a little with the slots' make-up, which restarts change,
+and move an episode's outcome). It drives and labels on this process, one chunk at a time; nothing is
+written but ``--out``.
 """
 
 from __future__ import annotations

@@ -340,7 +340,8 @@ def test_a_run_branched_after_round_0_takes_restarts_for_its_later_rounds_but_no
     bad = subprocess.run([*script, "--round", "0", "--chunks", "1"], capture_output=True, text=True)
     assert bad.returncode == 1 and bad.stderr.strip().count("\n") == 0 and "give a round >= 1" in bad.stderr
 
-    # stopped inside round 1's collection with one chunk saved: the change is refused, nothing lost
+    # stopped inside round 1's collection with one chunk saved (made with the piece's restart_steps,
+    # which its record names: the checkpoint before has 0): a change is refused, nothing lost
     shutil.copytree(tmp_path / "first", tmp_path / "mid", ignore=shutil.ignore_patterns("round-0001*"))
     (tmp_path / "mid" / "latest.json").write_text(json.dumps({"checkpoint": "checkpoints/round-0000"}))
     saved = train_distill.save_chunk
@@ -348,20 +349,22 @@ def test_a_run_branched_after_round_0_takes_restarts_for_its_later_rounds_but_no
     class Killed(Exception):
         pass
 
-    def save_then_die(run_dir, res):
-        saved(run_dir, res)
+    def save_then_die(run_dir, res, settings):
+        saved(run_dir, res, settings)
         raise Killed
 
     monkeypatch.setattr(train_distill, "save_chunk", save_then_die)
     with pytest.raises(Killed):
-        distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"rounds": 2}, progress=False)
+        distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"rounds": 2, "restart_steps": 4},
+                progress=False)  # fmt: skip
     monkeypatch.setattr(train_distill, "save_chunk", saved)
     assert len(load_chunks(tmp_path / "mid", 1, 2)) == 1
-    with pytest.raises(ConfigError, match=r"inside round 1's collection \(1 chunks saved\); restart_steps 0 -> 4"):
-        distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"restart_steps": 4}, progress=False)  # fmt: skip
+    with pytest.raises(ConfigError, match=r"inside round 1's collection \(1 chunks saved\); restart_steps 4 -> 0"):
+        distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"rounds": 2}, progress=False)
     assert len(load_chunks(tmp_path / "mid", 1, 2)) == 1
-    plain_again = distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"rounds": 2}, progress=False)
-    _same_run(plain, plain_again)
+    again = distill(tmp_path / "mid", resume=tmp_path / "mid", overrides={"rounds": 2, "restart_steps": 4},
+                    progress=False)  # fmt: skip
+    _same_run(whole, again)
 
 
 def test_a_run_stopped_at_once_in_a_chunked_collection_says_which_chunks_it_kept(tmp_path, monkeypatch, capsys):
@@ -374,8 +377,8 @@ def test_a_run_stopped_at_once_in_a_chunked_collection_says_which_chunks_it_kept
     (tmp_path / "tiny.toml").write_text(TINY_RECIPE)
     saved = train_distill.save_chunk
 
-    def save_then_interrupt(run_dir, res):
-        saved(run_dir, res)
+    def save_then_interrupt(run_dir, res, settings):
+        saved(run_dir, res, settings)
         if res.spec.chunk == 2:
             raise KeyboardInterrupt
 

@@ -127,8 +127,9 @@ def _chunk_dir(run_dir: Path, r: int) -> Path:
     return run_dir / "data" / f"round-{r:04d}.chunks"
 
 
-def save_chunk(run_dir: Path, res: Any) -> None:
-    """Write one finished collection chunk (arrays, then its record: a chunk without one is not done)."""
+def save_chunk(run_dir: Path, res: Any, settings: dict[str, Any] | None = None) -> None:
+    """Write one finished collection chunk (arrays, then its record: a chunk without one is not done);
+    ``settings``: the collection's own (``_COLLECT_FIELDS``), recorded so a resume keeps them."""
     folder = _chunk_dir(run_dir, res.spec.round)
     folder.mkdir(parents=True, exist_ok=True)
     name = f"chunk-{res.spec.chunk:05d}"
@@ -136,6 +137,8 @@ def save_chunk(run_dir: Path, res: Any) -> None:
     np.savez(tmp, **res.arrays())  # type: ignore[arg-type]
     os.replace(tmp, folder / f"{name}.npz")
     record = {"spec": dataclasses.asdict(res.spec), "outcomes": res.outcomes, "seconds": res.seconds}
+    if settings is not None:
+        record["settings"] = settings
     _atomic_json(folder / f"{name}.json", record | {"labels": res.size})
 
 
@@ -321,14 +324,18 @@ def _same_fit(old: DistillConfig, new: DistillConfig, r: int, step: int) -> None
 _COLLECT_FIELDS = ("restart_steps", "agree_threshold")
 
 
-def _same_collection(old: DistillConfig, new: DistillConfig, r: int, chunks: int) -> None:
-    """Refuse new settings that would change round ``r``'s collection once ``chunks`` of it are saved."""
-    changed = [
-        f"{f} {getattr(old, f)} -> {getattr(new, f)}"
-        for f in _COLLECT_FIELDS
-        if getattr(old, f) != getattr(new, f)
-    ]
-    if chunks and changed:
+def _same_collection(run_dir: Path, old: DistillConfig, new: DistillConfig, r: int, chunks: int) -> None:
+    """Refuse new settings that would change round ``r``'s collection once ``chunks`` of it are saved
+    (made with the settings their records name; chunks saved without: the checkpoint's, ``old``)."""
+    if not chunks:
+        return
+    made = {f: getattr(old, f) for f in _COLLECT_FIELDS}
+    try:
+        made |= json.loads((_chunk_dir(run_dir, r) / "chunk-00000.json").read_text()).get("settings", {})
+    except (OSError, ValueError, AttributeError):
+        pass
+    changed = [f"{f} {made[f]} -> {getattr(new, f)}" for f in _COLLECT_FIELDS if made[f] != getattr(new, f)]
+    if changed:
         raise ConfigError(
             f"the run stopped inside round {r}'s collection ({chunks} chunks saved); {', '.join(changed)} would "
             "change that round midway: resume with its settings (give later rounds theirs once it has ended)"
@@ -397,14 +404,14 @@ def distill(
     d.progress = progress if progress_bar is None else progress_bar
     d.runner.address = address
     d.checkpoint_seconds = 60.0 * float(checkpoint_minutes)
-    d.on_chunk = lambda res: save_chunk(out, res)
+    d.on_chunk = lambda res: save_chunk(out, res, {f: getattr(cfg, f) for f in _COLLECT_FIELDS})
     wall = 0.0
     if resuming:
         _restore(d, out)
         if d.fit_progress is not None and prior is not None:
             _same_fit(DistillConfig.from_dict(prior["distill"]), cfg, d.round, int(d.fit_progress["step"]))
         if prior is not None:
-            _same_collection(DistillConfig.from_dict(prior["distill"]), cfg, d.round, len(d.have_chunks))
+            _same_collection(out, DistillConfig.from_dict(prior["distill"]), cfg, d.round, len(d.have_chunks))
         wall = float(prior["wall_clock_s"]) if prior else 0.0
         for group in d.optimizer.param_groups:  # the rounds to come use this run's (maybe new) rate
             group["lr"] = cfg.learning_rate

@@ -26,6 +26,7 @@ from marineformer.algos.distill import DistillConfig
 from marineformer.algos.labelling import ChunkSpec, run_chunk
 from marineformer.config import EnvConfig
 from marineformer.errors import CheckpointError
+from marineformer.evaluation.episodes import write_report
 from marineformer.nn.marineformer import NetworkConfig
 from marineformer.policies.checkpoints import read_checkpoint
 
@@ -92,11 +93,9 @@ def main() -> None:
         res = check(args.run, args.round, args.first, args.chunks, args.restart_steps)
     except (CheckpointError, OSError) as exc:
         sys.exit(f"restart_check: {exc}")
-    text = json.dumps(res, indent=1)
-    print(text)
+    print(json.dumps(res, indent=1))
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+        write_report(args.out, res)
 
 
 if __name__ == "__main__":

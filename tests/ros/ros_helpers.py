@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -74,7 +75,9 @@ def start_node(
     log: Path | None = None,
     args: list[str] | None = None,
 ) -> subprocess.Popen:
-    """Start ``install/<pkg>/lib/<pkg>/<exe>`` (what ``ros2 run`` runs) in its own process group."""
+    """Start ``install/<pkg>/lib/<pkg>/<exe>`` (what ``ros2 run`` runs) in its own process group, with
+    SIGINT at its default as a terminal starts it (a test run started with ``&`` from a script has it
+    ignored, and a node would not see the Ctrl-C a test sends it)."""
     cmd = [str(install / pkg / "lib" / pkg / exe), *(args or [])]
     if params:
         cmd.append("--ros-args")
@@ -83,7 +86,14 @@ def start_node(
                 v = "true" if v else "false"
             cmd += ["-p", f"{k}:={v}"]
     out = open(log, "wb") if log is not None else subprocess.DEVNULL
-    return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    return subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
 
 
 def wait_for(pred, timeout: float, period: float = 0.05) -> bool:

@@ -263,17 +263,15 @@ def _distill_main(args: argparse.Namespace) -> int:
 
 
 def _chunks_kept(run: Path) -> str:
-    """", except N chunks of round R's collection" where a chunked collection had saved some."""
-    from marineformer.train.distill import load_chunks
-
+    """", except N chunks of round R's collection" where a chunked collection had saved some (a chunk
+    is done once its record is written, after its arrays)."""
     folders = sorted((run / "data").glob("round-*.chunks"))
     if not folders:
         return ""
+    n = 0
+    while (folders[-1] / f"chunk-{n:05d}.json").is_file():
+        n += 1
     r = int(folders[-1].name[len("round-") : -len(".chunks")])
-    try:
-        n = len(load_chunks(run, r, json.loads(next(folders[-1].glob("chunk-*.json")).read_text())["spec"]["episodes"]))
-    except (StopIteration, OSError, ValueError, KeyError, CheckpointError):
-        return ""
     return f", except the {n} finished chunks of round {r}'s collection (kept: not collected again)" if n else ""
 
 

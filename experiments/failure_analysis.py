@@ -68,10 +68,10 @@ from pathlib import Path
 import numpy as np
 
 from marineformer.algos.distill import DistillConfig
-from marineformer.policies.checkpoints import load_batch_policy
+from marineformer.baselines.oracle import OracleConfig, OracleLabeler, OraclePlanner
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.evaluation.episodes import run_episodes, summarise
-from marineformer.baselines.oracle import OracleConfig, OracleLabeler, OraclePlanner
+from marineformer.policies.checkpoints import load_batch_policy
 from marineformer.policies.registry import BatchPolicy, make_policy
 from marineformer.sim.scenes import fixed_scene
 from marineformer.sim.sensors import nearest_obstacle_distances

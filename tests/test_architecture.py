@@ -19,6 +19,7 @@ LAYERS: list[set[str]] = [
     {"errors"},
     {"config", "spaces", "devices", "recipes"},
     {"sim", "nn", "contract"},
+    {"mapping"},
     {"baselines"},
     {"algos"},
     {"policies"},

@@ -20,6 +20,7 @@ _COMMAND_MODULES = (
     "marineformer.train.cli",
     "marineformer.evaluation.bag_eval",
     "marineformer.train.sweep",
+    "marineformer.train.forecaster",
 )
 
 

@@ -55,15 +55,19 @@ from marineformer.baselines.common import beam_angles
 from marineformer.baselines.oracle import COLLIDE_COST, plan_shooting, rollout_cost, seed_kernels
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
+from marineformer.mapping.current import CurrentMap
+from marineformer.mapping.statics import StaticMap, StaticMapParams
+from marineformer.mapping.tracks import FORECASTS, TrackTable, forecast_cv, forecast_orca
 
 if TYPE_CHECKING:
     from marineformer.policies.registry import BatchPolicy
 from marineformer.sim.sensors import nearest_obstacle_distances
 from marineformer.sim.world import NO_GRID, world_params
 
-__all__ = ["FLOW_MODELS", "MPCParams", "MPCPolicy", "ShieldedPolicy", "fit_singularity"]
+__all__ = ["FLOW_MODELS", "FORECASTS", "STATIC_MODELS", "MPCParams", "MPCPolicy", "ShieldedPolicy", "fit_singularity"]
 
-FLOW_MODELS = ("grid", "fit")
+FLOW_MODELS = ("grid", "fit", "map")
+STATIC_MODELS = ("sonar", "map")
 _EMPTY_FIELD = (
     np.zeros(2),
     np.zeros((0, 2)),
@@ -93,13 +97,21 @@ class MPCParams:
     # extrapolates a nearby vortex's or sink's 1/r field beyond the grid; the grid where it fits badly)
     flow_model: str = "fit"
     fit_tolerance: float = 0.5  # "fit" is used when its residual is below this share of a uniform stream's
+    # "map": the episode's current map (marineformer.mapping.current), "fit" where it does not yet explain its samples
+    # the static obstacles: "sonar" (each return a disc for sonar_memory steps) or "map" (the episode's static map)
+    static_model: str = "sonar"
+    # the tracked obstacles' future: "cv" (constant velocity), "orca" (ORCA among themselves and the static
+    # map), "learned" (the forecaster of forecast_model) (marineformer.mapping.tracks)
+    forecast: str = "cv"
+    forecast_model: str = ""  # the learned forecaster's directory (forecast="learned"; "" the shipped one)
 
     def __post_init__(self) -> None:
-        if self.flow_model not in FLOW_MODELS:
-            raise ConfigError(f"MPCParams.flow_model={self.flow_model!r}: allowed {', '.join(FLOW_MODELS)}")
+        for name, allowed in (("flow_model", FLOW_MODELS), ("static_model", STATIC_MODELS), ("forecast", FORECASTS)):
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"MPCParams.{name}={getattr(self, name)!r}: allowed {', '.join(allowed)}")
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "flow_model":
+            if f.name in ("flow_model", "static_model", "forecast", "forecast_model"):
                 continue
             if f.name == "noise":
                 if len(v) == 0 or not all(isinstance(x, (int, float)) and x >= 0 for x in v):
@@ -178,16 +190,33 @@ class MPCPolicy:
         self._t = np.zeros(E, np.int64)  # steps since the env's reset
         self._plans = np.zeros((E, self.p.horizon, 2))  # row 0: the action last taken
         self._labels = np.zeros((E, 2))
+        self._ids: list[np.ndarray] = [np.zeros(0, np.int64)] * E  # this step's track ids per env
         self.cost = np.zeros(E)
         G, ext = cfg.sensors.flow_grid, cfg.sensors.flow_extent
         cells = (np.arange(G) + 0.5) * ext / G - 0.5 * ext
         self._cells = np.stack(np.meshgrid(cells, cells, indexing="ij"), axis=-1).reshape(-1, 2)  # USV frame
+        # the episode's memory, per env, kept only where a model part uses it
+        p = self.p
+        self.current_maps = [CurrentMap(cfg) for _ in range(E)] if p.flow_model == "map" else None
+        need_static = p.static_model == "map" or p.forecast == "orca"
+        sparams = StaticMapParams(point_radius=p.sonar_radius)
+        self.static_maps = [StaticMap(cfg, sparams) for _ in range(E)] if need_static else None
+        self.track_tables = [TrackTable(cfg) for _ in range(E)] if p.forecast != "cv" else None
+        self.forecaster = None
+        if p.forecast == "learned":
+            from marineformer.mapping.forecaster import load_forecaster
+
+            self.forecaster = load_forecaster(p.forecast_model or None)
 
     def reset(self, env_mask: np.ndarray) -> None:
         m = np.asarray(env_mask, np.bool_)
         self._mem_ok[m] = False
         self._t[m] = 0
         self._plans[m] = 0.0
+        for maps in (self.current_maps, self.static_maps, self.track_tables):
+            if maps is not None:
+                for i in np.flatnonzero(m):
+                    maps[i].reset()
 
     # -- the model from one observation --------------------------------------------------
     def remember(self, obs: dict[str, np.ndarray]) -> None:
@@ -201,6 +230,12 @@ class MPCPolicy:
         rows = np.arange(self.num_envs)
         self._mem_pts[rows, slot] = centre
         self._mem_ok[rows, slot] = so[..., 1] > 0.5
+        for i in range(self.num_envs):
+            e = ego[i]
+            if self.current_maps is not None:
+                self.current_maps[i].observe(e[0], e[1], e[7], e[8], obs["cf"][i])
+            if self.static_maps is not None:
+                self.static_maps[i].observe(e[0], e[1], e[7], e[8], so[i])
 
     def model(self, obs: dict[str, np.ndarray], i: int) -> tuple[Any, ...]:
         """Env ``i``'s planning model: (state, goal, the current (the field's five arrays, grid, grid
@@ -216,25 +251,63 @@ class MPCPolicy:
         cf = np.asarray(obs["cf"][i], np.float64)
         grid = np.ascontiguousarray(cf @ rot.T)  # world-frame vectors at the sensed cells
         gpose = np.array([x, y, c, s])
-        pts = self._mem_pts[i][self._mem_ok[i]]
-        so_pos = np.ascontiguousarray(pts.reshape(-1, 2))
-        so_r = np.full(so_pos.shape[0], self.p.sonar_radius)
+        so_pos, so_r = self.static_model(obs, i, x, y)
         mask = np.asarray(obs["ao_mask"][i]) > 0.5
         ao = np.asarray(obs["ao"][i], np.float64)[mask]
         pos = np.array([x, y]) + ao[:, 0:2] @ rot.T
         vel = ao[:, 2:4] @ rot.T
-        k = np.arange(self.p.horizon + 1, dtype=np.float64)[:, None, None] * self.cfg.world.dt
-        traj = np.ascontiguousarray(pos[None] + k * vel[None])
+        traj = np.ascontiguousarray(self.forecast(obs, i, pos, vel))
         ao_r = np.ascontiguousarray(ao[:, -1])
         state = np.array([x, y, th, v])
-        field: tuple[np.ndarray, ...] = _EMPTY_FIELD
-        if self.p.flow_model == "fit":
+        field, grid = self.current_model(obs, i, x, y, rot, grid, gpose)
+        return state, np.array(ego[4:6]), field, grid, gpose, so_pos, so_r, traj, ao_r
+
+    # -- the model's three parts (a subclass may replace each) -----------------------------------
+    _no_grid = NO_GRID
+
+    def current_model(
+        self, obs: dict[str, np.ndarray], i: int, x: float, y: float, rot: np.ndarray, grid: np.ndarray,
+        gpose: np.ndarray,
+    ) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+        """The current: (the field's five arrays, a grid with cells or ``NO_GRID``); ``grid`` is this
+        step's flow grid in the world frame, sensed at ``gpose``."""
+        if self.current_maps is not None and self.current_maps[i].trusted:
+            return self.current_maps[i].field(), NO_GRID
+        if self.p.flow_model in ("fit", "map"):
             pts = np.array([x, y]) + self._cells @ rot.T
             uni, z0, gam, lam, ratio = fit_singularity(pts, grid.reshape(-1, 2))
             if ratio < self.p.fit_tolerance and np.isfinite([*uni, *z0, gam, lam]).all():
-                field = (uni, z0[None], np.array([gam]), z0[None], np.array([lam]))
-                grid = NO_GRID
-        return state, np.array(ego[4:6]), field, grid, gpose, so_pos, so_r, traj, ao_r
+                return (uni, z0[None], np.array([gam]), z0[None], np.array([lam])), NO_GRID
+        return _EMPTY_FIELD, grid
+
+    def static_model(self, obs: dict[str, np.ndarray], i: int, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """The static obstacles: (centres (S, 2), radii (S,)) in the world frame."""
+        if self.p.static_model == "map" and self.static_maps is not None:
+            return self.static_maps[i].discs()
+        pts = self._mem_pts[i][self._mem_ok[i]]
+        so_pos = np.ascontiguousarray(pts.reshape(-1, 2))
+        return so_pos, np.full(so_pos.shape[0], self.p.sonar_radius)
+
+    def forecast(self, obs: dict[str, np.ndarray], i: int, pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """The tracked obstacles' positions over the horizon, (H + 1, n, 2) from their world positions
+        and velocities now (``MPCParams.forecast``)."""
+        H, dt = self.p.horizon, self.cfg.world.dt
+        if self.track_tables is None:
+            return forecast_cv(pos, vel, H, dt)
+        radius = np.asarray(obs["ao"][i], np.float64)[np.asarray(obs["ao_mask"][i]) > 0.5, -1]
+        tracks = self.track_tables[i]
+        if tracks.t < int(self._t[i]):  # once per step (the shield may build the model twice)
+            ids = tracks.update(int(self._t[i]), pos, vel, radius)
+        else:
+            ids = self._ids[i]
+        self._ids[i] = ids
+        if self.p.forecast == "orca":
+            assert self.static_maps is not None
+            speed = np.hypot(vel[:, 0], vel[:, 1])
+            direction = vel / np.maximum(speed, 1e-9)[:, None]
+            return forecast_orca(self.cfg, pos, vel, radius, speed, direction, *self.static_maps[i].discs(), H)
+        assert self.forecaster is not None
+        return self.forecaster.forecast(tracks, ids, pos, vel, radius, H, dt)
 
     def _seed_of(self, i: int) -> int:
         return (int(self.p.seed) * 1_000_003 + int(self._t[i])) % (2**32)

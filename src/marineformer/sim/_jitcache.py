@@ -32,6 +32,8 @@ KERNEL_MODULES = (
     "sim/world.py",
     "baselines/orca_policy.py",
     "baselines/oracle.py",
+    "mapping/current.py",
+    "mapping/tracks.py",
 )
 
 

@@ -1,0 +1,244 @@
+"""A map of the static obstacles from every sonar return of the episode.
+
+The static obstacles are discs that never move (docs/spec.md §4), so every return the sonar has
+had is evidence of one fixed map. :class:`StaticMap` keeps each return in the world frame (the
+odometry pose), thinned to one per ``point_cell``, for the whole episode, and groups them into
+clusters: static surfaces are at least ``static_gap`` (5 m) apart, so returns closer than a
+diameter of the largest radius belong to one obstacle. A cluster of ``min_points`` returns or
+more is fitted by a circle of the spec's radius range (Gauss-Newton on the distances of its
+returns to the circle), which also keeps clear of every beam that passed the place free (a
+free beam inside the circle is a residual, and a fit that a free beam still cuts by more than
+``free_tol`` is refused). A fitted cluster is one disc; a cluster without a fit is one disc per
+return, of radius ``point_radius`` centred behind the return along its beam (the MPC's sonar
+rule, but kept for the whole episode).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from marineformer.config import EnvConfig
+from marineformer.errors import ConfigError
+
+__all__ = ["StaticMap", "StaticMapParams"]
+
+
+@dataclass(frozen=True)
+class StaticMapParams:
+    point_cell: float = 0.1  # one return kept per cell of this side (m)
+    point_radius: float = 0.3  # radius (m) of a return's own disc while its cluster has no circle
+    min_points: int = 3  # returns a cluster needs before a circle is fitted
+    fit_tol: float = 0.03  # m: RMS distance of the returns to an accepted circle
+    free_tol: float = 0.05  # m: how deep a free beam may cut an accepted circle
+    max_points: int = 4096  # returns kept; further ones are dropped (counted)
+    gn_iters: int = 8  # Gauss-Newton iterations per fit
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not v > 0:
+                raise ConfigError(f"StaticMapParams.{f.name}={v!r}: give a finite number > 0")
+
+
+class _Cluster:
+    __slots__ = ("idx", "centre", "radius", "dirty")
+
+    def __init__(self) -> None:
+        self.idx: list[int] = []
+        self.centre: np.ndarray | None = None  # the fitted circle, when one is accepted
+        self.radius = 0.0
+        self.dirty = True
+
+
+def _seg_dist(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from point ``c`` (2,) to each segment a[i]-b[i] (n, 2)."""
+    ab = b - a
+    t = np.clip(((c - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+    q = a + t[:, None] * ab
+    return np.hypot(q[:, 0] - c[0], q[:, 1] - c[1])
+
+
+class StaticMap:
+    """One episode's static-obstacle map (module docstring); :meth:`reset` per episode."""
+
+    def __init__(self, cfg: EnvConfig, params: StaticMapParams | None = None) -> None:
+        self.p = params or StaticMapParams()
+        self.cfg = cfg
+        s = cfg.sensors
+        self.r_min, self.r_max = (float(r) for r in cfg.obstacles.static_radius_range)
+        self.join = 2.0 * self.r_max + 0.25  # returns this close belong to one obstacle
+        self.max_range = float(s.sonar_range)
+        self._beam = (
+            np.zeros(1)
+            if s.n_beams == 1
+            else -0.5 * s.sonar_fov + np.arange(s.n_beams) * s.sonar_fov / (s.n_beams - 1)
+        )
+        cap = int(self.p.max_points)
+        self._pts = np.zeros((cap, 2))
+        self._dir = np.zeros((cap, 2))  # the beam's unit direction at each return
+        self.reset()
+
+    def reset(self) -> None:
+        self.n = 0
+        self._keys: set[tuple[int, int]] = set()
+        self._clusters: list[_Cluster] = []
+        self._free_a: list[np.ndarray] = []  # free beam segments, one (B, 2) array of starts / ends per step
+        self._free_b: list[np.ndarray] = []
+        self.rejected = 0  # scans dropped as NaN / out of range
+        self.dropped = 0  # returns past max_points
+        self.steps = 0
+
+    # -- input ----------------------------------------------------------------------------------
+    def add_scan(self, x: float, y: float, c: float, s: float, so: np.ndarray) -> int:
+        """Add one sonar scan (B, 2: range, hit flag) taken at pose (x, y, cos θ, sin θ); returns
+        the returns kept. A scan with NaN, a negative range or one past the sonar's range is dropped
+        whole and counted in ``rejected``."""
+        self.steps += 1
+        so = np.asarray(so, np.float64)
+        n = math.hypot(c, s)
+        if (
+            so.shape != (self._beam.shape[0], 2)
+            or not np.isfinite(so).all()
+            or not math.isfinite(x + y)
+            or not n > 0
+            or (so[:, 0] < 0).any()
+            or (so[:, 0] > self.max_range * (1 + 1e-4)).any()
+        ):
+            self.rejected += 1
+            return 0
+        th = math.atan2(s / n, c / n) + self._beam
+        d = np.stack([np.cos(th), np.sin(th)], axis=1)
+        o = np.array([x, y])
+        hit = so[:, 1] > 0.5
+        ends = o + so[:, 0:1] * d
+        # the free part of every beam: up to its return (stopping a little short), or its whole range
+        free_len = np.where(hit, np.maximum(so[:, 0] - 0.02, 0.0), self.max_range)
+        self._free_a.append(np.repeat(o[None], d.shape[0], 0))
+        self._free_b.append(o + free_len[:, None] * d)
+        added = 0
+        cap = self._pts.shape[0]
+        for b in np.flatnonzero(hit):
+            key = (
+                int(math.floor(ends[b, 0] / self.p.point_cell)),
+                int(math.floor(ends[b, 1] / self.p.point_cell)),
+            )
+            if key in self._keys:
+                continue
+            if self.n >= cap:
+                self.dropped += 1
+                continue
+            self._keys.add(key)
+            self._pts[self.n] = ends[b]
+            self._dir[self.n] = d[b]
+            self._join(self.n)
+            self.n += 1
+            added += 1
+        return added
+
+    def _join(self, j: int) -> None:
+        p = self._pts[j]
+        near = [cl for cl in self._clusters if np.hypot(*(self._pts[cl.idx] - p).T).min() < self.join]
+        if not near:
+            cl = _Cluster()
+            self._clusters.append(cl)
+        else:
+            cl = near[0]
+            for other in near[1:]:  # the new return bridges two clusters: one obstacle
+                cl.idx += other.idx
+                self._clusters.remove(other)
+        cl.idx.append(j)
+        cl.dirty = True
+
+    # -- fitting --------------------------------------------------------------------------------
+    def _free_near(self, centre: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+        if not self._free_a:
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        a = np.concatenate(self._free_a)
+        b = np.concatenate(self._free_b)
+        keep = _seg_dist(centre, a, b) < reach
+        return a[keep], b[keep]
+
+    def _fit(self, cl: _Cluster) -> None:
+        cl.dirty = False
+        cl.centre = None
+        if len(cl.idx) < self.p.min_points:
+            return
+        pts = self._pts[cl.idx]
+        dirs = self._dir[cl.idx]
+        r = 0.5 * (self.r_min + self.r_max)
+        centre = pts.mean(0) + r * dirs.mean(0) / max(np.linalg.norm(dirs.mean(0)), 1e-9)
+        fa, fb = self._free_near(centre, self.r_max + 1.0)
+        for _ in range(int(self.p.gn_iters)):
+            dv = pts - centre
+            dist = np.hypot(dv[:, 0], dv[:, 1])
+            res = [dist - r]
+            jac = [
+                np.stack(
+                    [
+                        -dv[:, 0] / np.maximum(dist, 1e-9),
+                        -dv[:, 1] / np.maximum(dist, 1e-9),
+                        -np.ones_like(dist),
+                    ],
+                    1,
+                )
+            ]
+            if fa.shape[0]:
+                sd = _seg_dist(centre, fa, fb)
+                cut = sd < r
+                if cut.any():  # a free beam inside the circle: push it out
+                    ab = fb[cut] - fa[cut]
+                    t = np.clip(((centre - fa[cut]) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+                    q = fa[cut] + t[:, None] * ab
+                    u = (centre - q) / np.maximum(sd[cut], 1e-9)[:, None]
+                    res.append(r - sd[cut])
+                    jac.append(np.stack([-u[:, 0], -u[:, 1], np.ones(int(cut.sum()))], 1))
+            rv = np.concatenate(res)
+            jm = np.concatenate(jac)
+            step, *_ = np.linalg.lstsq(jm, -rv, rcond=None)
+            centre = centre + step[:2]
+            r = float(min(max(r + step[2], self.r_min), self.r_max))
+        dist = np.hypot(*(pts - centre).T)
+        rms = float(np.sqrt(((dist - r) ** 2).mean()))
+        depth = float((r - _seg_dist(centre, fa, fb)).max()) if fa.shape[0] else -1.0
+        if rms <= self.p.fit_tol and depth <= self.p.free_tol and np.isfinite(centre).all():
+            cl.centre = centre
+            cl.radius = r
+
+    def update(self) -> None:
+        """Refit the clusters that got new returns (or new free beams near them) since the last call."""
+        for cl in self._clusters:
+            if cl.dirty:
+                self._fit(cl)
+
+    def observe(self, x: float, y: float, c: float, s: float, so: np.ndarray) -> None:
+        """:meth:`add_scan` then :meth:`update`: what a controller calls once per step."""
+        self.add_scan(x, y, c, s, so)
+        self.update()
+
+    # -- answers --------------------------------------------------------------------------------
+    def discs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every disc of the map: centres (S, 2), radii (S,), world frame."""
+        cen: list[np.ndarray] = []
+        rad: list[np.ndarray] = []
+        for cl in self._clusters:
+            if cl.centre is not None:
+                cen.append(cl.centre[None])
+                rad.append(np.array([cl.radius]))
+            else:
+                idx = cl.idx
+                cen.append(self._pts[idx] + self.p.point_radius * self._dir[idx])
+                rad.append(np.full(len(idx), self.p.point_radius))
+        if not cen:
+            return np.zeros((0, 2)), np.zeros(0)
+        return np.ascontiguousarray(np.concatenate(cen)), np.ascontiguousarray(np.concatenate(rad))
+
+    @property
+    def n_fitted(self) -> int:
+        return sum(cl.centre is not None for cl in self._clusters)
+
+    @property
+    def n_clusters(self) -> int:
+        return len(self._clusters)

@@ -239,6 +239,9 @@ def current(sets: list[str], episodes: int, fig: bool = True) -> dict[str, Any]:
         wp = world_params(cfg)
         sq = {m: np.zeros(len(bins) - 1) for m in ("today", "map", "map+fallback")}
         cnt = np.zeros(len(bins) - 1)
+        ahead = [0, 8, 20, 60]  # plan steps: the next 2 s, 2-5 s, 5-15 s
+        sq_ahead = {m: np.zeros(len(ahead) - 1) for m in sq}
+        cnt_ahead = np.zeros(len(ahead) - 1)
         per_step_ms: list[float] = []
         for k, log in logs.items():
             sc = scenes[k]
@@ -279,20 +282,103 @@ def current(sets: list[str], episodes: int, fig: bool = True) -> dict[str, Any]:
                 b = int(np.searchsorted(bins, t, side="right") - 1)
                 cnt[b] += pts.shape[0]
                 for m, est in (("today", today), ("map", mapped), ("map+fallback", fb)):
-                    sq[m][b] += ((est - true) ** 2).sum()
+                    e2 = ((est - true) ** 2).sum(1)
+                    sq[m][b] += e2.sum()
+                    for a in range(len(ahead) - 1):
+                        sq_ahead[m][a] += e2[ahead[a] : ahead[a + 1]].sum()
+                for a in range(len(ahead) - 1):
+                    cnt_ahead[a] += min(ahead[a + 1], pts.shape[0]) - ahead[a]
         out[name] = {
             m: [math.sqrt(v / c) if c else None for v, c in zip(sq[m], cnt, strict=True)] for m in sq
         }
         out[name]["points"] = cnt.tolist()
+        out[name]["by_plan_step"] = {"bins": ahead} | {
+            m: [math.sqrt(v / c) for v, c in zip(sq_ahead[m], cnt_ahead, strict=True)] for m in sq
+        }
         out[name]["all"] = {m: math.sqrt(sq[m].sum() / cnt.sum()) for m in sq}
         out[name]["update_ms"] = {
             "p50": float(np.percentile(per_step_ms, 50)),
             "p99": float(np.percentile(per_step_ms, 99)),
         }
+        long = [k for k, log in logs.items() if log["ego"].shape[0] >= 300]
+        out[name]["long_episode"] = long[0] if long else None
+        if fig and long:
+            _map_figure(cfg, scenes[long[0]], logs[long[0]], OUT / f"current-map-{name}.png", name, long[0])
         print(name, json.dumps(out[name]["all"]), out[name]["update_ms"], flush=True)
         for m in sq:
-            print(f"  {m:14s}", " ".join("-" if v is None else f"{v:.3f}" for v in out[name][m]), flush=True)
+            print(f"  {m:14s}", " ".join("-" if v is None else f"{v:.3f}" for v in out[name][m]),
+                  "| ahead 0-2 s, 2-5 s, 5-15 s:", " ".join(f"{v:.3f}" for v in out[name]["by_plan_step"][m]), flush=True)
     return out
+
+
+def _map_figure(cfg: EnvConfig, sc: Scene, log: dict, path: Path, name: str, k: int) -> None:
+    """The scene's true current beside its map after 20, 100 and 300 steps (speed colour, streamlines)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lim = cfg.world.arena_half + 2
+    ax_ = np.linspace(-lim, lim, 120)
+    X, Y = np.meshgrid(ax_, ax_)
+    pts = np.stack([X, Y], -1).reshape(-1, 2)
+    cm = CurrentMap(cfg)
+    fields = {"true field": flow_at(pts, sc.flow_uniform, sc.vort_pos, sc.vort_str, sc.src_pos, sc.src_str,
+                                    cfg.flow.core_radius)}
+    seen = {}
+    for t in range(300):
+        e = log["ego"][t].astype(np.float64)
+        cm.observe(e[0], e[1], e[7], e[8], log["cf"][t])
+        if t + 1 in (20, 100, 300):
+            fields[f"map after {t + 1} steps"] = cm.query(pts)
+            seen[f"map after {t + 1} steps"] = (log["ego"][: t + 1, 0:2].copy(), cm.n_singularities)
+    fig, axes = plt.subplots(1, 4, figsize=(20, 5.4), constrained_layout=True)
+    for ax, (title, f) in zip(axes, fields.items(), strict=True):
+        U, V = f[:, 0].reshape(X.shape), f[:, 1].reshape(X.shape)
+        sp = np.hypot(U, V)
+        im = ax.pcolormesh(X, Y, np.minimum(sp, 3.0), cmap="viridis", vmin=0, vmax=3.0, shading="auto")
+        ax.streamplot(ax_, ax_, U, V, color="w", density=1.1, linewidth=0.5, arrowsize=0.6)
+        ax.plot(*sc.vort_pos.T, "o", mfc="none", mec="tab:red", ms=9, label="true vortices")
+        ax.plot(*sc.src_pos.T, "s", mfc="none", mec="tab:orange", ms=9, label="true sources / sinks")
+        if title in seen:
+            path_xy, ns = seen[title]
+            ax.plot(*path_xy.T, "-", color="k", lw=2.5)
+            ax.plot(*path_xy.T, "-", color="w", lw=1)
+            title += f" ({ns} singularities)"
+        ax.set_title(title)
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_aspect("equal")
+    axes[0].legend(loc="lower left", fontsize=7)
+    fig.colorbar(im, ax=axes, shrink=0.8, label="speed (m/s)")
+    fig.suptitle(f"{name} episode {k}: the current and its map from the USV's flow grids (path in white)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def _error_figure(res: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bins = res["bins"]
+    mid = [0.5 * (a + b) for a, b in zip(bins[:-1], bins[1:], strict=True)]
+    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+    for name, ls in (("val-1", "-"), ("val-2", "--")):
+        if name not in res:
+            continue
+        for m, colour in (("today", "tab:grey"), ("map", "tab:blue")):
+            ys = res[name][m]
+            ax.plot(mid, ys, ls, marker="o", color=colour, label=f"{name}: {'one-singularity fit (today)' if m == 'today' else 'current map'}")
+    ax.set_xscale("log")
+    ax.set_xlabel("steps seen in the episode")
+    ax.set_ylabel("RMSE of the current along the next 15 s of the plan (m/s)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def _world_tracks(
@@ -464,6 +550,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.section == "current":
         res = current(args.sets, args.episodes)
+        _error_figure(res, OUT / "current-error.png")
     elif args.section == "static":
         res = static(args.sets, args.episodes)
     elif args.section == "forecast":

@@ -198,7 +198,7 @@ class MPCPolicy:
         # the episode's memory, per env, kept only where a model part uses it
         p = self.p
         self.current_maps = [CurrentMap(cfg) for _ in range(E)] if p.flow_model == "map" else None
-        need_static = p.static_model == "map" or p.forecast == "orca"
+        need_static = p.static_model == "map" or p.forecast != "cv"
         sparams = StaticMapParams(point_radius=p.sonar_radius)
         self.static_maps = [StaticMap(cfg, sparams) for _ in range(E)] if need_static else None
         self.track_tables = [TrackTable(cfg) for _ in range(E)] if p.forecast != "cv" else None
@@ -306,8 +306,8 @@ class MPCPolicy:
             speed = np.hypot(vel[:, 0], vel[:, 1])
             direction = vel / np.maximum(speed, 1e-9)[:, None]
             return forecast_orca(self.cfg, pos, vel, radius, speed, direction, *self.static_maps[i].discs(), H)
-        assert self.forecaster is not None
-        return self.forecaster.forecast(tracks, ids, pos, vel, radius, H, dt)
+        assert self.forecaster is not None and self.static_maps is not None
+        return self.forecaster.forecast(tracks, ids, pos, vel, radius, H, dt, *self.static_maps[i].discs())
 
     def _seed_of(self, i: int) -> int:
         return (int(self.p.seed) * 1_000_003 + int(self._t[i])) % (2**32)

@@ -110,10 +110,12 @@ def build_dataset(
             for k in range(tc.episodes)
         ]
         pol = _Logger(cfg, min(32, len(scenes)))
-        run_episodes(pol, cfg, scenes, num_envs=32, on_start=pol.on_start)
+        results = run_episodes(pol, cfg, scenes, num_envs=32, on_start=pol.on_start)
         cut = int(0.9 * len(scenes))
-        for k, sc in enumerate(scenes):
-            arrs = _samples(cfg, fc, sc, pol.logs[k])
+        for r in results:
+            k, sc = r["index"], scenes[r["index"]]
+            # a slot whose queue ran dry keeps acting on a dead env: only the episode's own steps
+            arrs = _samples(cfg, fc, sc, pol.logs[k][: r["steps"]])
             if arrs[0].shape[0] == 0:
                 continue
             for r, x in zip(train if k < cut else held, arrs, strict=True):

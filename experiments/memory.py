@@ -36,6 +36,7 @@ from marineformer.baselines.oracle import obstacle_trajectories
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.evaluation.episodes import run_episodes, summarise
 from marineformer.mapping.current import CurrentMap
+from marineformer.mapping.forecaster import load_forecaster
 from marineformer.mapping.statics import StaticMap
 from marineformer.mapping.tracks import TrackTable, forecast_cv, forecast_orca
 from marineformer.sim.flow import flow_at
@@ -77,6 +78,7 @@ class TruthMPC(MPCPolicy):
         sc = self._scene[i]
         if "current" not in self.truth or sc is None:
             return super().current_model(obs, i, x, y, rot, grid, gpose)
+        self._reach[i] = self.known_r
         return (sc.flow_uniform, sc.vort_pos, sc.vort_str, sc.src_pos, sc.src_str), self._no_grid
 
     def static_model(self, obs, i, x, y):  # type: ignore[no-untyped-def]
@@ -100,6 +102,37 @@ class TruthMPC(MPCPolicy):
             j = int(np.argmin(np.hypot(*(now - pos[m]).T)))
             out[:, m] = traj[rows, j]
         return out
+
+
+class LocalTruthMPC(TruthMPC):
+    """The true current within ``radius`` of the USV, beyond it the current at the nearest point of
+    that disc: how much of the current's ceiling lies near the USV, where a map can know it."""
+
+    def __init__(self, *args: Any, radius: float, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self.known_r = radius
+
+
+def local_current(
+    sets: list[str], episodes: int, radii: tuple[float, ...] = (2.5, 5.0, 10.0)
+) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in sets:
+        cfg = env_config_for(name)
+        scenes = {k: fixed_scene(name, k, cfg) for k in range(episodes)}
+        out[name] = {}
+        for r in radii:
+            pol = LocalTruthMPC(cfg, min(64, episodes), scenes, {"current"}, radius=r)
+            res = run_episodes(
+                pol, cfg, [scenes[k] for k in range(episodes)], num_envs=64, on_start=pol.on_start
+            )
+            out[name][f"true current within {r:g} m"] = {"summary": summarise(res), "episodes": res}
+            print(
+                name,
+                f"true current within {r:g} m: SR {100 * summarise(res)['success_rate']:.1f} %",
+                flush=True,
+            )
+    return out
 
 
 def ceiling(sets: list[str], episodes: int, num_envs: int = 64) -> dict[str, Any]:
@@ -306,8 +339,13 @@ def current(sets: list[str], episodes: int, fig: bool = True) -> dict[str, Any]:
             _map_figure(cfg, scenes[long[0]], logs[long[0]], OUT / f"current-map-{name}.png", name, long[0])
         print(name, json.dumps(out[name]["all"]), out[name]["update_ms"], flush=True)
         for m in sq:
-            print(f"  {m:14s}", " ".join("-" if v is None else f"{v:.3f}" for v in out[name][m]),
-                  "| ahead 0-2 s, 2-5 s, 5-15 s:", " ".join(f"{v:.3f}" for v in out[name]["by_plan_step"][m]), flush=True)
+            print(
+                f"  {m:14s}",
+                " ".join("-" if v is None else f"{v:.3f}" for v in out[name][m]),
+                "| ahead 0-2 s, 2-5 s, 5-15 s:",
+                " ".join(f"{v:.3f}" for v in out[name]["by_plan_step"][m]),
+                flush=True,
+            )
     return out
 
 
@@ -323,8 +361,11 @@ def _map_figure(cfg: EnvConfig, sc: Scene, log: dict, path: Path, name: str, k: 
     X, Y = np.meshgrid(ax_, ax_)
     pts = np.stack([X, Y], -1).reshape(-1, 2)
     cm = CurrentMap(cfg)
-    fields = {"true field": flow_at(pts, sc.flow_uniform, sc.vort_pos, sc.vort_str, sc.src_pos, sc.src_str,
-                                    cfg.flow.core_radius)}
+    fields = {
+        "true field": flow_at(
+            pts, sc.flow_uniform, sc.vort_pos, sc.vort_str, sc.src_pos, sc.src_str, cfg.flow.core_radius
+        )
+    }
     seen = {}
     for t in range(300):
         e = log["ego"][t].astype(np.float64)
@@ -371,10 +412,18 @@ def _error_figure(res: dict[str, Any], path: Path) -> None:
             continue
         for m, colour in (("today", "tab:grey"), ("map", "tab:blue")):
             ys = res[name][m]
-            ax.plot(mid, ys, ls, marker="o", color=colour, label=f"{name}: {'one-singularity fit (today)' if m == 'today' else 'current map'}")
+            ax.plot(
+                mid,
+                ys,
+                ls,
+                marker="o",
+                color=colour,
+                label=f"{name}: {'one-singularity fit (today)' if m == 'today' else 'current map'}",
+            )
     ax.set_xscale("log")
     ax.set_xlabel("steps seen in the episode")
-    ax.set_ylabel("RMSE of the current along the next 15 s of the plan (m/s)")
+    ax.set_ylabel("RMSE along the plan's next 15 s (m/s)")
+    ax.set_title("The current along the MPC's plan: its map against today's fit", fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.savefig(path, dpi=90)
@@ -511,11 +560,16 @@ def forecast(sets: list[str], episodes: int, methods: tuple[str, ...] = ("cv", "
 class Forecaster:
     """One episode's tracks, static map and forecasts, replayed from the observations."""
 
+    learned_model: str | None = None  # the forecaster's directory (None: models/forecaster)
+    _learned: Any = None
+
     def __init__(self, cfg: EnvConfig, methods: tuple[str, ...]) -> None:
         self.cfg = cfg
         self.methods = methods
         self.tracks = TrackTable(cfg)
         self.statics = StaticMap(cfg)
+        if "learned" in methods and Forecaster._learned is None:
+            Forecaster._learned = load_forecaster(Forecaster.learned_model)
 
     def step(
         self,
@@ -538,15 +592,89 @@ class Forecaster:
                 sp = np.clip(tt.top_speed[ids], 0.0, self.cfg.obstacles.pref_speed_range[1])
                 dr = tt.free_dir[ids]
                 out[m] = forecast_orca(self.cfg, pos, vel, rad, sp, dr, *self.statics.discs(), H)
+            elif m == "orca-now":  # at the present speed, along the present velocity
+                speed = np.hypot(vel[:, 0], vel[:, 1])
+                direction = vel / np.maximum(speed, 1e-9)[:, None]
+                out[m] = forecast_orca(self.cfg, pos, vel, rad, speed, direction, *self.statics.discs(), H)
+            elif m == "learned":
+                out[m] = Forecaster._learned.forecast(
+                    self.tracks, ids, pos, vel, rad, H, self.cfg.world.dt, *self.statics.discs()
+                )
         return out
+
+
+TABLE_ROWS = (  # (report tag, what it is, the ceiling row it is measured against)
+    ("flow-map", "current map", "current"),
+    ("flow-map-reach10", "current map, held beyond 10 m", "current"),
+    ("static-map", "static map", "static"),
+    ("forecast-orca", "ORCA forecasts", "traffic"),
+    ("forecast-learned", "learned forecasts", "traffic"),
+    ("flow-map+static-map+forecast-learned", "all three", "all three"),
+    ("all-reach10", "all three, current held beyond 10 m", "all three"),
+)
+
+
+def table(sets: list[str]) -> dict[str, Any]:
+    """The MPC with each piece on val against today's (paired McNemar) and its ceiling's gain recovered;
+    reads results/memory/mpc-TAG-SET.json (scripts/mpc_variants.py --out), results/val/mpc-SET.json and
+    results/memory/ceiling.json."""
+    from marineformer.evaluation.episodes import paired_comparison
+
+    ceil = json.loads((OUT / "ceiling.json").read_text())
+    out: dict[str, Any] = {}
+    lines = [
+        "| the MPC's model | "
+        + " | ".join(f"{s} SR (p vs today) | {s} share of its ceiling's gain" for s in sets)
+        + " |",
+        "|---|" + "---|---|" * len(sets),
+    ]
+    today = {s: json.loads((ROOT / "results" / "val" / f"mpc-{s}.json").read_text()) for s in sets}
+    cells = ["today (the latest grid's one-singularity fit, 8-step sonar discs, constant velocity)"]
+    for s in sets:
+        cells += [f"{100 * today[s]['summary']['success_rate']:.1f} %", "—"]
+    lines.append("| " + " | ".join(cells) + " |")
+    for tag, what, ceiling_row in TABLE_ROWS:
+        cells = [what]
+        found = False
+        for s in sets:
+            path = OUT / f"mpc-{tag}-{s}.json"
+            if not path.is_file():
+                cells += ["not run", "—"]
+                continue
+            found = True
+            rep = json.loads(path.read_text())
+            cmp = paired_comparison(today[s], rep)
+            sr, sr0 = rep["summary"]["success_rate"], today[s]["summary"]["success_rate"]
+            top = ceil[s][ceiling_row]["summary"]["success_rate"]
+            share = (sr - sr0) / (top - sr0) if top > sr0 else float("nan")
+            out.setdefault(tag, {})[s] = {
+                "success_rate": sr,
+                "p": cmp["mcnemar_p"],
+                "ceiling": top,
+                "share": share,
+            }
+            cells += [
+                f"{100 * sr:.1f} % (p = {cmp['mcnemar_p']:.3f})",
+                f"{100 * share:.0f} % of {100 * (top - sr0):.1f} points",
+            ]
+        if found:
+            lines.append("| " + " | ".join(cells) + " |")
+    cells = ["told the truth of all three (the ceiling)"]
+    for s in sets:
+        cells += [f"{100 * ceil[s]['all three']['summary']['success_rate']:.1f} %", "—"]
+    lines.append("| " + " | ".join(cells) + " |")
+    print("\n".join(lines))
+    out["markdown"] = "\n".join(lines)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("section", choices=["current", "static", "forecast", "ceiling"])
+    ap.add_argument("section", choices=["current", "static", "forecast", "ceiling", "local-current", "table"])
     ap.add_argument("--sets", nargs="+", default=["val-1", "val-2"])
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--forecaster", default=None, help="forecast: the learned forecaster's directory")
     args = ap.parse_args(argv)
     if args.section == "current":
         res = current(args.sets, args.episodes)
@@ -554,7 +682,12 @@ def main(argv: list[str] | None = None) -> int:
     elif args.section == "static":
         res = static(args.sets, args.episodes)
     elif args.section == "forecast":
-        res = forecast(args.sets, args.episodes)
+        Forecaster.learned_model = args.forecaster
+        res = forecast(args.sets, args.episodes, methods=("cv", "orca", "orca-now", "learned"))
+    elif args.section == "table":
+        res = table(args.sets)
+    elif args.section == "local-current":
+        res = local_current(args.sets, args.episodes)
     else:
         res = ceiling(args.sets, args.episodes)
     OUT.mkdir(parents=True, exist_ok=True)

@@ -24,7 +24,7 @@ import json
 
 from marineformer.baselines.mpc import MPCParams, MPCPolicy, ShieldedPolicy
 from marineformer.config import VALIDATION_SETS, env_config_for
-from marineformer.evaluation.episodes import run_episodes, summarise
+from marineformer.evaluation.episodes import run_episodes, summarise, write_report
 from marineformer.policies.checkpoints import load_batch_policy
 from marineformer.sim.scenes import fixed_scene
 
@@ -42,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
         help="with --privileged: the planner of this distill recipe's [oracle] table (e.g. configs/mf-dagger.toml) "
         "instead of the default sensor-level settings",
     )
+    ap.add_argument("--out", default=None, help="write the report (every episode) here, for marineformer compare")
     ap.add_argument("overrides", nargs="*", help="MPCParams fields, key=value")
     args = ap.parse_args(argv)
     if args.handover and args.shield is None:
@@ -88,9 +89,14 @@ def main(argv: list[str] | None = None) -> int:
         policy = ShieldedPolicy(load_batch_policy(args.shield, n, cfg), cfg, n, params)
         if args.handover:
             policy.mpc.collides = lambda *a, **k: True  # type: ignore[method-assign]
-    summary = summarise(run_episodes(policy, cfg, scenes, num_envs=64))
-    print(json.dumps({"set": args.set, "episodes": args.episodes, "shield": args.shield, "handover": args.handover,
-                      "overrides": kw, "summary": summary}))  # fmt: skip
+    results = run_episodes(policy, cfg, scenes, num_envs=64)
+    summary = summarise(results)
+    head = {"set": args.set, "episodes": args.episodes, "shield": args.shield, "handover": args.handover,
+            "overrides": kw, "summary": summary}  # fmt: skip
+    print(json.dumps(head))
+    if args.out:  # a report `marineformer compare` reads (paired by episode index)
+        report = head | {"method": "mpc", "test_set": args.set, "start": 0, "episodes": results}
+        write_report(args.out, report)
     return 0
 
 

@@ -104,6 +104,7 @@ class MPCParams:
     # map), "learned" (the forecaster of forecast_model) (marineformer.mapping.tracks)
     forecast: str = "cv"
     forecast_model: str = ""  # the learned forecaster's directory (forecast="learned"; "" the shipped one)
+    map_reach: float = -1.0  # flow_model="map": beyond this distance (m) of the USV, the map's current at that circle (< 0: none)
 
     def __post_init__(self) -> None:
         for name, allowed in (("flow_model", FLOW_MODELS), ("static_model", STATIC_MODELS), ("forecast", FORECASTS)):
@@ -191,6 +192,7 @@ class MPCPolicy:
         self._plans = np.zeros((E, self.p.horizon, 2))  # row 0: the action last taken
         self._labels = np.zeros((E, 2))
         self._ids: list[np.ndarray] = [np.zeros(0, np.int64)] * E  # this step's track ids per env
+        self._reach = np.full(E, self.known_r)  # the known_r each env's current model plans with
         self.cost = np.zeros(E)
         G, ext = cfg.sensors.flow_grid, cfg.sensors.flow_extent
         cells = (np.arange(G) + 0.5) * ext / G - 0.5 * ext
@@ -264,6 +266,7 @@ class MPCPolicy:
 
     # -- the model's three parts (a subclass may replace each) -----------------------------------
     _no_grid = NO_GRID
+    known_r = -1.0  # the field is the current everywhere (< 0), or only within this radius of the USV
 
     def current_model(
         self, obs: dict[str, np.ndarray], i: int, x: float, y: float, rot: np.ndarray, grid: np.ndarray,
@@ -271,7 +274,10 @@ class MPCPolicy:
     ) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
         """The current: (the field's five arrays, a grid with cells or ``NO_GRID``); ``grid`` is this
         step's flow grid in the world frame, sensed at ``gpose``."""
+        self._reach[i] = self.known_r
         if self.current_maps is not None and self.current_maps[i].trusted:
+            if self.p.map_reach >= 0:
+                self._reach[i] = self.p.map_reach
             return self.current_maps[i].field(), NO_GRID
         if self.p.flow_model in ("fit", "map"):
             pts = np.array([x, y]) + self._cells @ rot.T
@@ -321,7 +327,7 @@ class MPCPolicy:
         plan[1:] = 0.0  # planned afresh each step; row 0 (the action last taken) feeds the smoothness cost
         seed_kernels(self._seed_of(i))
         self.cost[i] = plan_shooting(  # type: ignore[call-arg]
-            wp, state[0], state[1], state[2], state[3], 0, plan, goal, *field, -1.0, grid, gpose,
+            wp, state[0], state[1], state[2], state[3], 0, plan, goal, *field, float(self._reach[i]), grid, gpose,
             so_pos, so_r, so_r.shape[0], traj, ao_r, ao_r.shape[0], float(p.clearance), float(p.smoothness),
             int(p.n_noisy), self._noise, plan, 0.0, self._labels[i],
         )  # fmt: skip
@@ -343,7 +349,7 @@ class MPCPolicy:
         held = np.tile(np.asarray(action, np.float64), (steps, 1))
         out = np.empty((steps, 2))
         cost = rollout_cost(  # type: ignore[call-arg]
-            wp, state[0], state[1], state[2], state[3], 0, held, steps, goal, *field, -1.0, grid, gpose,
+            wp, state[0], state[1], state[2], state[3], 0, held, steps, goal, *field, float(self._reach[i]), grid, gpose,
             so_pos, so_r + margin, so_r.shape[0], traj[: steps + 1], ao_r + margin, ao_r.shape[0], 0.0, 0.0, 0.0,
             0.0, out,
         )  # fmt: skip

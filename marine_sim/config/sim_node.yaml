@@ -10,6 +10,7 @@
     rate: 4.0               # Hz when free-running
     lock_step: false        # true: step when the policy's command for the last step has arrived
     step_timeout: 1.0       # s (lock-step: per step; free-running: the first step's wait)
+    cmd_timeout: 2.0        # s without any command before the simulator brings the boat to rest (warns once)
     wait_for_subscribers: 1 # sensor subscribers (a policy) to wait for before the first step
     marker_period: 4        # steps (0 = no markers)
     shutdown_when_done: true

@@ -13,9 +13,24 @@ Modes
     applies a zero change (Δv = Δθ = 0) and warns. Lock-step reproduces the core
     env (and so ``marineformer eval``) exactly.
 
+Command watchdog (issue 55): after ``cmd_timeout`` s (steady time) without any command, the
+simulator warns once and brings the boat to rest by itself, as a boat's autopilot does: every step
+turns nothing and slows down by the largest Δv (to steering speed 0: the boat then drifts with the
+current) until a command comes again.
+
+Nothing a subscriber does blocks the steps (issue 55): the episode events are transient-local with
+depth 1, so the next episode starts once every reader has acknowledged the end event, polled without
+blocking and given up on after ``EVENT_ACK_WAIT_S`` (a killed reader stays matched until its DDS lease
+runs out, 20 s).
+
+Time: the simulator is the /clock source and counts its stamps itself; its timers run on a steady
+clock, so ``use_sim_time:=true`` (a launch file that sets it on every node) changes nothing here but
+a warning that it is ignored.
+
 Parameters (defaults from ``marineformer.config``): test_set, seed (-1 = the fixed
 test-set episodes, >= 0 = training-distribution scenes from that seed),
-episode_start, episode_count (0 = all), rate, lock_step, step_timeout,
+episode_start, episode_count (0 = all), rate, lock_step, step_timeout, cmd_timeout (s without a command
+before the boat is brought to rest),
 publish_clock (default true: one simulator per domain publishes /clock; a second boat's in the
 same domain sets it false), wait_for_subscribers (sensor subscribers to wait for before the first step, and then a
 command publisher; a lock-step simulator always waits for a command publisher; free-running,
@@ -25,6 +40,8 @@ the first step then also waits up to step_timeout for its command before the clo
 from __future__ import annotations
 
 import time
+from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import marine_msgs_py.qos as qos
@@ -34,6 +51,7 @@ from marine_msgs_py.lifecycle import ManagedNode
 from marine_msgs_py.markers import dynamic_markers, scene_markers
 from marine_msgs_py.runtime import SPIN_PERIOD_S, declare, msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 
@@ -46,6 +64,11 @@ from marineformer.contract.errors import CodecError
 __all__ = ["SimNode", "main"]
 
 _T0_NS = 1_000_000_000  # first simulated stamp (t = 1 s; t = 0 reads as "unset" in ROS)
+EVENT_ACK_WAIT_S = 0.2
+"""Longest wait (steady s) for every reader to acknowledge an episode event before the next one goes out
+(and with it the next episode); a killed reader costs each episode boundary this long, never a step."""
+_ACK_POLL_S = 0.001  # how often a pending event's acknowledgement is polled
+_NO_WAIT = Duration(seconds=0)
 
 
 class SimNode(ManagedNode):
@@ -66,6 +89,9 @@ class SimNode(ManagedNode):
                 read_only=False, low=0.001, high=3600.0)  # fmt: skip
         declare(self, "wait_for_subscribers", 1, "sensor subscribers to wait for before the first step",
                 read_only=False, low=0, high=1000)  # fmt: skip
+        declare(self, "cmd_timeout", 2.0, "s (steady time) without any command before the simulator warns and "
+                "brings the boat to rest by itself (no turning, slowing by the largest Δv per step)",
+                read_only=False, low=0.01, high=3600.0)  # fmt: skip
         declare(
             self,
             "marker_period",
@@ -85,12 +111,22 @@ class SimNode(ManagedNode):
         self.add_post_set_parameters_callback(self._after_set_parameters)  # apply
         p = self.get_parameter
         self.step_timeout = float(p("step_timeout").value)
+        self.cmd_timeout = float(p("cmd_timeout").value)
         self.wait_subs = int(p("wait_for_subscribers").value)
         self.marker_period = int(p("marker_period").value)
         self.shutdown_when_done = bool(p("shutdown_when_done").value)
         self.finished = False
         self.timer: Any = None
+        self.ack_timer: Any = None
         self.sub_cmd: Any = None
+        # every timer on a steady clock: the simulator makes the simulated time, and a timer on it would
+        # wait for a /clock that only its own steps publish (use_sim_time:=true hung it, issue 55)
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._outbox: deque[dict[str, Any] | Callable[[], None]] = deque()
+        self._unacked_since: float | None = None  # steady time the last event went out, until acknowledged
+        self.events_delivered = True  # nothing left in the outbox (the spin loop ends only then)
+        self.said_sim_time = False
+        self._warn_sim_time(bool(p("use_sim_time").value))
         self.start()
 
     # -- lifecycle (marine_msgs_py.lifecycle) ---------------------------------------------------
@@ -127,6 +163,8 @@ class SimNode(ManagedNode):
         self.wait_since = 0.0
         self.latest_cmd: tuple[float, float, float] | None = None  # speed, dtheta, wall time
         self.latest_cmd_ns = -1  # its stamp
+        self.last_cmd_wall = time.monotonic()  # the watchdog's: the last command, or the clock's start
+        self.resting = False  # the watchdog brings the boat to rest (no command for cmd_timeout)
         # free-running with wait_for_subscribers: the first step waits (up to step_timeout) for its
         # command before the clock runs, so a policy whose first commands are still in transit (a new
         # DDS connection delays them) drives the episode from its first step
@@ -147,16 +185,23 @@ class SimNode(ManagedNode):
         """Subscribe to the commands and run the step timer (the first episode starts once ready)."""
         self.sub_cmd = self.create_subscription(msg_class(topics.CMD), topics.CMD, self._on_cmd, qos.CMD_QOS)
         period = 0.005 if self.lock_step else 1.0 / float(self.get_parameter("rate").value)
-        self.timer = self.create_timer(period, self._on_timer)
+        self.timer = self.create_timer(period, self._on_timer, clock=self.steady)
+        self.ack_timer = self.create_timer(
+            _ACK_POLL_S, self._flush_events, clock=self.steady, autostart=False
+        )
+        if self._outbox:
+            self.ack_timer.reset()
         self.wait_since = time.monotonic()  # a step under way waits afresh
+        self.last_cmd_wall = time.monotonic()  # and the watchdog too
 
     def deactivate(self) -> None:
         """Pause: no more steps and no commands taken (activate goes on from the same step)."""
-        if self.timer is not None:
-            self.destroy_timer(self.timer)
+        for timer in (self.timer, self.ack_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
         if self.sub_cmd is not None:
             self.destroy_subscription(self.sub_cmd)
-        self.timer = self.sub_cmd = None
+        self.timer = self.ack_timer = self.sub_cmd = None
 
     def cleanup(self) -> None:
         """Release the world and the publishers (a configure after it starts the episodes afresh)."""
@@ -188,6 +233,8 @@ class SimNode(ManagedNode):
             return f"rate must be > 0 Hz, got {val('rate')}"
         if val("step_timeout") is not None and not float(val("step_timeout")) > 0:
             return f"step_timeout must be > 0 s, got {val('step_timeout')}"
+        if val("cmd_timeout") is not None and not float(val("cmd_timeout")) > 0:
+            return f"cmd_timeout must be > 0 s, got {val('cmd_timeout')}"
         if val("episode_start") is not None and int(val("episode_start")) < 0:
             return f"episode_start must be >= 0, got {val('episode_start')}"
         if val("marker_period") is not None and int(val("marker_period")) < 0:
@@ -213,6 +260,19 @@ class SimNode(ManagedNode):
                 self.marker_period = int(prm.value)
             elif prm.name == "wait_for_subscribers":
                 self.wait_subs = int(prm.value)
+            elif prm.name == "cmd_timeout":
+                self.cmd_timeout = float(prm.value)
+            elif prm.name == "use_sim_time":
+                self._warn_sim_time(bool(prm.value))
+
+    def _warn_sim_time(self, on: bool) -> None:
+        """use_sim_time:=true is harmless here (a launch file may set it on every node): say so, once."""
+        if on and not self.said_sim_time:
+            self.said_sim_time = True
+            self.get_logger().warn(
+                "use_sim_time is true: ignored, sim_node is the /clock source; it keeps its own simulated "
+                "time (publish_clock) and steps on a steady clock"
+            )
 
     # -- episode flow ----------------------------------------------------------------
     def _ready(self) -> bool:
@@ -224,6 +284,7 @@ class SimNode(ManagedNode):
         return not waits or self.sub_cmd.get_publisher_count() > 0
 
     def _begin_episode(self) -> None:
+        """The next episode's start event, goal and first step (called once the last event is delivered)."""
         k = self.core.next_episode()
         if k is None:
             self._finish()
@@ -243,6 +304,8 @@ class SimNode(ManagedNode):
         if self.marker_period:
             self.pub_markers.publish(scene_markers(state, self.stamp_ns))
         self._publish_step()
+        if not self.lock_step and self.timer is not None:
+            self.timer.reset()  # a full period for the first step's command, however long the boundary took
 
     def _publish_step(self) -> None:
         payload = self.core.payload()
@@ -294,12 +357,42 @@ class SimNode(ManagedNode):
             )
             self._event(result)
             self.stamp_ns += self.dt_ns
-            self._begin_episode()
+            self._after_events(self._begin_episode)
 
+    # -- episode events: never a blocking wait on the step path (issue 55) ------------------------
     def _event(self, event: dict[str, Any]) -> None:
-        self.pub_episode.publish(codecs.encode_episode(event))
-        # depth 1 keeps only the latest event: let every reader take this one first
-        self.pub_episode.wait_for_all_acked(Duration(seconds=1.0))
+        """Publish ``event`` once every reader has the one before (at once when it has)."""
+        self._outbox.append(event)
+        self._flush_events()
+
+    def _after_events(self, then: Callable[[], None]) -> None:
+        """Run ``then`` once every reader has the events published so far (at once when it has)."""
+        self._outbox.append(then)
+        self._flush_events()
+
+    def _flush_events(self) -> None:
+        """Publish the queued events in order and run what waits for them. The episode topic keeps only
+        its latest event (transient-local, depth 1), so each event goes out only when every matched reader
+        acknowledged the one before, or after EVENT_ACK_WAIT_S: polled (a zero-timeout
+        wait_for_all_acked, every _ACK_POLL_S on the ack timer), never waited for."""
+        self.events_delivered = False
+        while self._outbox:
+            if self._unacked_since is not None:
+                acked = self.pub_episode.wait_for_all_acked(_NO_WAIT)
+                if not acked and time.monotonic() - self._unacked_since < EVENT_ACK_WAIT_S:
+                    if self.ack_timer is not None and self.ack_timer.is_canceled():
+                        self.ack_timer.reset()
+                    return
+                self._unacked_since = None
+            item = self._outbox.popleft()
+            if callable(item):
+                item()  # may queue (and publish) events itself
+            else:
+                self.pub_episode.publish(codecs.encode_episode(item))
+                self._unacked_since = time.monotonic()
+        if self.ack_timer is not None:
+            self.ack_timer.cancel()
+        self.events_delivered = True
 
     def _finish(self) -> None:
         if self.finished:
@@ -313,6 +406,7 @@ class SimNode(ManagedNode):
                 "step_timeouts": self.timeouts,
             }
         )
+        self._after_events(lambda: None)  # the spin loop ends once the done event is delivered too
         self.get_logger().info(f"all {len(self.results)} episodes done")
 
     # -- callbacks -------------------------------------------------------------------
@@ -322,6 +416,10 @@ class SimNode(ManagedNode):
         except CodecError as exc:
             self.get_logger().warn(f"cmd dropped: {exc}", throttle_duration_sec=1.0)
             return
+        self.last_cmd_wall = time.monotonic()
+        if self.resting:
+            self.resting = False
+            self.get_logger().info("commands again: the watchdog hands the boat back")
         if self.lock_step:
             if self.waiting_ns is not None and stamp == self.waiting_ns:
                 self._advance(self.core.action_from_cmd(speed, dtheta), own=True)
@@ -329,9 +427,24 @@ class SimNode(ManagedNode):
             self.latest_cmd = (speed, dtheta, time.monotonic())
             self.latest_cmd_ns = stamp
 
+    def _watchdog(self) -> bool:
+        """True while no command came for cmd_timeout s: the boat is brought to rest (warned once)."""
+        idle = time.monotonic() - self.last_cmd_wall
+        if idle > self.cmd_timeout and not self.resting:
+            self.resting = True
+            self.get_logger().warn(
+                f"no command for {idle:.2f} s (cmd_timeout {self.cmd_timeout:g} s): bringing the boat to rest "
+                "(no turning, slowing by the largest Δv per step) until commands come again"
+            )
+        return self.resting
+
+    def _rest(self) -> np.ndarray:
+        """The watchdog's action: turn nothing, slow down by the largest Δv (to steering speed 0)."""
+        return self.core.action_from_cmd(0.0, 0.0)
+
     def _on_timer(self) -> None:
-        if self.finished:
-            return
+        if self.finished or (self.started and self.core.done):
+            return  # done, or between episodes (the next one starts once its events are delivered)
         if not self.started:
             if not self._ready():
                 if not self.said_waiting:
@@ -342,16 +455,18 @@ class SimNode(ManagedNode):
                     )
                 return
             self.started = True
+            self.last_cmd_wall = time.monotonic()  # the watchdog counts from the first step
             self._begin_episode()
             return
         if self.lock_step:
             if self.waiting_ns is not None and time.monotonic() - self.wait_since > self.step_timeout:
                 self.timeouts += 1
+                rest = self._watchdog()
                 self.get_logger().warn(
                     f"no command for step stamp {self.waiting_ns} within {self.step_timeout} s: "
-                    "applying a zero change (Δv = Δθ = 0)"
+                    + ("the watchdog's rest step" if rest else "applying a zero change (Δv = Δθ = 0)")
                 )
-                self._advance(np.zeros(2, np.float32), own=False)
+                self._advance(self._rest() if rest else np.zeros(2, np.float32), own=False)
             return
         if self.await_first:
             if self.latest_cmd_ns != self.stamp_ns:
@@ -363,8 +478,11 @@ class SimNode(ManagedNode):
             self.await_first = False
         cmd = self.latest_cmd
         fresh = cmd is not None and time.monotonic() - cmd[2] <= 2.0 * self.timer.timer_period_ns * 1e-9
-        own = fresh and self.latest_cmd_ns == self.stamp_ns
-        if cmd is not None and fresh:
+        rest = self._watchdog()
+        own = fresh and not rest and self.latest_cmd_ns == self.stamp_ns
+        if rest:
+            action = self._rest()
+        elif cmd is not None and fresh:
             action = self.core.action_from_cmd(cmd[0], cmd[1])
         elif cmd is not None:  # stale: hold the commanded speed, stop turning
             action = self.core.action_from_cmd(cmd[0], 0.0)
@@ -376,7 +494,7 @@ class SimNode(ManagedNode):
 def _spin_until_done(node: SimNode) -> None:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    while rclpy.ok() and not (node.finished and node.shutdown_when_done):
+    while rclpy.ok() and not (node.finished and node.shutdown_when_done and node.events_delivered):
         executor.spin_once(timeout_sec=SPIN_PERIOD_S)
 
 

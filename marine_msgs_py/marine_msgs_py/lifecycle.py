@@ -9,6 +9,10 @@ them) whose subclass says what each transition does:
 - ``deactivate()``: stop acting (the policy sends one safe command first), then silence;
 - ``cleanup()``: release what ``configure()`` made.
 
+A transition the current state does not have (``cleanup`` of an active node, say) is refused with
+``success: false`` and a warning, as rclcpp's lifecycle nodes refuse it (rclpy's change_state service
+raised, and the exception ended the node).
+
 ``autostart`` (default true) runs configure and activate at start-up, so ``ros2 run`` behaves
 as an unmanaged node does (a failed configure ends the process with its one-line reason);
 with ``-p autostart:=false`` the node waits *unconfigured* for ``ros2 lifecycle set NODE
@@ -38,6 +42,31 @@ class ManagedNode(LifecycleNode):
         self.active = False
         self._failure: BaseException | None = None
         self._starting = False
+        self._refuse_unknown_transitions()
+
+    def _refuse_unknown_transitions(self) -> None:
+        """Wrap rclpy's change_state service callback: a transition the current state does not have
+        answers ``success: false`` (the service's own callback raises RCLError for one given by id)."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        srv = getattr(self, "_service_change_state", None)
+        if srv is None:
+            return
+        inner = srv.callback
+
+        def change_state(req: Any, resp: Any) -> Any:
+            try:
+                return inner(req, resp)
+            except _rclpy.RCLError:
+                state = self._state_machine.current_state[1]
+                self.get_logger().warn(
+                    f"transition {req.transition.id} {req.transition.label!r} refused: {state} has no such "
+                    "transition (cleanup needs a deactivate first; shutdown leaves the node finalized)"
+                )
+                resp.success = False
+                return resp
+
+        srv.callback = change_state
 
     # -- what a subclass does -----------------------------------------------------------
     def configure(self) -> None:

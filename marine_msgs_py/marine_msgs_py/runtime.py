@@ -11,13 +11,16 @@
   ``close()`` if it has one, ``destroy_node()`` and ``rclpy.try_shutdown()``.
   A node that cannot start (a bad parameter, a missing or wrong checkpoint, an existing
   output) ends with one line on stderr, ``<executable>: <what to fix>``, and exit status 2:
-  no traceback.
+  no traceback. With ``own_signals`` SIGINT and SIGTERM raise ``KeyboardInterrupt`` in the main
+  thread instead, the context stays valid, and ``close()`` can still publish (policy_node's stop
+  command).
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -115,19 +118,34 @@ def _wants_help(args: list[str] | None) -> bool:
     return any(a in ("-h", "--help") for a in own)
 
 
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def run_node(
-    make_node: Callable[[], Any], work: Callable[[Any], None] | None = None, args: list[str] | None = None
+    make_node: Callable[[], Any],
+    work: Callable[[Any], None] | None = None,
+    args: list[str] | None = None,
+    own_signals: bool = False,
 ) -> None:
     """Create the node with ``make_node()`` and run ``work(node)`` (default: spin until shutdown).
-    ``-h`` / ``--help`` prints :func:`node_help` and exits without starting the node."""
+    ``-h`` / ``--help`` prints :func:`node_help` and exits without starting the node. ``own_signals``:
+    SIGINT and SIGTERM end the spin as a ``KeyboardInterrupt`` with the context still up (not rclpy's
+    handler, which shuts it down at once), so the node's ``close()`` may still publish."""
     import rclpy
     from rclpy.exceptions import NameValidationException, ParameterException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     if _wants_help(args):
         print(node_help(make_node))
         raise SystemExit(0)
-    rclpy.init(args=args)
+    if own_signals:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        signal.signal(signal.SIGINT, _raise_interrupt)
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+    else:
+        rclpy.init(args=args)
     node = None
     try:
         try:
@@ -157,7 +175,10 @@ def run_node(
         # the context was shut down (SIGINT / SIGTERM) under a running callback: a normal stop
     finally:
         if node is not None:
-            close_node(node)
+            try:
+                close_node(node)
+            except KeyboardInterrupt:  # a second Ctrl-C while closing: leave at once
+                pass
         rclpy.try_shutdown()
 
 

@@ -26,7 +26,7 @@ from typing import Any
 import rclpy
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
-from marine_msgs_py.runtime import START_FAILED, declare
+from marine_msgs_py.runtime import START_FAILED, _raise_interrupt, declare
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -39,6 +39,8 @@ _UP = ((Transition.TRANSITION_CONFIGURE, State.PRIMARY_STATE_INACTIVE, "configur
        (Transition.TRANSITION_ACTIVATE, State.PRIMARY_STATE_ACTIVE, "activate"))  # fmt: skip
 _DOWN = ((Transition.TRANSITION_DEACTIVATE, State.PRIMARY_STATE_INACTIVE, "deactivate"),
          (Transition.TRANSITION_CLEANUP, State.PRIMARY_STATE_UNCONFIGURED, "cleanup"))  # fmt: skip
+_DONE = {"configure": "configured", "activate": "activated", "deactivate": "deactivated",
+         "cleanup": "cleaned up"}  # fmt: skip
 
 
 class ManagerError(RuntimeError):
@@ -86,7 +88,7 @@ class LifecycleManager(Node):
         res = self._call(self.change[name], req, f"{name}: {label}")
         if not res.success or self.state(name) != goal:
             raise ManagerError(f"{name}: {label} failed (see its log)")
-        self.get_logger().info(f"{name}: {label}d")
+        self.get_logger().info(f"{name}: {_DONE[label]}")
 
     def bring_up(self) -> None:
         """Configure every node in order, then activate every node in order (as nav2 does)."""
@@ -113,10 +115,6 @@ class LifecycleManager(Node):
                 except ManagerError as exc:
                     self.get_logger().warn(str(exc))
         self.up.clear()
-
-
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
 
 
 def main(args: list[str] | None = None) -> None:

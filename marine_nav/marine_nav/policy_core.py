@@ -157,6 +157,12 @@ class PolicyCore:
         self.last_speed = max(self.last_speed - w.max_delta_v, 0.0)
         return Command(self.now_ns(now, node_now_ns), self.last_speed, 0.0)
 
+    def stop_command(self, now: float, node_now_ns: int) -> Command:
+        """Steering speed 0 and no turning (deactivate, shutdown): a simulator that holds it brings the
+        boat to rest by the largest Δv per step."""
+        self.last_speed = 0.0
+        return Command(self.now_ns(now, node_now_ns), 0.0, 0.0)
+
     def now_ns(self, now: float, node_now_ns: int) -> int:
         """Now on the sensors' clock, which stamps every step and command: the last step's stamp plus the
         steady time since it arrived (simulated time in lock-step, frozen /clock or not); before any

@@ -12,7 +12,10 @@ dropped with an ERROR diagnostic and never crashes the node; when no complete
 step has arrived for ``stale_periods`` control periods the node publishes a safe
 command (hold the heading, slow down by the largest Δv per period) and a WARN
 diagnostic until fresh input returns. /diagnostics also carries the inference
-latency (p50/p99) and the sensor-in -> command-out latency.
+latency (p50/p99) and the sensor-in -> command-out latency. Deactivated, shut down
+(``ros2 lifecycle set … shutdown``) or stopped (SIGINT, SIGTERM), the node first
+publishes a stop command (steering speed 0, no turning), as nav2's controller
+server stops its robot; a simulator holds it until the boat is at rest.
 
 With ``shield:=mpc`` the sensor-only MPC checks the policy's action while an
 obstacle is near and replaces it when the held action collides in its model
@@ -50,9 +53,10 @@ from marine_msgs_py.lifecycle import ManagedNode
 from marine_msgs_py.runtime import declare, msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 
-from marine_nav.policy_core import PolicyCore
+from marine_nav.policy_core import Command, PolicyCore
 from marineformer.config import WorldConfig, env_config_for
 from marineformer.contract import codecs, topics
 from marineformer.contract.errors import CodecError
@@ -180,9 +184,8 @@ class PolicyNode(ManagedNode):
         ]
 
     def deactivate(self) -> None:
-        """One safe command (hold the heading, slow down), then silence: no subscription, no timer."""
-        if self.core.watching():
-            self._safe_command()
+        """The stop command (steering speed 0, no turning), then silence: no subscription, no timer."""
+        self._stop_command()
         for sub in self.subs:
             self.destroy_subscription(sub)
         for timer in self.timers_:
@@ -190,6 +193,14 @@ class PolicyNode(ManagedNode):
         self.subs, self.timers_ = [], []
         self.core.idle()
         self.policy.reset(np.ones(1, bool))
+
+    def close(self) -> None:
+        """The process stops (SIGINT, SIGTERM) while active: the stop command first, delivered before the
+        node goes (bounded: a reader that does not acknowledge within 1 s is not waited for)."""
+        if self.active and getattr(self, "pub_cmd", None) is not None:
+            self._stop_command()
+            self.pub_cmd.wait_for_all_acked(Duration(seconds=1.0))
+            self.get_logger().info("stopped: published the stop command (steering speed 0, no turning)")
 
     def cleanup(self) -> None:
         """Release the model and the publishers."""
@@ -289,7 +300,13 @@ class PolicyNode(ManagedNode):
 
     def _safe_command(self) -> None:
         """Hold the heading and slow down by the largest Δv of one period."""
-        cmd = self.core.safe_command(time.monotonic(), int(self.get_clock().now().nanoseconds))
+        self._publish_cmd(self.core.safe_command(time.monotonic(), int(self.get_clock().now().nanoseconds)))
+
+    def _stop_command(self) -> None:
+        """Steering speed 0 and no turning: what deactivate and shutdown leave the boat with."""
+        self._publish_cmd(self.core.stop_command(time.monotonic(), int(self.get_clock().now().nanoseconds)))
+
+    def _publish_cmd(self, cmd: Command) -> None:
         self.pub_cmd.publish(codecs.encode_cmd(cmd.stamp_ns, cmd.speed, cmd.dtheta, self.cfg.world.dt))
 
     # -- diagnostics -----------------------------------------------------------------
@@ -322,7 +339,9 @@ def _warm_up(policy: Any, cfg: Any) -> None:
 
 
 def main(args: list[str] | None = None) -> None:
-    run_node(PolicyNode, args=args)
+    # own signal handling: a SIGINT / SIGTERM ends the spin with the context still valid, so close()
+    # can publish the stop command (rclpy's handler would shut the context down first)
+    run_node(PolicyNode, args=args, own_signals=True)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,8 @@ def test_policy_node_waits_unconfigured_and_follows_its_transitions(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path
 ) -> None:
     """autostart:=false: unconfigured and silent; configure (the model loaded), still silent; activate: it
-    answers steps; deactivate: one safe command, then silence; cleanup and configure again; shutdown."""
+    answers steps; cleanup is refused while active; deactivate: the stop command (issue 55.2), then
+    silence; cleanup and configure again; shutdown: the stop command, finalized, the process lives on."""
     from geometry_msgs.msg import TwistStamped
     from lifecycle_msgs.msg import Transition
 
@@ -82,10 +83,12 @@ def test_policy_node_waits_unconfigured_and_follows_its_transitions(
             step(1_500_000_000)
             assert _wait_topic(node, ex, lambda: answered(1_500_000_000), 20.0)
             n = len(cmds)
+            assert not _change(node, ex, "policy_node", Transition.TRANSITION_CLEANUP)  # deactivate first
+            assert _state(node, ex, "policy_node") == ACTIVE
             assert _change(node, ex, "policy_node", Transition.TRANSITION_DEACTIVATE)
             assert _wait_topic(node, ex, lambda: len(cmds) > n, 5.0)
-            safe = cmds[n]
-            assert safe.twist.angular.z == 0.0  # the safe command: hold the heading
+            stop = cmds[n].twist
+            assert (stop.linear.x, stop.angular.z) == (0.0, 0.0)  # the stop command
             step(1_750_000_000)
             _wait_topic(node, ex, lambda: False, 1.5)  # the watchdog's period is 0.25 s
             assert len(cmds) == n + 1, "a deactivated node stays silent"
@@ -96,8 +99,13 @@ def test_policy_node_waits_unconfigured_and_follows_its_transitions(
             goal.publish(codecs.encode_goal(2_000_000_000, [10.0, 5.0]))
             step(2_000_000_000)
             assert _wait_topic(node, ex, lambda: answered(2_000_000_000), 20.0)
+            n = len(cmds)
             assert _change(node, ex, "policy_node", Transition.TRANSITION_ACTIVE_SHUTDOWN)
             assert _state(node, ex, "policy_node") == FINALIZED
+            assert _wait_topic(node, ex, lambda: len(cmds) > n, 5.0)
+            assert (cmds[-1].twist.linear.x, cmds[-1].twist.angular.z) == (0.0, 0.0)
+            assert not _change(node, ex, "policy_node", Transition.TRANSITION_CONFIGURE)  # no way back
+            assert proc.poll() is None  # finalized, the process stays until it is stopped
     finally:
         rh.stop(proc)
 
@@ -156,6 +164,8 @@ def test_lifecycle_manager_brings_a_boat_up_in_order_and_down_on_ctrl_c(
             assert _state(node, ex, "policy_node") == UNCONFIGURED
         text = (tmp_path / "mgr.log").read_text()
         assert text.index("policy_node: deactivated") < text.index("sim_node: deactivated")
+        assert text.index("policy_node: cleaned up") < text.index("sim_node: cleaned up")
+        assert "cleanupd" not in text  # issue 55.6
         assert sim.poll() is None and pol.poll() is None
     finally:
         for p in (mgr, pol, sim):
@@ -177,3 +187,15 @@ def test_lifecycle_manager_names_a_node_that_never_comes_up(
         ln for ln in (tmp_path / "m.log").read_text().splitlines() if ln.startswith("lifecycle_manager:")
     ]
     assert lines and "ghost_node" in lines[-1] and "within 1 s" in lines[-1], lines
+
+
+def test_the_readme_says_what_shutdown_and_cleanup_do() -> None:
+    """Issue 55.6: marine_nav/README.md's lifecycle text says what the transitions above show: shutdown
+    leaves the node finalized (the process lives on), cleanup needs a deactivate first, and deactivate
+    and shutdown send the stop command."""
+    text = (rh.REPO / "marine_nav" / "README.md").read_text()
+    section = text[text.index("### Managed nodes (lifecycle)") :]
+    section = section[: section.index("\n### ", 5)]
+    assert "finalized" in section and "ros2 lifecycle set /usv/policy_node shutdown" in section
+    assert re.search(r"`cleanup`[^.]*`deactivate` first", section), section
+    assert "stop command" in section and "one safe command" not in section

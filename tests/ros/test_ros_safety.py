@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 import ros_helpers as rh
-from test_ros_nodes import _probe, _wait_topic
+from test_lifecycle import FINALIZED, _change, _state
+from test_ros_nodes import _policy_probe, _probe, _sensor_msgs, _wait_topic
 
 _END = re.compile(
     r"episode (\d+): (\w+) after (\d+) steps, path ([\d.]+) m, (\d+) on their own step's command"
@@ -72,6 +73,23 @@ def test_a_subscriber_killed_mid_run_does_not_disturb_the_episodes(
     assert _ends(tmp_path / "sim.log") == want, (tmp_path / "policy.log").read_text()[-2000:]
 
 
+def _speeds(node, lock_step: bool) -> list[float]:
+    """The boat's steering speed (water_speed linear.x) of every step the probe ``node`` sees."""
+    from geometry_msgs.msg import TwistStamped
+
+    from marine_msgs_py import qos
+    from marineformer.contract.topics import topic
+
+    speeds: list[float] = []
+    node.create_subscription(
+        TwistStamped,
+        topic("water_speed"),
+        lambda m: speeds.append(m.twist.linear.x),
+        qos.sensor_qos(lock_step),
+    )
+    return speeds
+
+
 def _at_rest(speeds: list[float], steps: int = 5) -> bool:
     return len(speeds) >= steps and all(v == 0.0 for v in speeds[-steps:])
 
@@ -115,6 +133,72 @@ def test_the_simulators_watchdog_brings_the_boat_to_rest_once_commands_stop(
     text = (tmp_path / "sim.log").read_text()
     silent = text.split("commands again")[-1]  # from the probe's last command on (or from the start)
     assert silent.count("bringing the boat to rest") == 1, text[-2000:]  # warned once
+
+
+def test_a_deactivated_policy_brings_the_boat_to_rest(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path
+) -> None:
+    """Issue 55.2: `ros2 lifecycle set /usv/policy_node deactivate` under a free-running simulator: the policy's
+    stop command (steering speed 0, no turning) brings the boat to rest (it used to send one safe command,
+    0.1 m/s slower, which the simulator then held: the boat ran on). The simulator's own watchdog is set
+    out of the way (cmd_timeout 3600 s): the stop is the policy's."""
+    from geometry_msgs.msg import TwistStamped
+    from lifecycle_msgs.msg import Transition
+
+    from marine_msgs_py import qos
+    from marineformer.contract.topics import topic
+
+    pol = rh.start_node(
+        ros_install, "marine_nav", "policy_node", ros_env, {"model": "apf"}, log=tmp_path / "policy.log"
+    )
+    # test-2 episode 1: apf runs into its time limit, so the boat is under way for the whole test
+    params = {"test_set": "test-2", "episode_start": 1, "episode_count": 1, "rate": 10.0,
+              "cmd_timeout": 3600.0, "marker_period": 0}  # fmt: skip
+    sim = rh.start_node(ros_install, "marine_sim", "sim_node", ros_env, params, log=tmp_path / "sim.log")
+    try:
+        with _probe(ros_env) as (node, ex):
+            cmds: list = []
+            node.create_subscription(TwistStamped, topic("cmd"), cmds.append, qos.CMD_QOS)
+            speeds = _speeds(node, lock_step=False)
+            assert _wait_topic(node, ex, lambda: len(speeds) >= 20 and speeds[-1] > 0.3, 120.0), speeds[-5:]
+            assert _change(node, ex, "policy_node", Transition.TRANSITION_DEACTIVATE)
+            n = len(speeds)
+            assert _wait_topic(node, ex, lambda: _at_rest(speeds), 20.0), speeds[n:]
+            last = cmds[-1].twist
+            assert (last.linear.x, last.angular.z) == (0.0, 0.0)
+    finally:
+        for p in (sim, pol):
+            rh.stop(p)
+
+
+@pytest.mark.parametrize("how", ["lifecycle-shutdown", "SIGINT", "SIGTERM"])
+def test_a_policy_shut_down_or_stopped_sends_the_stop_command(
+    ros_install: Path, ros_env: dict[str, str], tmp_path: Path, how: str
+) -> None:
+    """Issue 55.2: the shutdown transition, Ctrl-C and SIGTERM each end with the stop command on `cmd`
+    (steering speed 0, no turning): a SIGINT used to shut the context down before anything could go out."""
+    from lifecycle_msgs.msg import Transition
+
+    from marineformer.contract import codecs
+
+    with _policy_probe(ros_install, ros_env, tmp_path, {"model": "apf", "lock_step": True}) as (
+        node, ex, cmds, _, pubs, proc,
+    ):  # fmt: skip
+        for name, msg in _sensor_msgs(5).items():
+            pubs[name].publish(msg)
+        assert _wait_topic(node, ex, lambda: any(codecs.stamp_to_ns(c.header.stamp) == 5 for c in cmds), 20.0)
+        assert cmds[-1].twist.linear.x > 0.5  # under way: a safe command (0.1 m/s slower) is no stop
+        n = len(cmds)
+        if how == "lifecycle-shutdown":
+            assert _change(node, ex, "policy_node", Transition.TRANSITION_ACTIVE_SHUTDOWN)
+            assert _state(node, ex, "policy_node") == FINALIZED
+        else:
+            os.killpg(proc.pid, getattr(signal, how))
+            assert proc.wait(30) == 0, (tmp_path / "policy.log").read_text()[-2000:]
+        log = (tmp_path / "policy.log").read_text
+        assert _wait_topic(node, ex, lambda: len(cmds) > n, 10.0), log()[-2000:]
+        stop = cmds[-1].twist
+        assert (stop.linear.x, stop.angular.z) == (0.0, 0.0)
 
 
 @pytest.mark.parametrize("lock_step", [False, True], ids=["free-running", "lock-step"])

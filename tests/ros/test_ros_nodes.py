@@ -255,6 +255,46 @@ def test_a_foreign_bag_gets_its_error_and_no_empty_summary(tmp_path: Path, capsy
     assert all(line.startswith("bag_eval: ") for line in err.strip().splitlines())  # one program name
 
 
+@pytest.mark.parametrize("cut", ["after-header", "inside-the-chunk"])
+def test_a_bag_cut_before_its_first_message_is_called_truncated(tmp_path: Path, capsys, cut: str) -> None:
+    """Issue 55.4: a recorder's bag cut after its header (killed before its first flush), and a
+    bag-reindex output (one chunk) cut inside that chunk, hold no complete message: bag-eval and
+    bag-reindex say the file is truncated at byte N of M and nothing could be read (bag-eval used to
+    call it foreign: "not a marine_nav recording (found no topics)")."""
+    import struct
+
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from marineformer.contract.bags import BagError, reindex_bag
+    from marineformer.evaluation.bag_eval import main
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    whole = tmp_path / "whole"
+    with Writer(whole, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/usv/episode", "std_msgs/msg/String", typestore=ts)
+        for t, ev in enumerate(({"event": "start", "episode": 0, "stamp_ns": 1_000_000_000},
+                                {"event": "end", "episode": 0, "outcome": "success", "steps": 1,
+                                 "stamp_ns": 1_250_000_000})):  # fmt: skip
+            msg = ts.types["std_msgs/msg/String"](data=json.dumps(ev))
+            w.write(conn, t + 1, ts.serialize_cdr(msg, "std_msgs/msg/String"))
+    data = (whole / "whole.mcap").read_bytes()
+    header_end = 8 + 9 + struct.unpack_from("<Q", data, 9)[0]  # magic, then the header record
+    assert data[header_end] == 0x06  # the one chunk follows the header
+    chunk_len = 9 + struct.unpack_from("<Q", data, header_end + 1)[0]
+    size = header_end if cut == "after-header" else header_end + chunk_len // 2
+    bag = tmp_path / "cut"
+    bag.mkdir()
+    (bag / "cut.mcap").write_bytes(data[:size])
+    assert main([str(bag)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bag_eval: error: "), err
+    assert f"truncated at byte {header_end:,} of {size:,}" in err[0] and "nothing could be read" in err[0]
+    assert "not a marine_nav recording" not in err[0]
+    with pytest.raises(BagError, match=f"truncated at byte {header_end:,} of {size:,}"):
+        reindex_bag(bag)
+
+
 def _wait_topic(node, executor, pred, timeout: float) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:

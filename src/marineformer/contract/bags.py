@@ -57,6 +57,8 @@ class BagContents:
     errors: list[str] = field(default_factory=list)  # what makes it no bag of ours (bad input)
     warnings: list[str] = field(default_factory=list)  # what was recovered: a cut file, no index
     truncated: bool = False
+    # a truncated file's (first byte that could not be read, file size): its records end there
+    cut_at: tuple[int, int] | None = None
     # (topic, msgtype, log time, CDR bytes) of every message, in file order (``keep_raw``: bag-reindex)
     raw: list[tuple[str, str, int, bytes]] | None = None
 
@@ -100,7 +102,15 @@ def read_bag(path: Path | str, keep_raw: bool = False) -> BagContents:
             f"{path} has no metadata.yaml (the recorder did not close the bag); scanned its records "
             f"(marineformer bag-reindex {path} writes it)"
         )
-    _scan_mcap(_mcap_file(path), out, typestore)
+    file = _mcap_file(path)
+    _scan_mcap(file, out, typestore)
+    if out.truncated and not out.types:  # cut before its first complete message (issue 55.4)
+        n, m = out.cut_at or (0, 0)
+        raise BagError(
+            f"{file} is truncated at byte {n:,} of {m:,} and holds no complete message: nothing could be "
+            "read (a recorder killed before its first chunk reached the disk, or a copy cut short); "
+            "evaluate the bag it was copied from, or record again"
+        )
     for msgs in out.messages.values():
         msgs.sort(key=lambda m: m[0])
     return out
@@ -122,6 +132,9 @@ def _add(
 def _scan_mcap(file: Path, out: BagContents, typestore: Any) -> None:
     """Read MCAP records in order, tolerating a cut anywhere (complete records are kept)."""
     data = file.read_bytes()
+    if _MCAP_MAGIC.startswith(data):  # cut inside the magic (an empty file too): nothing to read
+        out.truncated, out.cut_at = True, (0, len(data))
+        return
     if not data.startswith(_MCAP_MAGIC):
         raise BagError(f"{file} is not an MCAP file (bad magic): record with marine_nav recorder_node")
     schemas: dict[int, str] = {}
@@ -139,6 +152,7 @@ def _scan_mcap(file: Path, out: BagContents, typestore: Any) -> None:
             if body_start + length > end:
                 if top:
                     out.truncated = True
+                    out.cut_at = (pos, len(data))
                     out.warnings.append(
                         f"{file} is truncated at byte {pos} of {len(data)} (an incomplete record): "
                         f"read the complete records before it, {len(data) - pos:,} bytes "
@@ -183,6 +197,7 @@ def _scan_mcap(file: Path, out: BagContents, typestore: Any) -> None:
     records(data, len(_MCAP_MAGIC), True)
     if not footer[0] and not out.truncated:
         out.truncated = True
+        out.cut_at = (len(data), len(data))
         out.warnings.append(f"{file} ends without an MCAP footer (the recorder did not close it)")
 
 
@@ -202,6 +217,13 @@ def bag_namespace(contents: BagContents) -> str:
         if topic.endswith("/episode") and t == "std_msgs/msg/String":
             return topic[: -len("/episode")]
     found = ", ".join(f"{k} ({v})" for k, v in sorted(contents.types.items())[:8]) or "no topics"
+    if contents.cut_at is not None:  # a recording cut before its first episode event, or a foreign one
+        n, m = contents.cut_at
+        raise BagError(
+            f"{contents.path} is truncated at byte {n:,} of {m:,} and what could be read holds no MarineFormer "
+            f"episode topic (<ns>/episode, std_msgs/msg/String; found {found}): the events may lie in the "
+            "part cut off"
+        )
     raise BagError(
         f"{contents.path} holds no MarineFormer episode topic (<ns>/episode, std_msgs/msg/String): "
         f"it is not a marine_nav recording (found {found})"
@@ -350,6 +372,9 @@ def reindex_bag(path: Path | str) -> dict[str, Any]:
     readable one, as ``ros2 bag reindex`` does: every complete message of its ``.mcap`` into a new MCAP
     file with its summary and footer, and the bag's ``metadata.yaml``, so rosbags, the mcap tools and
     Foxglove read it. The original file is kept beside it as ``<file>.truncated``; nothing is lost.
+    The new file has the rosbags writer's chunks (1 MiB, ros2 bag's MCAP storage writes 768 KiB ones),
+    not the recorder's: it is written once, in a staging directory renamed into place, so no
+    process is killed while it is open (issue 55.4); the recorder flushes its own every 0.5 s.
     Returns what was done (file, messages, topics, what the original lacked)."""
     import os
     import shutil
@@ -376,7 +401,7 @@ def reindex_bag(path: Path | str) -> dict[str, Any]:
     if contents.errors:
         raise BagError("; ".join(contents.errors))
     raw = sorted(contents.raw or [], key=lambda m: m[2])
-    if not raw:
+    if not raw:  # read_bag raised already when the file is cut before its first message
         raise BagError(f"{files[0]} holds no complete message: nothing to reindex")
     typestore = get_typestore(Stores.ROS2_JAZZY)
     staging = path.parent / f".{path.name}.reindex-{os.getpid()}"

@@ -15,8 +15,10 @@ bare ``.mcap`` file, as written by ``marine_nav recorder_node``.
 * A truncated bag (recorder killed: no MCAP summary or no ``metadata.yaml``) is
   scanned record by record up to the damage: a warning says what was recovered,
   the complete episodes it holds are evaluated and the partial ones named;
-  ``marineformer bag-reindex DIR`` rewrites it as a readable bag. A bag without
-  the MarineFormer topics is refused. Exit status: 0 evaluated, 1 no complete
+  ``marineformer bag-reindex DIR`` rewrites it as a readable bag. A file cut before
+  its first complete message is "truncated at byte N of M and holds no complete
+  message" (nothing could be read), not a foreign bag. A bag without the
+  MarineFormer topics is refused. Exit status: 0 evaluated, 1 no complete
   episode, 2 bad input.
 """
 

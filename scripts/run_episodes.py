@@ -11,7 +11,9 @@ their groups; then evaluates the bag (:mod:`marineformer.evaluation.bag_eval`) a
 its per-episode outcomes, which equal the core's for the same episodes driven
 by the same policy (``--check`` drives them and compares: exact on this machine
 in float32, on any machine with ``--precision float64``), writes the JSON
-report and a trajectory plot.
+report and a trajectory plot. Without ``--bag`` the bag goes to a new folder of the system's
+temporary directory (``$TMPDIR/marineformer-runs/run-<time>``, never the repository), printed at the
+start and at the end.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -29,7 +32,13 @@ import rosnodes  # noqa: E402
 from marineformer.contract.bags import bag_episodes, read_bag  # noqa: E402
 from marineformer.evaluation.bag_eval import evaluate_bag, format_episodes  # noqa: E402
 
-__all__ = ["run", "check_against_eval", "bag_figure", "plot_bag", "main"]
+__all__ = ["run", "check_against_eval", "bag_figure", "plot_bag", "default_bag", "main"]
+
+
+def default_bag() -> Path:
+    """Where a run's bag goes without ``--bag``: a new folder of the system's temporary directory, so a
+    run leaves nothing in the repository (issue 55.6)."""
+    return Path(tempfile.gettempdir()) / "marineformer-runs" / f"run-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
 def run(
@@ -266,7 +275,10 @@ def main(argv: list[str] | None = None) -> int:
         help="checkpoint dir, method, or default (default: the default policy, models/mf-dagger-long, else apf)",
     )
     ap.add_argument(
-        "--bag", type=Path, default=None, help="bag directory to create (default bags/run-<time>)"
+        "--bag",
+        type=Path,
+        default=None,
+        help="bag directory to create (default: $TMPDIR/marineformer-runs/run-<time>, printed)",
     )
     ap.add_argument("--out", type=Path, default=None, help="bag evaluation JSON (default <bag>.json)")
     ap.add_argument("--plot", type=Path, default=None, help="trajectory PNG (default <bag>.png)")
@@ -288,7 +300,8 @@ def main(argv: list[str] | None = None) -> int:
         "shield, batch 1, one thread) and compare outcomes",
     )
     args = ap.parse_args(argv)
-    bag = args.bag or rosnodes.REPO / "bags" / f"run-{time.strftime('%Y%m%d-%H%M%S')}"
+    bag = args.bag or default_bag()
+    print(f"recording to {bag} (node logs in {bag.parent / f'{bag.name}.logs'})", flush=True)
     report = run(
         args.test_set,
         args.start,

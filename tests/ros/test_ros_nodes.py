@@ -128,6 +128,34 @@ def test_run_episodes_check_holds_for_a_learned_policy(
         assert got == [(e["index"], e["outcome"], e["steps"]) for e in ref]
 
 
+def test_run_episodes_writes_its_bag_outside_the_repository_and_says_where(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """Issue 55.6: without --bag, scripts/run_episodes.py records into a new folder of the temporary
+    directory (it used to write bags/run-<time> into the repository) and prints where, first thing."""
+    import tempfile
+
+    import run_episodes
+
+    calls: list[Path] = []
+
+    def fake_run(test_set, start, episodes, policy, bag, logs, *a, **k):  # noqa: ANN001, ANN002, ANN003
+        calls.append(bag)
+        bag.parent.mkdir(parents=True, exist_ok=True)  # as the real run makes it
+        summary = {"success_rate": 1.0, "collision_rate": 0.0, "timeout_rate": 0.0, "path_length": 1.0}
+        return {"episodes": [], "summary": summary, "errors": []}
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setattr(run_episodes, "run", fake_run)
+    monkeypatch.setattr(run_episodes, "plot_bag", lambda bag, png, policy=None: png)
+    assert run_episodes.main(["--episodes", "1", "--policy", "apf"]) == 0
+    (bag,) = calls
+    assert bag.is_relative_to(tmp_path) and not bag.resolve().is_relative_to(rh.REPO), bag
+    out = capsys.readouterr().out
+    assert out.startswith(f"recording to {bag}") and f"bag {bag}" in out
+    assert (bag.parent / f"{bag.name}.json").is_file()  # the report beside it, not in the repository
+
+
 @pytest.fixture(scope="module")
 def lockstep_run(ros_install: Path, domain_id: int, tmp_path_factory: pytest.TempPathFactory):
     import os

@@ -2,7 +2,7 @@
 """ROS latency benchmark: sensor messages in -> command out, inference alone, lock-step loop rate.
 
     python bench/ros_latency.py [--steps 2000] [--model default|apf|mpc|DIR] [--shield mpc]
-        [--runs single/eager,events/traced] [--no-pin] [--out FILE.json]
+        [--runs single/eager,events/traced] [--no-pin] [--baseline-tree DIR] [--note TEXT] [--out FILE.json]
 
 * ``sensor_to_cmd``: this process plays the lock-step simulator (the core env via
   ``marine_sim.core.SimCore``, test-2 episodes in order): it publishes one step's
@@ -15,6 +15,10 @@
   the EventsExecutor became its defaults); the top-level numbers are the node's defaults'.
   With two or more cores the node runs pinned to one core and this process to another
   (``--no-pin``: wherever the OS puts them), as a boat's computer gives the policy its own core.
+  ``sensor_to_cmd_p99_vs_forward_p99``: that p99 over the p99 of the bare forward the node acts
+  with (``inference`` below, this run; target <= 2x, issue 55). ``in_the_node``: the node's own
+  diagnostics, its sensor-to-command time also stage by stage (the step's messages arriving, the last
+  one to the forward, the forward, the command's publication).
 * ``inference``: the policy's ``act`` alone at batch 1 on one torch thread, over the
   same observations (target p99 <= 2 ms): the node's model, and the MarineFormer
   network (its default config; untrained weights time like trained ones) when the
@@ -25,12 +29,17 @@
   policy with the MPC shield (``shield:=mpc``; target p99 <= 20 ms, the control
   period is 250 ms). ``--model``/``--shield`` choose what the timed node runs.
 
+Python's collector runs between steps, outside the timed windows (``collect_between_steps``; the
+policy node does the same after each command): a collection of this process's own used to land
+inside a timed step, up to an 86 ms one in a 2,000-step run (issue 55.5).
+
 Prints one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import sys
@@ -59,16 +68,22 @@ def _pct(x: list[float]) -> dict[str, float]:
 
 def inference_latency(policy, observations: list[dict], repeats: int = 1) -> dict[str, float]:
     import torch
+    from marine_msgs_py.runtime import collect_between_steps
 
     torch.set_num_threads(1)
     policy.reset(np.ones(1, bool))
     times = []
-    for _ in range(repeats):
-        for obs in observations:
-            batch = {k: v[None] for k, v in obs.items()}
-            t0 = time.perf_counter()
-            policy.act(batch)
-            times.append(time.perf_counter() - t0)
+    gc.disable()  # the collector between calls, as in the timed lock-step loop
+    try:
+        for _ in range(repeats):
+            for obs in observations:
+                batch = {k: v[None] for k, v in obs.items()}
+                t0 = time.perf_counter()
+                policy.act(batch)
+                times.append(time.perf_counter() - t0)
+                collect_between_steps()
+    finally:
+        gc.enable()
     return _pct(times)
 
 
@@ -78,7 +93,7 @@ def lockstep_run(args: argparse.Namespace, executor: str, forward: str, tree: Pa
     the node runs from (``--baseline-tree``)."""
     import rclpy
     from geometry_msgs.msg import TwistStamped
-    from marine_msgs_py.runtime import EXECUTOR_ENV, make_executor
+    from marine_msgs_py.runtime import EXECUTOR_ENV, collect_between_steps, make_executor
     from marine_sim.core import SimCore
     from marine_sim.node_messages import goal_message, step_messages
 
@@ -153,6 +168,8 @@ def lockstep_run(args: argparse.Namespace, executor: str, forward: str, tree: Pa
             ex.spin_once(timeout_sec=0.05)
         time.sleep(0.5)
         stamp = 1_000_000_000
+        gc.collect()
+        gc.disable()  # this process's collections run between steps, outside the timed window
         t_loop = time.perf_counter()
         steps = 0
         while steps < args.steps:
@@ -182,6 +199,7 @@ def lockstep_run(args: argparse.Namespace, executor: str, forward: str, tree: Pa
             else:
                 timeouts += 1
                 action = np.zeros(2, np.float32)
+            collect_between_steps()
             core.step(action)
             stamp += 250_000_000
             steps += 1
@@ -191,6 +209,7 @@ def lockstep_run(args: argparse.Namespace, executor: str, forward: str, tree: Pa
         while not node_side and time.monotonic() < t_diag:
             ex.spin_once(timeout_sec=0.05)
     finally:
+        gc.enable()
         node.destroy_node()
         rclpy.try_shutdown()
         rosnodes.stop(proc)
@@ -230,6 +249,12 @@ def main(argv: list[str] | None = None) -> int:
         help="a checkout of another commit (git worktree, its ROS packages built into its install/): its "
         "policy_node runs first, events/traced, as the baseline of the ratios (e.g. the node before it "
         "became a lifecycle node)",
+    )
+    ap.add_argument(
+        "--note",
+        default="",
+        help="how the machine was when it ran (e.g. other jobs sharing its cores): kept in the JSON, shown in "
+        "docs/benchmarks.md",
     )
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -281,8 +306,15 @@ def main(argv: list[str] | None = None) -> int:
         traced, _, _ = make_node_policy(args.model, core.cfg)
         inference[f"{label} (traced)"] = inference_latency(traced.trace(), observations, repeats=4)
 
+    def forward_p99(run: str) -> float:
+        """The bare forward the run's node acts with (its p99, measured in this process, this run)."""
+        traced = f"{label} (traced)"
+        key = traced if run.endswith("/traced") and traced in inference else label
+        return inference[key]["p99_ms"]
+
     result = {
         "machine": {"cpu": cpu_name(), "cores": os.cpu_count()},
+        "note": args.note,
         "policy": label,
         "steps": args.steps,
         "run": top,
@@ -293,6 +325,8 @@ def main(argv: list[str] | None = None) -> int:
         "cmd_timeouts": runs[top]["timeouts"],
         "loop_steps_per_second": runs[top]["loop_rate"],
         "in_the_node": runs[top]["node_side"],
+        # issue 55's yardstick: the whole command path's p99 against the bare forward's, in the same run
+        "sensor_to_cmd_p99_vs_forward_p99": 1e3 * runs[top]["p99"] / forward_p99(top),
         "runs": {
             k: {
                 "sensor_to_cmd": _pct(r["lat"]),
@@ -301,6 +335,7 @@ def main(argv: list[str] | None = None) -> int:
                 "in_the_node": r["node_side"],
                 "loop_rate_vs_baseline": r["loop_rate"] / runs[base]["loop_rate"],
                 "p99_vs_baseline": r["p99"] / runs[base]["p99"],
+                "p99_vs_forward_p99": 1e3 * r["p99"] / forward_p99(k),
             }
             for k, r in runs.items()
         },
@@ -308,6 +343,7 @@ def main(argv: list[str] | None = None) -> int:
         "decision": decision,
         "targets": {
             "sensor_to_cmd_p99_ms": 3.0,
+            "sensor_to_cmd_p99_vs_forward_p99": 2.0,
             "loop_steps_per_second": 400.0,
             "inference_p99_ms": 2.0,
             "decision_p99_ms": 20.0,

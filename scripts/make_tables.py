@@ -456,12 +456,19 @@ def _ros_line(b: dict, targets: bool = True) -> str:
         f"{k.replace(str(ROOT) + '/', '')} p50 {v['p50_ms']:.2f} ms / p99 {v['p99_ms']:.2f} ms"
         for k, v in b["inference"].items()
     )
-    cpu = f" ({b['machine']['cpu']})" if "machine" in b else ""
+    cpu = f" ({b['machine']['cpu']}, {b['machine']['cores']} cores)" if "machine" in b else ""
+    vs_fwd = b.get("sensor_to_cmd_p99_vs_forward_p99")
     return (
         f"sensor message in → command out{cpu} over {s2c['n']:,} lock-step steps with the "
         f"{b['policy'].replace(str(ROOT) + '/', '')} policy: "
         f"p50 {s2c['p50_ms']:.2f} ms, p99 **{s2c['p99_ms']:.2f} ms**"
         + (f" (target ≤ {b['targets']['sensor_to_cmd_p99_ms']:g} ms)" if targets else "")
+        + (
+            f", **{vs_fwd:.2f}×** the p99 of the bare forward it acts with"
+            + (f" (target ≤ {b['targets']['sensor_to_cmd_p99_vs_forward_p99']:g}×)" if targets else "")
+            if vs_fwd is not None
+            else ""
+        )
         + f"; inference alone at batch 1, one thread: {inf}"
         + (f" (target p99 ≤ {b['targets']['inference_p99_ms']:g} ms)" if targets else "")
         + "; "
@@ -475,6 +482,7 @@ def _ros_line(b: dict, targets: bool = True) -> str:
         + _node_view_text(b)
         + _executors_text(b)
         + _decision_text(b)
+        + (f" Conditions: {b['note']}" if b.get("note") else "")
     )
 
 
@@ -491,10 +499,21 @@ def _node_view_text(b: dict) -> str:
     v = b.get("in_the_node") or {}
     if "sensor_to_cmd_p50_ms" not in v:
         return ""
+    stages = ""
+    if "inputs_p50_ms" in v:  # the same stage by stage (issue 55.5)
+        stages = "; stage by stage " + ", ".join(
+            f"{what} p50 {v[f'{key}_p50_ms']:.2f} / p99 {v[f'{key}_p99_ms']:.2f} ms"
+            for key, what in (
+                ("inputs", "the step's five messages arriving (first to last)"),
+                ("to_forward", "the last one to the forward"),
+                ("inference", "the forward"),
+                ("publish", "the command's publication"),
+            )
+        )
     return (
         f" In the node (its diagnostics): first message in → command published p50 {v['sensor_to_cmd_p50_ms']:.2f} / "
         f"p99 {v['sensor_to_cmd_p99_ms']:.2f} ms, inference p50 {v['inference_p50_ms']:.2f} / p99 "
-        f"{v['inference_p99_ms']:.2f} ms."
+        f"{v['inference_p99_ms']:.2f} ms" + stages + "."
     )
 
 
@@ -513,11 +532,15 @@ def _executors_text(b: dict) -> str:
             if k == base
             else f" (loop rate ×{r['loop_rate_vs_baseline']:.2f}, p99 ×{r['p99_vs_baseline']:.2f})"
         )
+        + (f", p99 {r['p99_vs_forward_p99']:.2f}× its bare forward's" if "p99_vs_forward_p99" in r else "")
         for k, r in runs.items()
     ]
     before = ""
     if b.get("baseline_commit"):
-        before = f" (`{b['baseline_commit']}:…` is the node of commit {b['baseline_commit']}, before it was a lifecycle node)"
+        before = (
+            f" (`{b['baseline_commit']}:…` is the node of commit {b['baseline_commit']}, run first in the same "
+            "benchmark: `--baseline-tree`)"
+        )
     return (
         " By executor / forward (`MARINE_ROS_EXECUTOR`, the node's `traced`)"
         + before

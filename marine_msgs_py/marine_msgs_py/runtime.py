@@ -2,6 +2,8 @@
 
 * :func:`msg_class` — the Python class of a ``pkg/msg/Type`` name (or a topic key of
   :data:`marineformer.contract.topics.MSG_TYPES`).
+* :func:`collect_between_steps` — Python's collector, run where a node says (after a command
+  went out) instead of wherever an allocation trips it, inside a step.
 * :func:`run_node` — the Jazzy ``main`` idiom: ``rclpy.init`` → work (by default spin, in
   waits of at most :data:`SPIN_PERIOD_S`, until the context is shut down)
   → ``KeyboardInterrupt`` / ``ExternalShutdownException`` end it quietly, and so does an
@@ -18,6 +20,7 @@
 
 from __future__ import annotations
 
+import gc
 import importlib
 import os
 import signal
@@ -27,13 +30,26 @@ from typing import Any
 
 from marineformer.contract import topics
 
-__all__ = ["SPIN_PERIOD_S", "START_FAILED", "declare", "msg_class", "run_node"]
+__all__ = ["SPIN_PERIOD_S", "START_FAILED", "collect_between_steps", "declare", "msg_class", "run_node"]
 
 START_FAILED = 2
 """Exit status of a node that could not start (its one-line reason is on stderr)."""
 
 SPIN_PERIOD_S = 0.1
 """Longest wait of the default spin: how late a node notices that a signal shut its context down."""
+
+
+def collect_between_steps() -> None:
+    """Run the collection Python's collector is due for (the same generation its thresholds pick), now.
+
+    A process that calls ``gc.disable()`` and then this between steps (policy_node after each command,
+    bench/ros_latency.py outside its timed window) keeps the collections off the step path: the
+    policy node's young-generation collections took 0.1 ms, its middle-generation ones 1.5 ms, and
+    they landed inside a step wherever an allocation tripped them (issue 55.5)."""
+    c0, c1, c2 = gc.get_count()
+    t0, t1, t2 = gc.get_threshold()
+    if c0 >= t0:
+        gc.collect(2 if c1 >= t1 and c2 >= t2 else 1 if c1 >= t1 else 0)
 
 
 def msg_class(name: str) -> type:

@@ -5,7 +5,9 @@
 core's observation, runs the policy and returns the ``cmd`` to publish. It also keeps what the
 node reports and how it stays safe: input freshness on a steady clock (the safe command: hold the
 heading, slow down by the largest Δv of one period), the rejected messages, the inference and
-sensor-to-command latencies, the shield's work, and the diagnostic statuses built from them.
+sensor-to-command latencies (and where a step's time goes: its messages arriving, the last one to
+the forward, the forward, the command's publication), the shield's work, and the diagnostic statuses
+built from them.
 Every time is passed in (``time.monotonic()`` / ``time.perf_counter()`` values), so the whole
 core is tested without ROS and without waiting (tests/ros/test_policy_core.py).
 """
@@ -55,7 +57,12 @@ class PolicyCore:
         self.shield = shield  # the ShieldedPolicy (policy itself) when one is on, for its diagnostics
         self.layout = SensorLayout.from_config(cfg)
         self.asm = StepAssembler(self.layout)
+        from rosbags.typesys import Stores, get_typestore
+
+        self.typestore = get_typestore(Stores.ROS2_JAZZY)  # reads the CDR of raw subscriptions
         self.first_rx: dict[int, float] = {}  # stamp -> perf_counter of its first message
+        self.last_rx = 0.0  # perf_counter of the message that completed the last step
+        self.fwd_end = 0.0  # perf_counter when the last step's forward returned
         self.last_stamp_ns: int | None = None  # the stamp (the sensors' clock) of the last acted step
         self.last_step_wall = 0.0  # monotonic time of the last acted step (0: none yet)
         self.last_speed = 0.0
@@ -68,12 +75,19 @@ class PolicyCore:
         self.lat_ms: deque[float] = deque(maxlen=2000)
         self.inf_ms: deque[float] = deque(maxlen=2000)
         self.shield_ms: deque[float] = deque(maxlen=2000)
+        # a step's time, stage by stage (issue 55.5): first message -> last, last -> forward, -> published
+        self.inputs_ms: deque[float] = deque(maxlen=2000)
+        self.to_forward_ms: deque[float] = deque(maxlen=2000)
+        self.publish_ms: deque[float] = deque(maxlen=2000)
 
     # -- input ---------------------------------------------------------------------------------
     def add(self, name: str, msg: Any, t_rx: float) -> StepData | None:
-        """Take one message (received at ``t_rx``, perf_counter); the step it completes, if any.
-        A message the contract refuses raises CodecError (a malformed one, of the right type, too)."""
+        """Take one message (received at ``t_rx``, perf_counter), a message object or its serialized CDR
+        (``bytes``, from a ``raw=True`` subscription); the step it completes, if any. A message the
+        contract refuses raises CodecError (a malformed one, of the right type, too)."""
         try:
+            if isinstance(msg, bytes):  # rosbags' generated CDR reader: 2-4x faster than rclpy's
+                msg = self.typestore.deserialize_cdr(msg, topics.MSG_TYPES[name])
             stamp = self.asm.add(name, msg)
         except CodecError:
             raise
@@ -81,7 +95,10 @@ class PolicyCore:
             raise CodecError(f"{type(exc).__name__}: {exc}") from exc
         if name != topics.GOAL:  # a goal that arrives after its step's sensors completes that step
             self.first_rx.setdefault(stamp, t_rx)
-        return self.asm.pop_complete()
+        step = self.asm.pop_complete()
+        if step is not None:
+            self.last_rx = t_rx
+        return step
 
     def reject(self, name: str, reason: str, now: float) -> codecs.DiagStatus:
         """Count a rejected message (or a failed policy call); the ERROR status to publish at once."""
@@ -120,6 +137,9 @@ class PolicyCore:
         except Exception as exc:  # a policy failure must not take the node down
             raise ValueError(f"{type(exc).__name__}: {exc}") from exc
         t1 = clock()
+        if self.last_rx:
+            self.to_forward_ms.append(1e3 * (t0 - self.last_rx))
+        self.fwd_end = t1
         if self.shield is not None:
             self.shield_ms.append(1e3 * float(self.shield.last_seconds[0]))
         if not np.isfinite(action).all():
@@ -136,6 +156,9 @@ class PolicyCore:
         its sensor-to-command latency. True when this left safe mode."""
         t_rx = self.first_rx.pop(stamp_ns, t_sent)
         self.lat_ms.append(1e3 * (t_sent - t_rx))
+        if self.last_rx >= t_rx:
+            self.inputs_ms.append(1e3 * (self.last_rx - t_rx))
+        self.publish_ms.append(1e3 * (t_sent - self.fwd_end))
         for s in [s for s in self.first_rx if s < stamp_ns]:
             del self.first_rx[s]
         self.last_step_wall = now
@@ -201,6 +224,14 @@ class PolicyCore:
                 "inference_p99_ms": pct(self.inf_ms, 99),
                 "sensor_to_cmd_p50_ms": pct(self.lat_ms, 50),
                 "sensor_to_cmd_p99_ms": pct(self.lat_ms, 99),
+                # the same, stage by stage: the step's messages arriving (first to last), the last one
+                # to the forward (its decoding, the observation), then the command's publication
+                "inputs_p50_ms": pct(self.inputs_ms, 50),
+                "inputs_p99_ms": pct(self.inputs_ms, 99),
+                "to_forward_p50_ms": pct(self.to_forward_ms, 50),
+                "to_forward_p99_ms": pct(self.to_forward_ms, 99),
+                "publish_p50_ms": pct(self.publish_ms, 50),
+                "publish_p99_ms": pct(self.publish_ms, 99),
                 "steps": self.steps,
                 "episodes": self.episodes,
             },

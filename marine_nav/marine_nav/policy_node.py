@@ -22,6 +22,12 @@ obstacle is near and replaces it when the held action collides in its model
 (:class:`marineformer.baselines.mpc.ShieldedPolicy`); /diagnostics then carries
 a "shield" status: how many steps it checked and replaced, and its latency.
 
+The command path (issue 55.5): the input subscriptions are ``raw`` (the CDR bytes, read by
+:class:`marine_nav.policy_core.PolicyCore` with rosbags' generated reader, 2-4x faster than rclpy's
+conversion to Python messages), and Python's collector runs between steps (after each command and
+on the watchdog's timer), never inside one. /diagnostics' "inference" status also breaks the
+sensor-to-command time into stages.
+
 Input staleness is judged on a steady wall clock whatever ``use_sim_time`` says (a
 stopped simulator freezes /clock), and everything the node publishes is stamped on
 the sensors' clock: a command with its step's stamp, safe commands and diagnostics
@@ -50,7 +56,7 @@ import marine_msgs_py.qos as qos
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from marine_msgs_py.lifecycle import ManagedNode
-from marine_msgs_py.runtime import declare, msg_class, run_node
+from marine_msgs_py.runtime import collect_between_steps, declare, msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -141,6 +147,7 @@ class PolicyNode(ManagedNode):
         _warm_up(self.policy, self.cfg)
         gc.collect()
         gc.freeze()  # what start-up made (torch, the network) leaves the collector's scans: shorter pauses
+        gc.disable()  # and the collections run between steps (collect_between_steps), never inside one
         self.period = 1.0 / float(p("control_rate").value)
         self.core = PolicyCore(
             self.policy,
@@ -170,12 +177,20 @@ class PolicyNode(ManagedNode):
                 msg_class(topics.EPISODE), topics.EPISODE, self._on_episode, qos.LATCHED_QOS
             ),
             self.create_subscription(
-                msg_class(topics.GOAL), topics.GOAL, lambda m: self._on_input(topics.GOAL, m), qos.LATCHED_QOS
+                msg_class(topics.GOAL),
+                topics.GOAL,
+                lambda m: self._on_input(topics.GOAL, m),
+                qos.LATCHED_QOS,
+                raw=True,
             ),
         ]
         sq = qos.sensor_qos(bool(p("lock_step").value))
         for name in topics.SENSOR_TOPICS:
-            self.subs.append(self.create_subscription(msg_class(name), name, self._input_cb(name), sq))
+            # raw: the CDR bytes, read by PolicyCore (rclpy's conversion to Python messages cost more
+            # than the forward, issue 55.5)
+            self.subs.append(
+                self.create_subscription(msg_class(name), name, self._input_cb(name), sq, raw=True)
+            )
         self.timers_ = [
             self.create_timer(self.period, self._on_control_timer, clock=self.steady),
             self.create_timer(
@@ -212,6 +227,7 @@ class PolicyNode(ManagedNode):
         self.policy = None
         self.core = None
         gc.unfreeze()
+        gc.enable()
         gc.collect()
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
@@ -282,9 +298,11 @@ class PolicyNode(ManagedNode):
         self.pub_cmd.publish(codecs.encode_cmd(cmd.stamp_ns, cmd.speed, cmd.dtheta, self.cfg.world.dt))
         if self.core.sent(cmd.stamp_ns, time.perf_counter(), time.monotonic()):
             self.get_logger().info("fresh input again: leaving safe mode")
+        collect_between_steps()  # the command is out: the collector's turn, until the next step comes
 
     def _on_control_timer(self) -> None:
         """Freshness watchdog: a safe command and a WARN while input is stale."""
+        collect_between_steps()  # also while no step comes (rejected input, an idle simulator)
         if not self.core.watching():
             return  # no input yet: stay silent
         age = self.core.age(time.monotonic())

@@ -36,6 +36,7 @@ Conventions (REP-103/105/117):
 from __future__ import annotations
 
 import array
+import functools
 import json
 import math
 from typing import Any, NamedTuple
@@ -317,41 +318,75 @@ def _cloud(stamp_ns: int, dtype: np.dtype, points: np.ndarray, height: int, widt
     return msg
 
 
-def _cloud_points(msg: Any, topic: str, required: dict[str, str]) -> np.ndarray:
-    """Validate a PointCloud2's layout and view its points as a structured array."""
-    if bool(msg.is_bigendian):
-        raise CodecError(f"{topic} is big-endian; the contract is little-endian")
-    height, width = int(msg.height), int(msg.width)
-    point_step, row_step = int(msg.point_step), int(msg.row_step)
+_FieldsSignature = tuple[tuple[str, int, int, int], ...]  # (name, offset, datatype, count) of each field
+
+
+def _fields_signature(msg: Any) -> _FieldsSignature:
+    return tuple((str(f.name), int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields)
+
+
+@functools.lru_cache(maxsize=64)
+def _cloud_layout(
+    topic: str, required: tuple[tuple[str, str], ...], fields_sig: _FieldsSignature, point_step: int
+) -> tuple[np.dtype, tuple[int, ...] | None]:
+    """Check a PointCloud2 layout against the ``required`` (name, numpy type) fields: the structured
+    dtype that views its points, and the float32 column of each required field when every one sits
+    at a multiple of 4 bytes (None otherwise). Checked once per layout (every message of a topic has
+    the same; a refused one raises and is not cached): issue 55.5, the policy node's decoding."""
     fields = {}
-    for f in msg.fields:
-        dt = _POINTFIELD_NP.get(int(f.datatype))
+    for name, offset, datatype, count in fields_sig:
+        dt = _POINTFIELD_NP.get(datatype)
         if dt is None:
-            raise CodecError(f"{topic} field {f.name!r} has unknown datatype {f.datatype}")
-        if int(f.count) != 1:
-            raise CodecError(f"{topic} field {f.name!r} has count {f.count}; the contract has 1")
-        fields[str(f.name)] = (int(f.offset), dt)
-    for name, want in required.items():
+            raise CodecError(f"{topic} field {name!r} has unknown datatype {datatype}")
+        if count != 1:
+            raise CodecError(f"{topic} field {name!r} has count {count}; the contract has 1")
+        fields[name] = (offset, dt)
+    names = [n for n, _ in required]
+    for name, want in required:
         if name not in fields:
-            raise CodecError(f"{topic} lacks field {name!r}; the contract has fields {list(required)}")
+            raise CodecError(f"{topic} lacks field {name!r}; the contract has fields {names}")
         if fields[name][1] != want:
             raise CodecError(f"{topic} field {name!r} is {fields[name][1]}; the contract has {want}")
         if fields[name][0] + np.dtype(want).itemsize > point_step:
             raise CodecError(f"{topic} field {name!r} at offset {fields[name][0]} overruns point_step")
+    dtype = np.dtype(
+        {
+            "names": names,
+            "formats": ["<" + want for _, want in required],
+            "offsets": [fields[n][0] for n in names],
+            "itemsize": point_step,
+        }
+    )
+    aligned = point_step % 4 == 0 and all(fields[n][0] % 4 == 0 for n in names)
+    return dtype, (tuple(fields[n][0] // 4 for n in names) if aligned else None)
+
+
+def _cloud_points(
+    msg: Any, topic: str, required: dict[str, str], fields_sig: _FieldsSignature | None = None
+) -> tuple[np.ndarray, tuple[int, ...] | None]:
+    """Validate a PointCloud2's layout and view its points as a structured array; also the float32
+    column of each required field when they are 4-byte aligned (:func:`_cloud_layout`)."""
+    if bool(msg.is_bigendian):
+        raise CodecError(f"{topic} is big-endian; the contract is little-endian")
+    height, width = int(msg.height), int(msg.width)
+    point_step, row_step = int(msg.point_step), int(msg.row_step)
+    sig = _fields_signature(msg) if fields_sig is None else fields_sig
+    dtype, columns = _cloud_layout(topic, tuple(required.items()), sig, point_step)
     if row_step != point_step * width:
         raise CodecError(f"{topic} row_step {row_step} != point_step {point_step} x width {width}")
     data = _bytes_of(msg.data)
     if len(data) != row_step * height:
         raise CodecError(f"{topic} holds {len(data)} bytes; its layout needs {row_step * height}")
-    dtype = np.dtype(
-        {
-            "names": list(required),
-            "formats": ["<" + required[n] for n in required],
-            "offsets": [fields[n][0] for n in required],
-            "itemsize": point_step,
-        }
-    )
-    return np.frombuffer(data, dtype=dtype, count=height * width)
+    return np.frombuffer(data, dtype=dtype, count=height * width), columns
+
+
+def _f32_columns(pts: np.ndarray, columns: tuple[int, ...], picked: list[int]) -> np.ndarray:
+    """The points' float32 values of the required fields ``picked`` (indices into the required
+    fields), (n, len(picked)): one copy of the cloud's 4-byte words, not one per field."""
+    words = pts.view(np.uint8).view(np.float32).reshape(pts.shape[0], -1) if pts.size else None
+    if words is None:
+        return np.empty((0, len(picked)), dtype=np.float32)
+    return words[:, [columns[i] for i in picked]]
 
 
 def obstacle_dtype(n_predictions: int = 0) -> np.dtype:
@@ -396,22 +431,31 @@ def decode_obstacles(
     """PointCloud2 -> (stamp, rows (n, 5) float32: x, y, vx, vy, radius; ids (n,) uint32;
     predictions (n, K, 2) float32 when the cloud carries all K ``px{k}``/``py{k}`` fields, else None)."""
     required = {"x": "f4", "y": "f4", "vx": "f4", "vy": "f4", "radius": "f4", "id": "u4"}
-    names = {str(f.name) for f in msg.fields}
+    sig = _fields_signature(msg)
+    names = {f[0] for f in sig}
     pred_names = [f"p{a}{k}" for k in range(1, n_predictions + 1) for a in "xy"]
     with_pred = n_predictions > 0 and all(p in names for p in pred_names)
     if with_pred:
         required.update({p: "f4" for p in pred_names})
-    pts = _cloud_points(msg, "obstacles", required)
+    pts, columns = _cloud_points(msg, "obstacles", required, sig)
     n = pts.shape[0]
-    rows = np.empty((n, 5), dtype=np.float32)
-    for k, name in enumerate(OBSTACLE_FIELDS[:5]):
-        rows[:, k] = pts[name]
     pred = None
-    if with_pred:
-        pred = np.empty((n, n_predictions, 2), dtype=np.float32)
-        for k in range(n_predictions):
-            pred[:, k, 0] = pts[f"px{k + 1}"]
-            pred[:, k, 1] = pts[f"py{k + 1}"]
+    if columns is not None:  # aligned (the contract's layout): one gather of the float words
+        rows = _f32_columns(pts, columns, [0, 1, 2, 3, 4])
+        if with_pred:
+            pred = _f32_columns(pts, columns, list(range(6, 6 + 2 * n_predictions))).reshape(
+                n, n_predictions, 2
+            )
+    else:
+        rows = np.empty((n, 5), dtype=np.float32)
+        for k, name in enumerate(OBSTACLE_FIELDS[:5]):
+            rows[:, k] = pts[name]
+        if with_pred:
+            pred = np.empty((n, n_predictions, 2), dtype=np.float32)
+            for k in range(n_predictions):
+                pred[:, k, 0] = pts[f"px{k + 1}"]
+                pred[:, k, 1] = pts[f"py{k + 1}"]
+    if pred is not None:
         if not np.isfinite(pred).all():
             raise CodecError("obstacles predictions hold NaN or inf; the message was dropped")
     if not np.isfinite(rows).all():
@@ -421,9 +465,13 @@ def decode_obstacles(
     return stamp_to_ns(msg.header.stamp), rows, np.array(pts["id"], dtype=np.uint32), pred
 
 
+@functools.lru_cache(maxsize=16)
 def flow_cell_centres(grid: int, extent: float) -> np.ndarray:
-    """(G,) cell-centre coordinates (i + ½)·E/G − E/2 along one axis of the flow grid (m)."""
-    return ((np.arange(grid) + 0.5) * (extent / grid) - 0.5 * extent).astype(np.float32)
+    """(G,) cell-centre coordinates (i + ½)·E/G − E/2 along one axis of the flow grid (m); read-only
+    (computed once per grid)."""
+    c = ((np.arange(grid) + 0.5) * (extent / grid) - 0.5 * extent).astype(np.float32)
+    c.setflags(write=False)
+    return c
 
 
 def encode_flow(stamp_ns: int, cf: np.ndarray, extent: float) -> Any:
@@ -443,14 +491,20 @@ def decode_flow(msg: Any, grid: int, extent: float) -> tuple[int, np.ndarray]:
     """Organised PointCloud2 -> ``cf`` (G, G, 2) float32; checks the grid geometry."""
     if int(msg.height) != grid or int(msg.width) != grid:
         raise CodecError(f"flow is {msg.height} x {msg.width}; the contract is an organised {grid} x {grid}")
-    pts = _cloud_points(msg, "flow", {"x": "f4", "y": "f4", "u": "f4", "v": "f4"}).reshape(grid, grid)
+    pts, columns = _cloud_points(msg, "flow", {"x": "f4", "y": "f4", "u": "f4", "v": "f4"})
+    if columns is not None:  # aligned (the contract's layout): one gather of the float words
+        xyuv = _f32_columns(pts, columns, [0, 1, 2, 3]).reshape(grid, grid, 4)
+        x, y, cf = xyuv[:, :, 0], xyuv[:, :, 1], np.ascontiguousarray(xyuv[:, :, 2:])
+    else:
+        pts = pts.reshape(grid, grid)
+        x, y = pts["x"], pts["y"]
+        cf = np.empty((grid, grid, 2), dtype=np.float32)
+        cf[:, :, 0] = pts["u"]
+        cf[:, :, 1] = pts["v"]
     c = flow_cell_centres(grid, extent)
     tol = 1e-3 * extent
-    if not (np.abs(pts["x"] - c[:, None]) < tol).all() or not (np.abs(pts["y"] - c[None, :]) < tol).all():
+    if not (np.abs(x - c[:, None]) < tol).all() or not (np.abs(y - c[None, :]) < tol).all():
         raise CodecError("flow points are not at the grid's cell centres (row i along x, column j along y)")
-    cf = np.empty((grid, grid, 2), dtype=np.float32)
-    cf[:, :, 0] = pts["u"]
-    cf[:, :, 1] = pts["v"]
     if not np.isfinite(cf).all():
         raise CodecError("flow holds NaN or inf; the message was dropped")
     return stamp_to_ns(msg.header.stamp), cf

@@ -438,6 +438,8 @@ def bench_md(headline: bool = False) -> str:
     for name, flags in (
         ("mpc", "--model mpc --runs single/eager,events/eager"),
         ("shield", "--model models/mf-dagger5 --shield mpc --runs single/eager,events/traced"),
+        # issue 55.5: the node of 60e1f5e (a checkout of it, its ROS packages built) first in the same run
+        ("issue55", '--baseline-tree $BASE_60e1f5e --note "…"'),
     ):
         p = RESULTS / f"bench-ros-{name}.json"
         if p.exists() and not headline:

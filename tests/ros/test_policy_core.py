@@ -105,3 +105,28 @@ def test_an_episode_start_forgets_other_stamps_and_counts_the_episode():
     core.add(topics.GOAL, later_goal, 0.0)
     step = [core.add(n, m, 0.0) for n, m in later][-1]
     assert step is not None and step.stamp_ns == 5_000_000_000
+
+
+def test_a_step_read_from_its_cdr_bytes_acts_as_from_messages_and_its_stages_are_timed():
+    """Issue 55.5: the node's raw subscriptions hand PolicyCore the CDR bytes (read with rosbags): the same
+    step and the same command as from rclpy's message objects; the diagnostics break the step's time into
+    stages (its messages arriving, the last one to the forward, the forward, the publication)."""
+    from rclpy.serialization import serialize_message
+
+    core, _, msgs, goal = _core()
+    core.add(topics.GOAL, serialize_message(goal), 0.0)
+    steps = [core.add(n, serialize_message(m), 0.001 * k) for k, (n, m) in enumerate(msgs)]
+    assert all(s is None for s in steps[:-1]) and steps[-1] is not None
+    from_bytes = core.act(steps[-1], iter([0.010, 0.012]).__next__)
+    core.sent(from_bytes.stamp_ns, 0.013, now=1.0)
+    ref, _, _, _ = _core()
+    ref.add(topics.GOAL, goal, 0.0)
+    step = [ref.add(n, m, 0.0) for n, m in msgs][-1]
+    assert ref.act(step, iter([0.0, 0.0]).__next__) == from_bytes
+    assert core.inputs_ms[-1] == pytest.approx(4.0)  # first message at 0, the fifth at 4 ms
+    assert core.to_forward_ms[-1] == pytest.approx(6.0) and core.inf_ms[-1] == pytest.approx(2.0)
+    assert core.publish_ms[-1] == pytest.approx(1.0) and core.lat_ms[-1] == pytest.approx(13.0)
+    lat = next(s for s in core.diagnostics(now=1.0) if s.name == "policy_node: inference")
+    assert {"inputs_p99_ms", "to_forward_p99_ms", "publish_p99_ms"} <= set(lat.values)
+    with pytest.raises(CodecError):  # bytes that are no such message: refused, never raised past the node
+        core.add(topics.ODOM, b"\x00\x01\x00\x00garbage", 0.0)

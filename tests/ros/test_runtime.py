@@ -90,3 +90,27 @@ def test_the_default_spin_returns_when_the_context_is_shut_down_without_a_wake_u
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.split() == ["closed", "returned"], done.stdout
+
+
+def test_collect_between_steps_runs_what_the_collector_is_due_for() -> None:
+    """Issue 55.5: with automatic collection off, collect_between_steps() runs the young generation once
+    its threshold is passed (and not before), as the collector would have, at the caller's moment."""
+    import gc
+
+    from marine_msgs_py.runtime import collect_between_steps
+
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        gc.collect()
+        collect_between_steps()
+        assert gc.get_count()[0] < gc.get_threshold()[0]  # nothing due: nothing run
+        before = gc.get_stats()[0]["collections"]
+        keep = [[] for _ in range(gc.get_threshold()[0] + 10)]  # container allocations past the threshold
+        assert gc.get_count()[0] >= gc.get_threshold()[0]
+        collect_between_steps()
+        assert gc.get_stats()[0]["collections"] > before and gc.get_count()[0] < gc.get_threshold()[0]
+        del keep
+    finally:
+        if was:
+            gc.enable()

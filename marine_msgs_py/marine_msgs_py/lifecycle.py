@@ -6,7 +6,8 @@ them) whose subclass says what each transition does:
 - ``configure()``: load and build (the policy and its traced forward, the world), make the
   publishers; a bad parameter or file raises, and the node stays *unconfigured*;
 - ``activate()``: subscribe and start the timers (the lifecycle publishers publish from here);
-- ``deactivate()``: stop acting (the policy sends one safe command first), then silence;
+- ``deactivate()``: stop acting (the policy first publishes the stop command: steering speed 0, no
+  turning), then silence;
 - ``cleanup()``: release what ``configure()`` made.
 
 A transition the current state does not have (``cleanup`` of an active node, say) is refused with

@@ -2,6 +2,8 @@
 
 * :func:`msg_class` — the Python class of a ``pkg/msg/Type`` name (or a topic key of
   :data:`marineformer.contract.topics.MSG_TYPES`).
+* :func:`collect_between_steps` — Python's collector, run where a node says (after a command
+  went out) instead of wherever an allocation trips it, inside a step.
 * :func:`run_node` — the Jazzy ``main`` idiom: ``rclpy.init`` → work (by default spin, in
   waits of at most :data:`SPIN_PERIOD_S`, until the context is shut down)
   → ``KeyboardInterrupt`` / ``ExternalShutdownException`` end it quietly, and so does an
@@ -11,26 +13,43 @@
   ``close()`` if it has one, ``destroy_node()`` and ``rclpy.try_shutdown()``.
   A node that cannot start (a bad parameter, a missing or wrong checkpoint, an existing
   output) ends with one line on stderr, ``<executable>: <what to fix>``, and exit status 2:
-  no traceback.
+  no traceback. With ``own_signals`` SIGINT and SIGTERM raise ``KeyboardInterrupt`` in the main
+  thread instead, the context stays valid, and ``close()`` can still publish (policy_node's stop
+  command).
 """
 
 from __future__ import annotations
 
+import gc
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Callable
 from typing import Any
 
 from marineformer.contract import topics
 
-__all__ = ["SPIN_PERIOD_S", "START_FAILED", "declare", "msg_class", "run_node"]
+__all__ = ["SPIN_PERIOD_S", "START_FAILED", "collect_between_steps", "declare", "msg_class", "run_node"]
 
 START_FAILED = 2
 """Exit status of a node that could not start (its one-line reason is on stderr)."""
 
 SPIN_PERIOD_S = 0.1
 """Longest wait of the default spin: how late a node notices that a signal shut its context down."""
+
+
+def collect_between_steps() -> None:
+    """Run the collection Python's collector is due for (the same generation its thresholds pick), now.
+
+    A process that calls ``gc.disable()`` and then this between steps (policy_node after each command,
+    bench/ros_latency.py outside its timed window) keeps the collections off the step path: the
+    policy node's young-generation collections took 0.1 ms, its middle-generation ones 1.5 ms, and
+    they landed inside a step wherever an allocation tripped them (issue 55.5)."""
+    c0, c1, c2 = gc.get_count()
+    t0, t1, t2 = gc.get_threshold()
+    if c0 >= t0:
+        gc.collect(2 if c1 >= t1 and c2 >= t2 else 1 if c1 >= t1 else 0)
 
 
 def msg_class(name: str) -> type:
@@ -115,19 +134,34 @@ def _wants_help(args: list[str] | None) -> bool:
     return any(a in ("-h", "--help") for a in own)
 
 
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def run_node(
-    make_node: Callable[[], Any], work: Callable[[Any], None] | None = None, args: list[str] | None = None
+    make_node: Callable[[], Any],
+    work: Callable[[Any], None] | None = None,
+    args: list[str] | None = None,
+    own_signals: bool = False,
 ) -> None:
     """Create the node with ``make_node()`` and run ``work(node)`` (default: spin until shutdown).
-    ``-h`` / ``--help`` prints :func:`node_help` and exits without starting the node."""
+    ``-h`` / ``--help`` prints :func:`node_help` and exits without starting the node. ``own_signals``:
+    SIGINT and SIGTERM end the spin as a ``KeyboardInterrupt`` with the context still up (not rclpy's
+    handler, which shuts it down at once), so the node's ``close()`` may still publish."""
     import rclpy
     from rclpy.exceptions import NameValidationException, ParameterException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     if _wants_help(args):
         print(node_help(make_node))
         raise SystemExit(0)
-    rclpy.init(args=args)
+    if own_signals:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        signal.signal(signal.SIGINT, _raise_interrupt)
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+    else:
+        rclpy.init(args=args)
     node = None
     try:
         try:
@@ -157,7 +191,10 @@ def run_node(
         # the context was shut down (SIGINT / SIGTERM) under a running callback: a normal stop
     finally:
         if node is not None:
-            close_node(node)
+            try:
+                close_node(node)
+            except KeyboardInterrupt:  # a second Ctrl-C while closing: leave at once
+                pass
         rclpy.try_shutdown()
 
 

@@ -12,12 +12,21 @@ dropped with an ERROR diagnostic and never crashes the node; when no complete
 step has arrived for ``stale_periods`` control periods the node publishes a safe
 command (hold the heading, slow down by the largest Δv per period) and a WARN
 diagnostic until fresh input returns. /diagnostics also carries the inference
-latency (p50/p99) and the sensor-in -> command-out latency.
+latency (p50/p99) and the sensor-in -> command-out latency. Deactivated, shut down
+(``ros2 lifecycle set … shutdown``) or stopped (SIGINT, SIGTERM), the node first
+publishes a stop command (steering speed 0, no turning), as nav2's controller
+server stops its robot; a simulator holds it until the boat is at rest.
 
 With ``shield:=mpc`` the sensor-only MPC checks the policy's action while an
 obstacle is near and replaces it when the held action collides in its model
 (:class:`marineformer.baselines.mpc.ShieldedPolicy`); /diagnostics then carries
 a "shield" status: how many steps it checked and replaced, and its latency.
+
+The command path (issue 55.5): the input subscriptions are ``raw`` (the CDR bytes, read by
+:class:`marine_nav.policy_core.PolicyCore` with rosbags' generated reader, 2-4x faster than rclpy's
+conversion to Python messages), and Python's collector runs between steps (after each command and
+on the watchdog's timer), never inside one. /diagnostics' "inference" status also breaks the
+sensor-to-command time into stages.
 
 Input staleness is judged on a steady wall clock whatever ``use_sim_time`` says (a
 stopped simulator freezes /clock), and everything the node publishes is stamped on
@@ -47,12 +56,13 @@ import marine_msgs_py.qos as qos
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from marine_msgs_py.lifecycle import ManagedNode
-from marine_msgs_py.runtime import declare, msg_class, run_node
+from marine_msgs_py.runtime import collect_between_steps, declare, msg_class, run_node
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 
-from marine_nav.policy_core import PolicyCore
+from marine_nav.policy_core import Command, PolicyCore
 from marineformer.config import WorldConfig, env_config_for
 from marineformer.contract import codecs, topics
 from marineformer.contract.errors import CodecError
@@ -137,6 +147,7 @@ class PolicyNode(ManagedNode):
         _warm_up(self.policy, self.cfg)
         gc.collect()
         gc.freeze()  # what start-up made (torch, the network) leaves the collector's scans: shorter pauses
+        gc.disable()  # and the collections run between steps (collect_between_steps), never inside one
         self.period = 1.0 / float(p("control_rate").value)
         self.core = PolicyCore(
             self.policy,
@@ -166,12 +177,20 @@ class PolicyNode(ManagedNode):
                 msg_class(topics.EPISODE), topics.EPISODE, self._on_episode, qos.LATCHED_QOS
             ),
             self.create_subscription(
-                msg_class(topics.GOAL), topics.GOAL, lambda m: self._on_input(topics.GOAL, m), qos.LATCHED_QOS
+                msg_class(topics.GOAL),
+                topics.GOAL,
+                lambda m: self._on_input(topics.GOAL, m),
+                qos.LATCHED_QOS,
+                raw=True,
             ),
         ]
         sq = qos.sensor_qos(bool(p("lock_step").value))
         for name in topics.SENSOR_TOPICS:
-            self.subs.append(self.create_subscription(msg_class(name), name, self._input_cb(name), sq))
+            # raw: the CDR bytes, read by PolicyCore (rclpy's conversion to Python messages cost more
+            # than the forward, issue 55.5)
+            self.subs.append(
+                self.create_subscription(msg_class(name), name, self._input_cb(name), sq, raw=True)
+            )
         self.timers_ = [
             self.create_timer(self.period, self._on_control_timer, clock=self.steady),
             self.create_timer(
@@ -180,9 +199,8 @@ class PolicyNode(ManagedNode):
         ]
 
     def deactivate(self) -> None:
-        """One safe command (hold the heading, slow down), then silence: no subscription, no timer."""
-        if self.core.watching():
-            self._safe_command()
+        """The stop command (steering speed 0, no turning), then silence: no subscription, no timer."""
+        self._stop_command()
         for sub in self.subs:
             self.destroy_subscription(sub)
         for timer in self.timers_:
@@ -190,6 +208,14 @@ class PolicyNode(ManagedNode):
         self.subs, self.timers_ = [], []
         self.core.idle()
         self.policy.reset(np.ones(1, bool))
+
+    def close(self) -> None:
+        """The process stops (SIGINT, SIGTERM) while active: the stop command first, delivered before the
+        node goes (bounded: a reader that does not acknowledge within 1 s is not waited for)."""
+        if self.active and getattr(self, "pub_cmd", None) is not None:
+            self._stop_command()
+            self.pub_cmd.wait_for_all_acked(Duration(seconds=1.0))
+            self.get_logger().info("stopped: published the stop command (steering speed 0, no turning)")
 
     def cleanup(self) -> None:
         """Release the model and the publishers."""
@@ -201,6 +227,7 @@ class PolicyNode(ManagedNode):
         self.policy = None
         self.core = None
         gc.unfreeze()
+        gc.enable()
         gc.collect()
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
@@ -271,9 +298,11 @@ class PolicyNode(ManagedNode):
         self.pub_cmd.publish(codecs.encode_cmd(cmd.stamp_ns, cmd.speed, cmd.dtheta, self.cfg.world.dt))
         if self.core.sent(cmd.stamp_ns, time.perf_counter(), time.monotonic()):
             self.get_logger().info("fresh input again: leaving safe mode")
+        collect_between_steps()  # the command is out: the collector's turn, until the next step comes
 
     def _on_control_timer(self) -> None:
         """Freshness watchdog: a safe command and a WARN while input is stale."""
+        collect_between_steps()  # also while no step comes (rejected input, an idle simulator)
         if not self.core.watching():
             return  # no input yet: stay silent
         age = self.core.age(time.monotonic())
@@ -289,7 +318,13 @@ class PolicyNode(ManagedNode):
 
     def _safe_command(self) -> None:
         """Hold the heading and slow down by the largest Δv of one period."""
-        cmd = self.core.safe_command(time.monotonic(), int(self.get_clock().now().nanoseconds))
+        self._publish_cmd(self.core.safe_command(time.monotonic(), int(self.get_clock().now().nanoseconds)))
+
+    def _stop_command(self) -> None:
+        """Steering speed 0 and no turning: what deactivate and shutdown leave the boat with."""
+        self._publish_cmd(self.core.stop_command(time.monotonic(), int(self.get_clock().now().nanoseconds)))
+
+    def _publish_cmd(self, cmd: Command) -> None:
         self.pub_cmd.publish(codecs.encode_cmd(cmd.stamp_ns, cmd.speed, cmd.dtheta, self.cfg.world.dt))
 
     # -- diagnostics -----------------------------------------------------------------
@@ -322,7 +357,9 @@ def _warm_up(policy: Any, cfg: Any) -> None:
 
 
 def main(args: list[str] | None = None) -> None:
-    run_node(PolicyNode, args=args)
+    # own signal handling: a SIGINT / SIGTERM ends the spin with the context still valid, so close()
+    # can publish the stop command (rclpy's handler would shut the context down first)
+    run_node(PolicyNode, args=args, own_signals=True)
 
 
 if __name__ == "__main__":

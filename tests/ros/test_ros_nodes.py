@@ -128,6 +128,34 @@ def test_run_episodes_check_holds_for_a_learned_policy(
         assert got == [(e["index"], e["outcome"], e["steps"]) for e in ref]
 
 
+def test_run_episodes_writes_its_bag_outside_the_repository_and_says_where(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """Issue 55.6: without --bag, scripts/run_episodes.py records into a new folder of the temporary
+    directory (it used to write bags/run-<time> into the repository) and prints where, first thing."""
+    import tempfile
+
+    import run_episodes
+
+    calls: list[Path] = []
+
+    def fake_run(test_set, start, episodes, policy, bag, logs, *a, **k):  # noqa: ANN001, ANN002, ANN003
+        calls.append(bag)
+        bag.parent.mkdir(parents=True, exist_ok=True)  # as the real run makes it
+        summary = {"success_rate": 1.0, "collision_rate": 0.0, "timeout_rate": 0.0, "path_length": 1.0}
+        return {"episodes": [], "summary": summary, "errors": []}
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setattr(run_episodes, "run", fake_run)
+    monkeypatch.setattr(run_episodes, "plot_bag", lambda bag, png, policy=None: png)
+    assert run_episodes.main(["--episodes", "1", "--policy", "apf"]) == 0
+    (bag,) = calls
+    assert bag.is_relative_to(tmp_path) and not bag.resolve().is_relative_to(rh.REPO), bag
+    out = capsys.readouterr().out
+    assert out.startswith(f"recording to {bag}") and f"bag {bag}" in out
+    assert (bag.parent / f"{bag.name}.json").is_file()  # the report beside it, not in the repository
+
+
 @pytest.fixture(scope="module")
 def lockstep_run(ros_install: Path, domain_id: int, tmp_path_factory: pytest.TempPathFactory):
     import os
@@ -253,6 +281,46 @@ def test_a_foreign_bag_gets_its_error_and_no_empty_summary(tmp_path: Path, capsy
     assert "complete episode" not in out + err and "SR" not in out
     assert "no MarineFormer episode topic" in err
     assert all(line.startswith("bag_eval: ") for line in err.strip().splitlines())  # one program name
+
+
+@pytest.mark.parametrize("cut", ["after-header", "inside-the-chunk"])
+def test_a_bag_cut_before_its_first_message_is_called_truncated(tmp_path: Path, capsys, cut: str) -> None:
+    """Issue 55.4: a recorder's bag cut after its header (killed before its first flush), and a
+    bag-reindex output (one chunk) cut inside that chunk, hold no complete message: bag-eval and
+    bag-reindex say the file is truncated at byte N of M and nothing could be read (bag-eval used to
+    call it foreign: "not a marine_nav recording (found no topics)")."""
+    import struct
+
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from marineformer.contract.bags import BagError, reindex_bag
+    from marineformer.evaluation.bag_eval import main
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    whole = tmp_path / "whole"
+    with Writer(whole, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/usv/episode", "std_msgs/msg/String", typestore=ts)
+        for t, ev in enumerate(({"event": "start", "episode": 0, "stamp_ns": 1_000_000_000},
+                                {"event": "end", "episode": 0, "outcome": "success", "steps": 1,
+                                 "stamp_ns": 1_250_000_000})):  # fmt: skip
+            msg = ts.types["std_msgs/msg/String"](data=json.dumps(ev))
+            w.write(conn, t + 1, ts.serialize_cdr(msg, "std_msgs/msg/String"))
+    data = (whole / "whole.mcap").read_bytes()
+    header_end = 8 + 9 + struct.unpack_from("<Q", data, 9)[0]  # magic, then the header record
+    assert data[header_end] == 0x06  # the one chunk follows the header
+    chunk_len = 9 + struct.unpack_from("<Q", data, header_end + 1)[0]
+    size = header_end if cut == "after-header" else header_end + chunk_len // 2
+    bag = tmp_path / "cut"
+    bag.mkdir()
+    (bag / "cut.mcap").write_bytes(data[:size])
+    assert main([str(bag)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("bag_eval: error: "), err
+    assert f"truncated at byte {header_end:,} of {size:,}" in err[0] and "nothing could be read" in err[0]
+    assert "not a marine_nav recording" not in err[0]
+    with pytest.raises(BagError, match=f"truncated at byte {header_end:,} of {size:,}"):
+        reindex_bag(bag)
 
 
 def _wait_topic(node, executor, pred, timeout: float) -> bool:

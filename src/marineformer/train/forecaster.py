@@ -118,9 +118,9 @@ def build_dataset(
             arrs = _samples(cfg, fc, sc, pol.logs[k][: r["steps"]])
             if arrs[0].shape[0] == 0:
                 continue
-            for r, x in zip(train if k < cut else held, arrs, strict=True):
-                r.append(x)
-    return [np.concatenate(r) for r in train], [np.concatenate(r) for r in held]
+            for rows, x in zip(train if k < cut else held, arrs, strict=True):
+                rows.append(x)
+    return [np.concatenate(rows) for rows in train], [np.concatenate(rows) for rows in held]
 
 
 def _loss(net: ForecastNet, arrs: list[torch.Tensor]) -> torch.Tensor:

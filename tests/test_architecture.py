@@ -1,9 +1,13 @@
 """The core's house plan (docs/architecture.md): which package may import which.
 
-Read from the source with ``ast``: every ``import`` a module runs (at its top or inside a function;
-``if TYPE_CHECKING:`` blocks are annotations only and do not count). The packages stand in layers;
-a module may import its own package and the layers below it, never one above, no module imports
-itself back through others, and a private name (``_x``) is used only in the module that defines it.
+Read from the source with ``ast``: every ``import`` statement in every file of the package, as a graph
+of the imports drawn from the code would have it (issue 54): at a module's top, inside a function, and
+under ``if TYPE_CHECKING:`` too (an annotation's import is a dependency: it is how the last circles hid),
+each package's ``__init__`` a module of its own, and ``from marineformer.pkg import x`` an import of
+``marineformer.pkg`` (it runs that ``__init__``) besides ``marineformer.pkg.x`` when ``x`` is a module.
+The packages stand in layers; a module may import its own package and the layers below it, never one
+above, no module imports itself back through others, and a private name (``_x``) is used only in the
+module that defines it.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ PKG = Path(__file__).resolve().parents[1] / "src" / "marineformer"
 # low to high: a module may import only its own unit and the units of lower layers
 LAYERS: list[set[str]] = [
     {"errors"},
-    {"config", "spaces", "devices", "recipes"},
+    {"config", "spaces", "protocols", "devices", "recipes"},
     {"sim", "nn", "contract"},
     {"baselines"},
     {"algos"},
@@ -26,7 +30,9 @@ LAYERS: list[set[str]] = [
     {"train"},
     {"cli", "sb3", "__init__", "__main__"},
 ]
-TOP_LEVEL_MODULES = {"__init__", "__main__", "cli", "config", "spaces", "errors", "recipes", "devices", "sb3"}
+TOP_LEVEL_MODULES = {
+    "__init__", "__main__", "cli", "config", "spaces", "protocols", "errors", "recipes", "devices", "sb3"
+}  # fmt: skip
 # imports that run up a layer, each for a stated reason (docs/architecture.md); at most two
 UPWARD_ALLOWED: set[tuple[str, str]] = set()
 
@@ -49,23 +55,32 @@ def _resolve(name: str) -> str:
     return name
 
 
+def _absolute(path: Path, node: ast.ImportFrom) -> str | None:
+    """The module an ``import from`` names, a relative one (``from . import x``) made absolute."""
+    if not node.level:
+        return node.module
+    parts = path.relative_to(PKG.parent).with_suffix("").parts
+    base = parts[: len(parts) - node.level]
+    return ".".join([*base, *([node.module] if node.module else [])])
+
+
 def _imports(path: Path) -> list[tuple[str, str | None]]:
-    """(module imported, name taken from it or None) for each runtime import of marineformer code."""
+    """(module imported, name taken from it or None) for each import of marineformer code in ``path``:
+    every statement, wherever it stands (``if TYPE_CHECKING:`` blocks and functions included)."""
     tree = ast.parse(path.read_text())
-    typing_only = {
-        id(n)
-        for node in ast.walk(tree)
-        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
-        for n in ast.walk(node)
-    }
     out: list[tuple[str, str | None]] = []
     for node in ast.walk(tree):
-        if id(node) in typing_only:
-            continue
-        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "marineformer":
+        if isinstance(node, ast.ImportFrom):
+            module = _absolute(path, node)
+            if not module or module.split(".")[0] != "marineformer":
+                continue
+            package = _resolve(module)
             for alias in node.names:
-                sub = f"{node.module}.{alias.name}"
-                out.append((sub, None) if sub in MODULES else (_resolve(node.module), alias.name))
+                sub = f"{module}.{alias.name}"
+                if sub in MODULES:  # a module: it and its package's __init__, which runs first
+                    out += [(package, None), (sub, None)]
+                else:
+                    out.append((package, alias.name))
         elif isinstance(node, ast.Import):
             out += [(_resolve(a.name), None) for a in node.names if a.name.split(".")[0] == "marineformer"]
     return out
@@ -148,3 +163,26 @@ def test_the_rule_sees_an_import_that_runs_up(tmp_path):
     got = [t for t, _ in _imports(tmp_path / "m.py")]
     assert got == ["marineformer.train.ppo", "marineformer.sim.world"]
     assert layer(unit(got[0])) > layer(unit("marineformer.sim.env"))
+
+
+def test_the_rule_sees_annotation_imports_and_a_packages_init(tmp_path):
+    """The imports that hid the last two circles count: one under ``if TYPE_CHECKING:`` (the MPC took
+    ``BatchPolicy`` from the registry so), one inside a function, and ``from marineformer.pkg import
+    module``, which runs ``marineformer/pkg/__init__.py`` first (the registry imported the MPC so)."""
+    src = (
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n    from marineformer.policies.registry import make_policy\n"
+        "def f():\n    from marineformer.sim import env\n"
+    )
+    (tmp_path / "m.py").write_text(src)
+    got = _imports(tmp_path / "m.py")
+    assert got == [
+        ("marineformer.policies.registry", "make_policy"),
+        ("marineformer.sim", None),
+        ("marineformer.sim.env", None),
+    ]
+    relative = ast.parse("from .env import MarineNavEnv\nfrom .. import config").body
+    assert [_absolute(PKG / "sim" / "render.py", n) for n in relative] == [
+        "marineformer.sim.env",
+        "marineformer",
+    ]

@@ -219,3 +219,26 @@ def test_vector_env_reports_the_hit_before_the_autoreset():
     _, _, term, _, info = venv.step(np.zeros((3, 2), np.float32))
     assert term[1] and info["outcome"][1] == 2 and info["hit"][1] == 1
     assert info["hit"][[0, 2]].tolist() == [0, 0]
+
+
+def test_render_draws_the_world_state_from_its_scene_without_the_env():
+    """``render`` draws a scene with the dynamic obstacles and the path (it imports no env, issue 54): the
+    scene's current and static obstacles are the world's, and the env's rgb_array frame is drawn so."""
+    from marineformer.sim.render import Layout, render_frame, scene_flow
+
+    env = MarineNavEnv(env_config_for("test-1"), test_set="test-1", render_mode="rgb_array")
+    env.reset(options={"episode": 3})
+    for _ in range(5):
+        env.step(np.array([0.1, 0.05], np.float32))
+    assert env.scene is not None
+    st = env.world_state()
+    layout = Layout.of(env.scene, env.cfg.world.goal_tolerance)
+    np.testing.assert_array_equal(layout.statics, np.column_stack([st["so_pos"], st["so_radius"]]))
+    points = np.random.default_rng(0).uniform(-25, 25, (50, 2))
+    np.testing.assert_allclose(scene_flow(env.scene, env.cfg)(points), env.flow_at(points), rtol=0, atol=1e-12)
+    frame = env.render()
+    assert frame is not None and frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    again = render_frame(env.scene, env.cfg, st["ao_pos"], np.array(env.trajectory))
+    np.testing.assert_array_equal(frame, again)
+    moved = render_frame(env.scene, env.cfg, st["ao_pos"] + 3.0, np.array(env.trajectory))
+    assert not np.array_equal(frame, moved)  # the dynamic obstacles are drawn where the state has them

@@ -57,7 +57,7 @@ from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
 
 if TYPE_CHECKING:
-    from marineformer.policies.registry import BatchPolicy
+    from marineformer.protocols import BatchPolicy
 from marineformer.sim.sensors import nearest_obstacle_distances
 from marineformer.sim.world import NO_GRID, world_params
 

@@ -30,7 +30,8 @@ from marineformer.config import EVAL_SETS, EnvConfig, env_config_for
 from marineformer.devices import cpu_name
 from marineformer.errors import ConfigError
 from marineformer.policies.deployment import SHIELDS, display_path, with_shield
-from marineformer.policies.registry import BatchPolicy, available_methods, make_policy
+from marineformer.policies.registry import available_methods, make_policy
+from marineformer.protocols import BatchPolicy
 from marineformer.sim.scenes import TEST_SET_SIZE, Scene, fixed_scene
 from marineformer.sim.vector_env import MarineNavVectorEnv
 from marineformer.sim.world import HIT_NAMES, OUTCOME_NAMES

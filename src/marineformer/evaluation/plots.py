@@ -33,7 +33,15 @@ from matplotlib.patches import Circle  # noqa: E402
 from marineformer.config import EVAL_SETS, EnvConfig, env_config_for  # noqa: E402
 from marineformer.errors import ConfigError  # noqa: E402
 from marineformer.policies.registry import make_policy  # noqa: E402
-from marineformer.sim.render import MAX_SPEED_COLOUR, Layout, draw_flow, draw_layout, draw_scene, flow_grid  # noqa: E402
+from marineformer.sim.render import (  # noqa: E402
+    MAX_SPEED_COLOUR,
+    Layout,
+    draw_flow,
+    draw_layout,
+    draw_scene,
+    flow_grid,
+    scene_flow,
+)
 
 if TYPE_CHECKING:
     from marineformer.sim.env import MarineNavEnv
@@ -72,7 +80,7 @@ class EpisodeRecord:
     test_set: str
     episode: int
     hit: str | None = None  # on a collision: "static", "dynamic", or None (not known)
-    layout: Layout | None = None  # default: Layout.of(env)
+    layout: Layout | None = None  # default: the layout of env.scene
     cfg: EnvConfig | None = None  # default: env.cfg
     note: str = ""  # a line under the title
 
@@ -87,8 +95,10 @@ class EpisodeRecord:
     def scene_layout(self) -> Layout:
         if self.layout is not None:
             return self.layout
-        assert self.env is not None, "an EpisodeRecord needs an env or a layout"
-        return Layout.of(self.env)
+        assert self.env is not None and self.env.scene is not None, (
+            "an EpisodeRecord needs an env or a layout"
+        )
+        return Layout.of(self.env.scene, self.env.cfg.world.goal_tolerance)
 
     def scene_env(self) -> MarineNavEnv:
         if self.env is None:
@@ -211,7 +221,12 @@ def draw_episodes(recs: Sequence[EpisodeRecord], title: str = "") -> Figure:
     n = len(recs)
     cols = min(n, MAX_COLUMNS)
     rows = math.ceil(n / cols)
-    grids = [flow_grid(r.env, _limit(r)) if r.env is not None else None for r in recs]
+    grids = [
+        flow_grid(scene_flow(r.env.scene, r.env.cfg), _limit(r))
+        if r.env is not None and r.env.scene is not None
+        else None
+        for r in recs
+    ]
     fastest = max((float(g[3].max()) for g in grids if g is not None), default=0.0)
     norm = Normalize(0.0, max(min(fastest, MAX_SPEED_COLOUR), 1e-6))
     legend_h = 0.0 if n == 1 else 0.9
@@ -278,7 +293,8 @@ def animate_episode(rec: EpisodeRecord, out: str | Path, stride: int = 2, fps: i
     env = rec.scene_env()
     lim = env.cfg.world.arena_half + 2
     fig, ax = plt.subplots(figsize=(5.5, 5.5), dpi=80)
-    draw_scene(ax, env, lim)
+    assert env.scene is not None
+    draw_scene(ax, env.scene, env.cfg, lim)
     r_ao = env.cfg.obstacles.dynamic_radius
     (path,) = ax.plot([], [], color="tab:purple", lw=2, zorder=6)
     discs = [Circle((0, 0), r_ao, color="tab:red", zorder=4) for _ in range(rec.ao.shape[1])]

@@ -18,7 +18,7 @@ import numpy as np
 
 from marineformer.config import EnvConfig
 from marineformer.errors import CheckpointError, ConfigError
-from marineformer.policies.registry import BatchPolicy
+from marineformer.protocols import BatchPolicy
 
 __all__ = [
     "SHIELDS",

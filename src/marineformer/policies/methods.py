@@ -12,15 +12,12 @@ purpose (for smoke tests and timing), its weights fixed by :data:`UNTRAINED_SEED
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from marineformer.config import EnvConfig
 from marineformer.nn.marineformer import NetworkConfig, build_actor_critic
 from marineformer.policies.catalog import shipped_checkpoint
 from marineformer.policies.checkpoints import MarineBatchPolicy, load_batch_policy
-
-if TYPE_CHECKING:  # the registry builds these factories' policies (it imports this module)
-    from marineformer.policies.registry import BatchPolicy
+from marineformer.protocols import BatchPolicy
 
 __all__ = ["UNTRAINED_SEED", "make_learned_policy", "untrained_policy"]
 

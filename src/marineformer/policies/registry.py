@@ -1,35 +1,25 @@
-"""The batched policy protocol and the registry of named methods.
+"""The registry of named methods: each builds a :class:`~marineformer.protocols.BatchPolicy`.
 
-Every method the evaluation CLI, the ROS policy node and the bag replay can run
-implements :class:`BatchPolicy`: it maps a batch of observations (the dict
-layout of :mod:`marineformer.spaces`, leading axis ``num_envs``) to a batch of
-actions, and keeps whatever per-env history it needs, cleared by ``reset``.
+Every method the evaluation CLI, the ROS policy node and the bag replay can run implements the
+batched policy protocol, :class:`marineformer.protocols.BatchPolicy` (re-exported here as
+``BatchPolicy``, the name it had when it lived in this module): it maps a batch of observations
+(the dict layout of :mod:`marineformer.spaces`, leading axis ``num_envs``) to a batch of actions,
+and keeps whatever per-env history it needs, cleared by ``reset``. The protocol lives below the
+baselines, which take and wrap policies (the MPC's shield), so that they need not import this
+module, which imports them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Protocol, runtime_checkable
-
-import numpy as np
 
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
 from marineformer.policies.catalog import CLASSICAL, METHOD_ARCH
+from marineformer.protocols import BatchPolicy
 
 __all__ = ["BatchPolicy", "register_method", "make_policy", "available_methods"]
-
-
-@runtime_checkable
-class BatchPolicy(Protocol):
-    """Deterministic batched controller over the env's observations."""
-
-    def reset(self, env_mask: np.ndarray) -> None:
-        """Clear the history of the envs where ``env_mask`` (bool, (E,)) is set."""
-
-    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Return actions (E, 2) float32 within the action limits."""
 
 
 # factory(cfg, num_envs, checkpoint) -> BatchPolicy

@@ -150,6 +150,6 @@ class MarineNavEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     def render(self) -> np.ndarray | None:  # type: ignore[override]
         if self.render_mode != "rgb_array" or self.scene is None:
             return None
-        from marineformer.sim.render import render_frame
+        from marineformer.sim.render import render_frame  # matplotlib: imported only to render
 
-        return render_frame(self)
+        return render_frame(self.scene, self.cfg, self.world_state()["ao_pos"], np.array(self.trajectory))

@@ -1,9 +1,14 @@
 """Drawing a world state: the current as streamlines coloured by speed, the static obstacles, start and
 goal (:func:`draw_scene`), and the env's ``render_mode="rgb_array"`` frame (:func:`render_frame`).
-:mod:`marineformer.evaluation.plots` draws whole episodes with the same functions."""
+:mod:`marineformer.evaluation.plots` draws whole episodes with the same functions.
+
+A world state here is a :class:`~marineformer.sim.scenes.Scene` (its current, static obstacles, start
+and goal) with the dynamic obstacles' positions and the USV's path: this module draws it without the
+env (which imports it to render), so the two form no import circle (issue 54)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -15,12 +20,17 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import Normalize  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-if TYPE_CHECKING:  # env.render() draws with this module: it imports the env only where it builds one
-    from marineformer.sim.env import MarineNavEnv
+from marineformer.sim.flow import flow_at  # noqa: E402
+
+if TYPE_CHECKING:
+    from marineformer.config import EnvConfig
+    from marineformer.sim.scenes import Scene
 
 __all__ = [
     "MAX_SPEED_COLOUR",
+    "FlowField",
     "Layout",
+    "scene_flow",
     "flow_grid",
     "draw_flow",
     "draw_layout",
@@ -34,6 +44,14 @@ MAX_SPEED_COLOUR = 4.0  # m/s: faster currents take the colour of this speed
 
 FLOW_GRID = 120  # streamplot grid points per side
 
+FlowField = Callable[[np.ndarray], np.ndarray]  # world points (..., 2) -> the current there (..., 2), m/s
+
+
+def scene_flow(scene: Scene, cfg: EnvConfig) -> FlowField:
+    """The current of ``scene`` (docs/spec.md §3) as a function of world points, as the env evaluates it."""
+    f = (scene.flow_uniform, scene.vort_pos, scene.vort_str, scene.src_pos, scene.src_str)
+    return lambda points: flow_at(points, *f, cfg.flow.core_radius)
+
 
 @dataclass
 class Layout:
@@ -45,19 +63,17 @@ class Layout:
     goal_tolerance: float
 
     @classmethod
-    def of(cls, env: MarineNavEnv) -> Layout:
-        st = env.world_state()
-        scene = env.scene
-        assert scene is not None, "the env has no scene: reset() it first"
-        statics = np.column_stack([st["so_pos"], st["so_radius"]]).reshape(-1, 3)
-        return cls(statics, scene.start, scene.goal, env.cfg.world.goal_tolerance)
+    def of(cls, scene: Scene, goal_tolerance: float) -> Layout:
+        """The still part of ``scene`` (static obstacles do not move: the scene's are the world's)."""
+        statics = np.column_stack([scene.so_pos, scene.so_radius]).reshape(-1, 3)
+        return cls(statics, scene.start, scene.goal, goal_tolerance)
 
 
-def flow_grid(env: MarineNavEnv, lim: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Grid x, y (n, n), the flow there (n, n, 2) and its speed (n, n)."""
+def flow_grid(flow: FlowField, lim: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Grid x, y (n, n) over [-lim, lim]², the flow there (n, n, 2) and its speed (n, n)."""
     xs = np.linspace(-lim, lim, FLOW_GRID)
     gx, gy = np.meshgrid(xs, xs)
-    v = env.flow_at(np.stack([gx, gy], axis=-1))
+    v = flow(np.stack([gx, gy], axis=-1))
     return gx, gy, v, np.linalg.norm(v, axis=-1)
 
 
@@ -106,25 +122,25 @@ def draw_layout(ax: Any, layout: Layout, lim: float) -> None:
     ax.set_ylabel("y (m)")
 
 
-def draw_scene(ax: Any, env: MarineNavEnv, lim: float) -> tuple[Any, float]:
-    """Flow, static obstacles, start and goal on ``ax``, labelled for a legend.
+def draw_scene(ax: Any, scene: Scene, cfg: EnvConfig, lim: float) -> tuple[Any, float]:
+    """Flow, static obstacles, start and goal of ``scene`` on ``ax``, labelled for a legend.
 
     Returns the streamplot (its lines for a colour bar) and the fastest current drawn (m/s).
     """
-    grid = flow_grid(env, lim)
+    grid = flow_grid(scene_flow(scene, cfg), lim)
     stream = draw_flow(ax, grid)
-    draw_layout(ax, Layout.of(env), lim)
+    draw_layout(ax, Layout.of(scene, cfg.world.goal_tolerance), lim)
     return stream, float(grid[3].max())
 
 
-def render_frame(env: MarineNavEnv) -> np.ndarray:
-    """RGB image (H, W, 3) of the env's current state (``render_mode="rgb_array"``)."""
+def render_frame(scene: Scene, cfg: EnvConfig, ao_pos: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """RGB image (H, W, 3) of a world state (the env's ``render_mode="rgb_array"``): ``scene`` with the
+    dynamic obstacles at ``ao_pos`` (n, 2) and the USV's ``path`` so far (T, 2), world metres."""
     fig, ax = plt.subplots(figsize=(5, 5), dpi=80)
-    draw_scene(ax, env, env.cfg.world.arena_half + 2)
-    st = env.world_state()
-    for c in st["ao_pos"]:
-        ax.add_patch(Circle(c, env.cfg.obstacles.dynamic_radius, color="tab:red", zorder=4))
-    traj = np.array(env.trajectory)
+    draw_scene(ax, scene, cfg, cfg.world.arena_half + 2)
+    for c in ao_pos:
+        ax.add_patch(Circle(c, cfg.obstacles.dynamic_radius, color="tab:red", zorder=4))
+    traj = np.asarray(path).reshape(-1, 2)
     ax.plot(traj[:, 0], traj[:, 1], color="tab:purple", lw=2, zorder=6)
     fig.canvas.draw()
     img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()  # type: ignore[attr-defined]

@@ -87,7 +87,7 @@ def _shield(row: tuple) -> str | None:
     return row[7] if len(row) > 7 else None
 
 
-def _result_path(method: str, ckpt: str | None, test_set: str, shield: str | None = None) -> Path:
+def result_path(method: str, ckpt: str | None, test_set: str, shield: str | None = None) -> Path:
     """results/<name>-<set>.json (validation sets under results/val/), <name> the method or the policy's
     directory, with "+shield-<shield>" for a shielded row; a shipped policy's own test-set numbers live
     beside it in models/<name>/."""
@@ -109,7 +109,7 @@ def run_evals(episodes: int, sets: tuple[str, ...] = SETS + VAL_SETS, only: set[
                 method, s, episodes=episodes, checkpoint=ROOT / ckpt if ckpt else None, shield=_shield(row)
             )
             rep["checkpoint"] = ckpt
-            out = _result_path(method, ckpt, s, _shield(row))
+            out = result_path(method, ckpt, s, _shield(row))
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(json.dumps(rep, indent=1))
             print(f"{label:8s} {s}: SR {rep['summary']['success_rate'] * 100:.1f}%")
@@ -149,7 +149,7 @@ def density_md() -> str:
 
 
 def _cell(method: str, ckpt: str | None, test_set: str, shield: str | None = None) -> tuple[str, str, str]:
-    p = _result_path(method, ckpt, test_set, shield)
+    p = result_path(method, ckpt, test_set, shield)
     if not p.exists():
         return ("—", "—", "—")
     s = json.loads(p.read_text())["summary"]
@@ -185,7 +185,7 @@ def table_md() -> str:
         )
     n = None
     for _, method, ckpt, *_ in ROWS:
-        p = _result_path(method, ckpt, "test-1", None)
+        p = result_path(method, ckpt, "test-1", None)
         if p.exists():
             n = json.loads(p.read_text())["summary"]["episodes"]
             break
@@ -300,7 +300,7 @@ def outcomes_md() -> str:
     for row in ROWS:
         label, method, ckpt = row[:3]
         for ts in SETS:
-            p = _result_path(method, ckpt, ts, _shield(row))
+            p = result_path(method, ckpt, ts, _shield(row))
             if not p.exists():
                 continue
             s = json.loads(p.read_text())["summary"]

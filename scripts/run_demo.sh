@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # The main job: set-up (if needed), then the simulator and the shipped policy as ROS 2 nodes in
-# lock-step for a few test-2 episodes, recorded to bags/latest/ (MCAP) with its evaluation
-# bags/latest.json and a trajectory plot bags/latest.png. Extra arguments go to scripts/demo.py.
+# lock-step for the first six test-2 episodes, recorded to bags/latest/ (MCAP) with its evaluation
+# bags/latest.json, a plot bags/latest.png (one panel per episode, two rows) and a line beside them
+# with the policy's success rate on the whole set. Extra arguments go to scripts/demo.py:
+#   scripts/run_demo.sh --policy mpc          (any method, or a checkpoint directory)
+#   scripts/run_demo.sh --shield mpc          (the default policy under the MPC's shield)
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"

@@ -222,10 +222,11 @@ def _bag_record(ep: Any, statics: list[tuple[float, float, float]]) -> Any:
     return EpisodeRecord(None, ao=np.zeros((len(usv), 0, 2)), layout=layout, cfg=cfg, note=note, **common)
 
 
-def bag_figure(bag: Path, policy: str | None = None) -> Any:
+def bag_figure(bag: Path, policy: str | None = None, rows: int | None = None) -> Any:
     """The figure :func:`plot_bag` saves: one panel per complete episode of ``bag``, each drawn as
     ``marineformer plot-episode`` draws a core episode (:func:`marineformer.evaluation.plots.draw_episodes`);
-    ``policy`` names the policy in the title (default: what the bag's policy node reported)."""
+    ``policy`` names the policy in the title (default: what the bag's policy node reported); ``rows``:
+    the panels' rows (default: three panels a row)."""
     from marineformer.contract.bags import BagError
     from marineformer.evaluation.plots import draw_episodes
 
@@ -241,14 +242,14 @@ def bag_figure(bag: Path, policy: str | None = None) -> Any:
                 statics.setdefault(stamp, []).append((m.pose.position.x, m.pose.position.y, 0.5 * m.scale.x))
     policy = _bag_policy(contents) if policy is None else policy
     recs = [_bag_record(ep, statics.get(int(ep.start["stamp_ns"]), [])) for ep in episodes]
-    return draw_episodes(recs, title=f"{bag.name}: {policy}" if policy else bag.name)
+    return draw_episodes(recs, title=f"{bag.name}: {policy}" if policy else bag.name, rows=rows)
 
 
-def plot_bag(bag: Path, png: Path, policy: str | None = None) -> Path:
+def plot_bag(bag: Path, png: Path, policy: str | None = None, rows: int | None = None) -> Path:
     """One panel per complete episode of a bag (:func:`bag_figure`), saved as ``png``."""
     import matplotlib.pyplot as plt
 
-    fig = bag_figure(bag, policy)
+    fig = bag_figure(bag, policy, rows)
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
     plt.close(fig)

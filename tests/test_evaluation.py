@@ -461,6 +461,7 @@ def test_plot_episode_marks_where_and_with_what_the_usv_collided():
 def test_draw_episodes_makes_one_panel_per_episode_under_one_flow_colour_bar():
     import matplotlib.pyplot as plt
 
+    from marineformer.errors import ConfigError
     from marineformer.evaluation.plots import EpisodeRecord, draw_episodes, record_episode
     from marineformer.sim.render import Layout
 
@@ -497,6 +498,15 @@ def test_draw_episodes_makes_one_panel_per_episode_under_one_flow_colour_bar():
         assert len(labels) == len(set(labels))  # one legend for the figure, each entry once
     finally:
         plt.close(fig)
+    fig = draw_episodes(recs[:2] * 3, rows=2)  # six panels in two rows (the demo's figure)
+    try:
+        panels = [a for a in fig.axes if a.get_label() != "<colorbar>"]
+        grid = {(a.get_subplotspec().rowspan.start, a.get_subplotspec().colspan.start) for a in panels}
+        assert len(panels) == 6 and grid == {(r, c) for r in range(2) for c in range(3)}
+    finally:
+        plt.close(fig)
+    with pytest.raises(ConfigError, match=r"rows=3 for 2 episodes: give 1\.\.2"):
+        draw_episodes(recs[:2], rows=3)
 
 
 def test_the_evaluation_cost_bench_times_the_default_policy_the_shield_and_the_mpc_on_one_set(tmp_path):

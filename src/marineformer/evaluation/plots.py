@@ -211,15 +211,17 @@ def _draw_panel(ax: Any, rec: EpisodeRecord, grid: Any, norm: Normalize | None) 
     return stream
 
 
-def draw_episodes(recs: Sequence[EpisodeRecord], title: str = "") -> Figure:
-    """One panel per episode (at most three a row), each drawn as :func:`draw_episode` draws one,
-    under one colour bar of the current's speed (the same colours in every panel); ``title``: the
-    figure's. One episode: its legend on its panel; several: one legend of everything drawn below
-    them. Close it with ``plt.close``."""
+def draw_episodes(recs: Sequence[EpisodeRecord], title: str = "", rows: int | None = None) -> Figure:
+    """One panel per episode (at most three a row, or in ``rows`` rows), each drawn as
+    :func:`draw_episode` draws one, under one colour bar of the current's speed (the same colours in
+    every panel); ``title``: the figure's. One episode: its legend on its panel; several: one legend
+    of everything drawn below them. Close it with ``plt.close``."""
     if not recs:
         raise ConfigError("no episode to draw")
     n = len(recs)
-    cols = min(n, MAX_COLUMNS)
+    if rows is not None and not 1 <= rows <= n:
+        raise ConfigError(f"rows={rows} for {n} episodes: give 1..{n}")
+    cols = min(n, MAX_COLUMNS) if rows is None else math.ceil(n / rows)
     rows = math.ceil(n / cols)
     grids = [
         flow_grid(scene_flow(r.env.scene, r.env.cfg), _limit(r))

@@ -30,30 +30,100 @@ RESULTS = ROOT / "results"
 MODELS = ROOT / "models"
 
 # (label, method, checkpoint dir or None, paper SR-1, PL-1, SR-2, PL-2[, shield]) — paper Table I
-# (docs/spec.md §8)
+# (docs/spec.md §8). A learned row's label says how it was trained (its recipe, configs/*.toml, and its
+# model card, models/<name>/README.md): the paper trains every MarineFormer row from scratch, ours but
+# one start from the distilled student models/mf-dagger5. "{steps}": the env steps its run took
+# (models/<name>/report.json).
 ROWS = [
     ("APF", "apf", None, 62, 201.84, 60, 195.23),
     ("ORCA", "orca", None, 7, 112.46, 5, 105.57),
-    # Lin et al.'s agents (configs/lin/*.toml), trained here on the test-2 distribution
-    ("M-DQN", "m-dqn", "models/m-dqn", 68, 106.98, 52, 84.56),
-    ("M-A-IQN", "m-a-iqn", "models/m-a-iqn", 70, 60.73, 70, 94.28),
-    ("M-AC-IQN", "m-ac-iqn", "models/m-ac-iqn", 75, 87.59, 73, 74.91),
-    ("M-SAC", "m-sac", "models/m-sac", 81, 86.69, 77, 86.36),
-    ("M-AC-IQN + velocity", "m-ac-iqn-vel", "models/m-ac-iqn-vel", 81, 77.02, 74, 62.85),
-    ("M-SAC + velocity", "m-sac-vel", "models/m-sac-vel", 80, 82.28, 76, 81.21),
-    ("M-A-IQN + velocity", "m-a-iqn-vel", "models/m-a-iqn-vel", 82, 45.39, 78, 49.66),
-    ("M-DQN + velocity", "m-dqn-vel", "models/m-dqn-vel", 83, 48.85, 73, 49.22),
+    # Lin et al.'s agents (configs/lin/*.toml), trained here from scratch on the test-2 distribution
+    ("M-DQN (from scratch, {steps} env steps)", "m-dqn", "models/m-dqn", 68, 106.98, 52, 84.56),
+    ("M-A-IQN (from scratch, {steps} env steps)", "m-a-iqn", "models/m-a-iqn", 70, 60.73, 70, 94.28),
+    ("M-AC-IQN (from scratch, {steps} env steps)", "m-ac-iqn", "models/m-ac-iqn", 75, 87.59, 73, 74.91),
+    ("M-SAC (from scratch, {steps} env steps)", "m-sac", "models/m-sac", 81, 86.69, 77, 86.36),
+    (
+        "M-AC-IQN + velocity (from scratch, {steps} env steps)",
+        "m-ac-iqn-vel",
+        "models/m-ac-iqn-vel",
+        81,
+        77.02,
+        74,
+        62.85,
+    ),
+    (
+        "M-SAC + velocity (from scratch, {steps} env steps)",
+        "m-sac-vel",
+        "models/m-sac-vel",
+        80,
+        82.28,
+        76,
+        81.21,
+    ),
+    (
+        "M-A-IQN + velocity (from scratch, {steps} env steps)",
+        "m-a-iqn-vel",
+        "models/m-a-iqn-vel",
+        82,
+        45.39,
+        78,
+        49.66,
+    ),
+    (
+        "M-DQN + velocity (from scratch, {steps} env steps)",
+        "m-dqn-vel",
+        "models/m-dqn-vel",
+        83,
+        48.85,
+        73,
+        49.22,
+    ),
     # not in the paper: receding-horizon planning on the observation alone (marineformer.baselines.mpc)
     ("MPC (not in the paper)", "mpc", None, None, None, None, None),
-    ("PPO+GRU", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
-    # MF-PPO: PPO from the distilled student with a decaying cloning term (configs/mf-ppo-dapg.toml)
-    ("MF-PPO", "mf-ppo", "models/mf-ppo", 91, 61.47, 87, 61.93),
-    # off-policy, from models/mf-dagger5 with the MPC's episodes as prior data (configs/mf-sac.toml, mf-td3.toml)
-    ("MF-SAC", "mf-sac", "models/mf-sac", 93, 58.51, 87, 59.53),
-    ("MF-TD3", "mf-td3", "models/mf-td3", 92, 60.28, 86, 61.37),
+    ("PPO+GRU (from scratch, {steps} env steps)", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
+    # the paper's own recipe: PPO from scratch at its 8e7 env steps with the authors' PPO settings
+    # (configs/mf-ppo-scratch.toml); "not yet run" until models/mf-ppo-scratch holds its reports
+    (
+        "MF-PPO (from scratch, 8e7 steps: the paper's recipe)",
+        "mf-ppo",
+        "models/mf-ppo-scratch",
+        91,
+        61.47,
+        87,
+        61.93,
+    ),
+    # PPO from the distilled student with a decaying cloning term toward MPC demonstrations (configs/mf-ppo-dapg.toml)
+    ("MF-PPO (from the MF-DAgger student mf-dagger5, DAPG)", "mf-ppo", "models/mf-ppo", 91, 61.47, 87, 61.93),
+    # off-policy from the same student, half of every batch the MPC's episodes (configs/mf-sac.toml, mf-td3.toml)
+    (
+        "MF-SAC (from the MF-DAgger student mf-dagger5, MPC demonstrations)",
+        "mf-sac",
+        "models/mf-sac",
+        93,
+        58.51,
+        87,
+        59.53,
+    ),
+    (
+        "MF-TD3 (from the MF-DAgger student mf-dagger5, TD3+BC on MPC demonstrations)",
+        "mf-td3",
+        "models/mf-td3",
+        92,
+        60.28,
+        86,
+        61.37,
+    ),
     # not in the paper: MarineFormer imitating the privileged planner (DAgger, `marineformer distill`): the best
     # student on the validation sets (the earlier students' rows are in docs/experiments.md)
-    ("MF-DAgger (not in the paper)", "mf-dagger", "models/mf-dagger-long", None, None, None, None),
+    (
+        "MF-DAgger (DAgger from the sensor-level planner; not in the paper)",
+        "mf-dagger",
+        "models/mf-dagger-long",
+        None,
+        None,
+        None,
+        None,
+    ),
     # not in the paper: a learned policy drives, the MPC's model checks its action near obstacles.
     # MF-DAgger (models/mf-dagger-long) is the best MarineFormer on the validation sets (the validation table)
     (
@@ -66,8 +136,22 @@ ROWS = [
         None,
         "mpc",
     ),
-    ("MF-PPO + MPC shield (not in the paper)", "mf-ppo", "models/mf-ppo", None, None, None, None, "mpc"),
+    (
+        "MF-PPO + MPC shield (the DAPG row's policy; not in the paper)",
+        "mf-ppo",
+        "models/mf-ppo",
+        None,
+        None,
+        None,
+        None,
+        "mpc",
+    ),
 ]
+# rows that render as "not yet run" (with how to run them) until their reports exist
+PENDING = {
+    "models/mf-ppo-scratch": "not yet run: `marineformer train --config configs/mf-ppo-scratch.toml --out "
+    "runs/mf-ppo-scratch`, then `python scripts/ship_policy.py --run runs/mf-ppo-scratch --name mf-ppo-scratch`",
+}
 # paper Fig. 3: SR and PL against obstacle density, every policy trained on the test-2 distribution
 DENSITY_ROWS = [
     ("apf", None),
@@ -87,6 +171,17 @@ def _shield(row: tuple) -> str | None:
     return row[7] if len(row) > 7 else None
 
 
+def _label(row: tuple) -> str:
+    """A row's label, with the env steps its shipped run took where the label names them."""
+    label, _, ckpt = row[:3]
+    if "{steps}" not in label:
+        return label
+    report = ROOT / ckpt / "report.json" if ckpt else None
+    if report is None or not report.is_file():
+        return label.replace(" {steps} env steps", "").replace(", )", ")")
+    return label.format(steps=f"{json.loads(report.read_text())['env_steps'] / 1e6:.1f} M")
+
+
 def result_path(method: str, ckpt: str | None, test_set: str, shield: str | None = None) -> Path:
     """results/<name>-<set>.json (validation sets under results/val/), <name> the method or the policy's
     directory, with "+shield-<shield>" for a shielded row; a shipped policy's own test-set numbers live
@@ -99,7 +194,7 @@ def result_path(method: str, ckpt: str | None, test_set: str, shield: str | None
 
 def run_evals(episodes: int, sets: tuple[str, ...] = SETS + VAL_SETS, only: set[str] | None = None) -> None:
     for row in ROWS:
-        label, method, ckpt = row[:3]
+        (_, method, ckpt), label = row[:3], _label(row)
         if ckpt is not None and not (ROOT / ckpt).exists():
             continue
         if only is not None and method not in only:
@@ -171,15 +266,18 @@ def table_md() -> str:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in ROWS:
-        label, method, ckpt, sr1, pl1, sr2, pl2 = row[:7]
+        _, method, ckpt, sr1, pl1, sr2, pl2 = row[:7]
+        label = _label(row)
         a = _cell(method, ckpt, "test-1", _shield(row))
         b = _cell(method, ckpt, "test-2", _shield(row))
-        if a[0] == "—" and b[0] == "—":
-            continue
         p1 = "—" if sr1 is None else f"{sr1} %"
         p2 = "—" if sr2 is None else f"{sr2} %"
         q1 = "—" if pl1 is None else f"{pl1:.2f}"
         q2 = "—" if pl2 is None else f"{pl2:.2f}"
+        if a[0] == "—" and b[0] == "—":
+            if ckpt in PENDING and _shield(row) is None:
+                lines.append(f"| {label} | — | {PENDING[ckpt]} | — | {p1} | {q1} | — | — | {p2} | {q2} |")
+            continue
         lines.append(
             f"| {label} | {_seed(ckpt)} | {a[0]} {a[1]} | {a[2]} | {p1} | {q1} | {b[0]} {b[1]} | {b[2]} | {p2} | {q2} |"
         )
@@ -194,7 +292,12 @@ def table_md() -> str:
         f"{n} episodes per set, deterministic actions; SR with its 95 % Wilson interval, PL (m) over "
         "successful episodes. Test-1 = 10 dynamic / 5 static obstacles, test-2 = 25 / 10 (docs/spec.md §7). "
         "Every learned row is one training run on the test-2 distribution; *seed* is its training seed "
-        "(its model card, `models/<name>/README.md`); the paper does not say how many seeds its rows average."
+        "(its model card, `models/<name>/README.md`); the paper does not say how many seeds its rows average. "
+        "Each learned row is named by how it was trained: the paper trains MF-PPO, MF-SAC and MF-TD3 from "
+        "scratch (MF-PPO for 8e7 env steps); our MF-PPO (DAPG), MF-SAC and MF-TD3 rows start from the "
+        "distilled student `models/mf-dagger5` (DAgger from the planner, then the MPC's demonstrations), "
+        "a different recipe from the paper's, and only the from-scratch MF-PPO row is the paper's own "
+        "(`configs/mf-ppo-scratch.toml`)."
     )
     return "\n".join(lines)
 
@@ -298,7 +401,7 @@ def outcomes_md() -> str:
     ]
     shielded = []
     for row in ROWS:
-        label, method, ckpt = row[:3]
+        (_, method, ckpt), label = row[:3], _label(row)
         for ts in SETS:
             p = result_path(method, ckpt, ts, _shield(row))
             if not p.exists():
@@ -327,7 +430,7 @@ def validation_md() -> str:
         "|---|---|---|---|---|",
     ]
     for row in ROWS:
-        label, method, ckpt = row[:3]
+        (_, method, ckpt), label = row[:3], _label(row)
         a = _cell(method, ckpt, "val-1", _shield(row))
         b = _cell(method, ckpt, "val-2", _shield(row))
         if a[0] == "—" and b[0] == "—":

@@ -16,6 +16,13 @@
 
 Usage: ``python bench/distill.py --out results/bench-distill.json`` (about 10 minutes on 2 cores;
 other jobs on the machine change the numbers: compare within one invocation only).
+
+``--device cuda`` (scripts/gpu_check.sh runs it) measures the fit alone (``--fit-only`` is implied):
+on the GPU eager and through ``torch.compile``, against the same run's CPU figure (eager, 2 threads),
+on the same labelled states. Keys: ``fit.device``, ``fit.gpu``, ``fit.cpu_eager_steps_per_s``,
+``fit.eager_steps_per_s``, ``fit.compiled_steps_per_s``, ``fit.compile_s``, ``fit.eager_vs_cpu``,
+``fit.compiled_vs_eager``, ``fit.compiled_vs_cpu``. ``--device cpu --fit-only`` measures the same on
+the CPU (eager is then the CPU figure).
 """
 
 from __future__ import annotations
@@ -50,12 +57,25 @@ def _student() -> tuple[dict[str, torch.Tensor], object]:
     return cpu_state(build_from_checkpoint(ckpt)), ckpt.net_cfg
 
 
-def bench_fit(cfg, net_cfg, steps: int, threads: int, compile: bool, device: str = "cpu") -> dict[str, float]:
+def label_states(cfg, net_cfg, episodes: int = 24):
+    """The labelled test-2 states every fit below trains on: ``episodes`` episodes the planner drives."""
+    env = env_config_for("test-2")
+    return run_chunk(
+        env,
+        dataclasses.replace(cfg, chunk_episodes=episodes),
+        net_cfg,
+        None,
+        0,
+        ChunkSpec(0, 0, episodes, True),
+    )
+
+
+def bench_fit(
+    cfg, net_cfg, steps: int, threads: int, compile: bool, device: str = "cpu", data=None
+) -> dict[str, float]:
     env = env_config_for("test-2")
     torch.set_num_threads(threads)
-    data = run_chunk(
-        env, dataclasses.replace(cfg, chunk_episodes=24), net_cfg, None, 0, ChunkSpec(0, 0, 24, True)
-    )
+    data = label_states(cfg, net_cfg) if data is None else data
     net = build_actor_critic(net_cfg, env, seed=0)
     d = Distiller(net, MarineNavVectorEnv(env, 2, seed=0), env, cfg, seed=0, device=device, compile=compile)
     d.data.add_block(data.obs, data.starts, data.labels)
@@ -94,17 +114,60 @@ def bench_labels(cfg, net_cfg, state, labels: int, address: str | None) -> dict[
     return out
 
 
+def bench_fit_on(cfg, net_cfg, steps: int, device: str, threads: int = 2) -> dict[str, object]:
+    """The fit on ``device``, eager and compiled, against the CPU's eager fit of the same states (torch
+    on ``threads`` threads)."""
+    t0 = time.perf_counter()
+    data = label_states(cfg, net_cfg)
+    label_s = time.perf_counter() - t0
+    cpu = bench_fit(cfg, net_cfg, steps, threads, False, data=data)
+    eager = cpu if device == "cpu" else bench_fit(cfg, net_cfg, steps, threads, False, device, data=data)
+    comp = bench_fit(cfg, net_cfg, steps, threads, True, device, data=data)
+    e, c, base = eager["steps_per_s"], comp["steps_per_s"], cpu["steps_per_s"]
+    return {
+        "device": device,
+        "gpu": torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else None,
+        "steps": steps,
+        "labelled_states": int(data.size),
+        "labelling_s": round(label_s, 1),
+        "cpu_threads": threads,
+        "cpu_eager_steps_per_s": base,
+        "eager_steps_per_s": e,
+        "compiled_steps_per_s": c,
+        "compile_s": comp["warm_up_s"],
+        "eager_vs_cpu": round(e / base, 2),
+        "compiled_vs_eager": round(c / e, 2),
+        "compiled_vs_cpu": round(c / base, 2),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fit-steps", type=int, default=60)
     ap.add_argument("--labels", type=int, default=24_000, help="labelled steps per timed collection")
     ap.add_argument("--address", default=None, help="a Ray cluster for the 2-worker runs (default local)")
+    ap.add_argument("--device", default="cpu", help="cpu (default) or cuda / cuda:N: the fit on that device")
+    ap.add_argument("--fit-only", action="store_true", help="only the fit (implied by a CUDA --device)")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads of the --fit-only fits (default 2)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
+    from marineformer.devices import resolve_device
+    from marineformer.errors import ConfigError
+
+    try:
+        device = str(resolve_device(args.device, "--device"))
+    except ConfigError as exc:
+        raise SystemExit(f"bench/distill.py: {exc}") from None
+    if args.fit_steps < 1 or args.threads < 1:
+        raise SystemExit("bench/distill.py: --fit-steps and --threads: give 1 or more")
     _, cfg, _ = recipe_configs(load_recipe(RECIPE))
     cfg = dataclasses.replace(cfg, chunk_episodes=16, label_threads=1)
     state, net_cfg = _student()
     res: dict = {"machine": machine(), "recipe": str(RECIPE.relative_to(REPO))}
+    if args.fit_only or device != "cpu":
+        res["fit"] = bench_fit_on(cfg, net_cfg, args.fit_steps, device, args.threads)
+        _write(res, args.out)
+        return
     teachers = {"sensor": cfg, "mpc": dataclasses.replace(cfg, mpc=MPCParams())}
     res["label_workers"] = {
         name: bench_labels(c, net_cfg, state, args.labels, args.address) for name, c in teachers.items()
@@ -133,11 +196,15 @@ def main() -> None:
     else:
         fit["cuda"] = "not measured: torch sees no CUDA device on this machine"
     res["fit"] = fit
+    _write(res, args.out)
+
+
+def _write(res: dict, out: Path | None) -> None:
     text = json.dumps(res, indent=2)
     print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,7 @@
-"""Device and compile settings of distill and eval: CPU paths run here, CUDA-only ones skip with their reason."""
+"""Device and compile settings of distill and eval: CPU paths run here, CUDA-only ones skip with their reason.
+
+The CUDA ones are marked ``cuda`` (``scripts/gpu_check.sh`` runs them on a GPU machine); the compiled
+fit is marked ``slow`` (issue 54)."""
 
 from __future__ import annotations
 
@@ -67,7 +70,10 @@ def test_distill_on_cpu_or_auto_is_the_default_run_bit_for_bit(tmp_path):
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
+@pytest.mark.slow
 def test_a_compiled_fit_follows_the_eager_one(tmp_path):
+    """torch.compile of the student's fit gives the eager fit's labels, loss and weights. Slow since
+    issue 54 (162-213 s on a 2-core machine, nearly all of it compiling): ``-m slow`` runs it."""
     eager = distill(tmp_path / "eager", cfg=dataclasses.replace(TINY, rounds=1), seed=3, progress=False)
     comp = distill(
         tmp_path / "comp", cfg=dataclasses.replace(TINY, rounds=1), seed=3, progress=False, compile=True
@@ -78,6 +84,7 @@ def test_a_compiled_fit_follows_the_eager_one(tmp_path):
     assert max(float((sa[k] - sb[k]).abs().max()) for k in sa) < 1e-4
 
 
+@pytest.mark.cuda
 @pytest.mark.skipif(NO_CUDA, reason="needs a CUDA device (torch sees none here)")
 def test_a_student_fitted_on_cuda_evaluates_on_the_cpu_with_the_same_actions(tmp_path):
     run = distill(tmp_path / "gpu", cfg=TINY, seed=3, progress=False, device="cuda")

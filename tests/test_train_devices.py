@@ -155,6 +155,7 @@ def test_cuda_without_a_gpu_is_one_line_naming_run_device(
     assert not out.exists()  # refused before any work
 
 
+@pytest.mark.cuda
 @pytest.mark.skipif(not CUDA, reason="needs a CUDA device (torch sees none here)")
 def test_cuda_trains_and_its_checkpoint_resumes_on_the_cpu(tmp_path: Path) -> None:
     out = tmp_path / "ppo"
@@ -261,9 +262,12 @@ def test_offpolicy_wall_clock_checkpoints_come_between_the_step_cadence_and_resu
 # ----------------------------------------------------------------------------- compiled updates
 
 
+@pytest.mark.slow
 def test_a_compiled_ppo_run_trains(tmp_path: Path) -> None:
     """The minibatch forward and loss through torch.compile (the mlp network: a compile of a few
-    seconds on the CPU; the MarineFormer's takes about a minute, the slow test below)."""
+    seconds on an idle CPU, 13 s on the shared 2-core machine; the MarineFormer's takes about a minute,
+    the slow test below). Slow since issue 54: the default tier runs no torch.compile; the refusals
+    of a bad ``compile`` setting stay there."""
     out = tmp_path / "run"
     args = ["train", "--arch", "mlp", "--steps", "96", "--num-envs", "2", "--rollout-steps", "16"]
     assert (

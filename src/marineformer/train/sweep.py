@@ -8,7 +8,8 @@ every variant × seed, evaluates each run on fixed eval sets and tabulates the r
     marineformer sweep SWEEP.toml --out /shared/sweeps/x --address auto       # on a Ray cluster node
 
 Ray is an optional extra: ``pip install 'marineformer[sweep]'`` (``scripts/setup.sh`` installs it,
-pinned, into ``.venv``).
+pinned, into ``.venv``). Why the trials are bare Ray tasks rather than Ray Tune trials:
+docs/architecture.md.
 
 The sweep file (TOML)::
 

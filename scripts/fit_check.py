@@ -191,7 +191,7 @@ def cmd_fit(args: argparse.Namespace) -> dict:
     return meta["fit_check"] | {"labels": n, "mean_loss": res["loss"]}
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     lo = sub.add_parser("loss", help="the loss of checkpoints on a run's labels, by nearest obstacle")
@@ -222,7 +222,7 @@ def main() -> None:
     fi.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     fi.add_argument("--out", required=True)
     add_node_options(fi)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     try:
         run_command(args)
     except (CheckpointError, ConfigError) as exc:

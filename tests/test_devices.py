@@ -49,18 +49,24 @@ def test_compile_on_a_torch_without_it_or_without_a_compiler_is_refused_naming_t
 
 
 @pytest.mark.skipif(not NO_CUDA, reason="this machine has CUDA: the refusal is for machines without it")
-def test_cuda_is_refused_in_one_line_where_torch_sees_none(tmp_path):
+def test_cuda_is_refused_in_one_line_where_torch_sees_none(tmp_path, capsys):
     with pytest.raises(ConfigError, match=r"run\.device='cuda': torch .* sees no CUDA device"):
         resolve_device("cuda")
-    for cmd in (
-        ["eval", "--method", "mf-dagger", "--test-set", "val-1", "--episodes", "2", "--device", "cuda"],
-        ["distill", "--out", str(tmp_path / "d"), "--rounds", "1", "--device", "cuda"],
-    ):
-        p = subprocess.run([sys.executable, "-m", "marineformer", *cmd], capture_output=True, text=True)
-        assert p.returncode == 2, p.stderr
-        lines = p.stderr.strip().splitlines()
-        assert len(lines) == 1 and "sees no CUDA device" in lines[0], p.stderr
+    # distill through python -m marineformer; eval by the same function in this process (issue 54)
+    cmd = ["distill", "--out", str(tmp_path / "d"), "--rounds", "1", "--device", "cuda"]
+    p = subprocess.run([sys.executable, "-m", "marineformer", *cmd], capture_output=True, text=True)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "sees no CUDA device" in lines[0], p.stderr
     assert not (tmp_path / "d").exists()  # refused before any work
+    from marineformer.cli import main
+
+    assert (
+        main(["eval", "--method", "mf-dagger", "--test-set", "val-1", "--episodes", "2", "--device", "cuda"])
+        == 2
+    )
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "sees no CUDA device" in lines[0], lines
 
 
 def test_distill_on_cpu_or_auto_is_the_default_run_bit_for_bit(tmp_path):

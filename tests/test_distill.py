@@ -359,20 +359,20 @@ def test_a_run_killed_inside_a_fit_resumes_there_and_ends_as_if_never_stopped(
         DistillConfig(fit_checkpoint_steps=-1).validate()
 
 
-def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstacle(cfg, tmp_path):
-    import subprocess
+def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstacle(cfg, tmp_path, capsys):
+    """scripts/fit_check.py's main, called in this process (issue 54: five starts of a process saved)."""
     import sys
     from pathlib import Path
 
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import fit_check
+
     run = tmp_path / "run"
     distill(run, cfg=TINY, seed=2, progress=False)  # 2 rounds: the planner's, then the student's
-    script = [sys.executable, str(Path(__file__).resolve().parents[1] / "scripts" / "fit_check.py")]
     trained_opts = ["--lr", "2e-3", "--max-grad-norm", "0.5", "--near-weight", "3"]
     for name, steps, opts in (("untrained", 0, []), ("trained", 60, trained_opts)):
-        fit = [*script, "fit", "--run", str(run), "--rounds", "2", "--steps", str(steps), "--batch", "8"]
-        subprocess.run(
-            [*fit, *opts, "--window", "4", "--threads", "1", "--out", str(tmp_path / name)], check=True
-        )
+        fit = ["fit", "--run", str(run), "--rounds", "2", "--steps", str(steps), "--batch", "8"]
+        fit_check.main([*fit, *opts, "--window", "4", "--threads", "1", "--out", str(tmp_path / name)])
     conf = json.loads((tmp_path / "trained" / "checkpoints" / "fit" / "config.json").read_text())
     assert conf["fit_check"]["steps"] == 60 and conf["distill"]["window"] == 4
     # --lr and --max-grad-norm replace the run's; --min-lr stays the run's
@@ -389,7 +389,6 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
     report = tmp_path / "loss.json"
     ckpts = [str(tmp_path / "untrained"), str(tmp_path / "trained")]
     loss = [
-        *script,
         "loss",
         "--run",
         str(run),
@@ -401,18 +400,22 @@ def test_fit_check_refits_a_runs_labels_and_scores_checkpoints_by_nearest_obstac
         "--batches",
         "8",
     ]
-    subprocess.run([*loss, "--out", str(report)], check=True)
+    fit_check.main([*loss, "--out", str(report)])
     rounds = json.loads(report.read_text())["rounds"]
     for r in ("0", "1"):
         before, after = (rounds[r]["loss"][c]["all"] for c in ckpts)
         assert np.isfinite(before) and after < before  # 60 steps of the fit lower the loss on its labels
         assert rounds[r]["shares"]["all"] == 1.0
-    bad = subprocess.run([*script, "fit", "--run", str(run), "--rounds", "3", "--steps", "1", "--out",
-                          str(tmp_path / "x")], capture_output=True, text=True)  # fmt: skip
-    assert bad.returncode == 2 and "round-0002.npz is missing" in bad.stderr and "Traceback" not in bad.stderr
-    bad = subprocess.run([*script, "fit", "--run", str(run), "--rounds", "2", "--steps", "1", "--lr", "0",
-                          "--out", str(tmp_path / "y")], capture_output=True, text=True)  # fmt: skip
-    assert bad.returncode == 2 and "learning_rate > 0" in bad.stderr and "Traceback" not in bad.stderr
+    capsys.readouterr()
+    for bad, says in (
+        (["--rounds", "3", "--steps", "1", "--out", str(tmp_path / "x")], "round-0002.npz is missing"),
+        (["--rounds", "2", "--steps", "1", "--lr", "0", "--out", str(tmp_path / "y")], "learning_rate > 0"),
+    ):
+        with pytest.raises(SystemExit) as exit_:
+            fit_check.main(["fit", "--run", str(run), *bad])
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2 and err.startswith("fit_check: error: ") and says in err, err
+        assert len(err.strip().splitlines()) == 1
 
 
 def test_removed_options_load_from_shipped_configs_and_refuse_a_resume(cfg, tmp_path, capsys):
@@ -491,7 +494,13 @@ def default_sigint():
 
 
 @pytest.mark.parametrize(
-    ("signame", "sigint"), [("SIGINT", "SIG_DFL"), ("SIGTERM", "SIG_DFL"), ("SIGTERM", "SIG_IGN")]
+    ("signame", "sigint"),
+    # SIGTERM with SIGINT at its default: slow since issue 54 (SIGTERM stays, in the harder case)
+    [
+        ("SIGINT", "SIG_DFL"),
+        pytest.param("SIGTERM", "SIG_DFL", marks=pytest.mark.slow),
+        ("SIGTERM", "SIG_IGN"),
+    ],
 )
 def test_ctrl_c_during_a_collection_exits_130_with_one_line_and_the_run_resumes(tmp_path, signame, sigint):
     """Ctrl-C, and SIGTERM (``kill PID``) alike: the run stops at the next safe point, saved; SIGTERM

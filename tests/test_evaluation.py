@@ -304,7 +304,8 @@ def test_float64_policy_follows_float32_and_gives_the_same_rollouts_with_narrowe
     with pytest.raises(ConfigError, match="--precision 'half' is invalid"):
         evaluate("apf", "test-1", episodes=1, precision="half")
     # the same episodes with torch's kernels held to scalar code: float64 gives identical rollouts
-    # (of a saved network: an untrained one's initial weights are drawn by those kernels too)
+    # (of a saved network: an untrained one's initial weights are drawn by those kernels too). Six
+    # episodes (16 before issue 54: 45 s on the shared 2-core machine, most of it scalar kernels)
     from pathlib import Path
 
     shipped = Path(__file__).resolve().parents[1] / "models" / "mf-dagger5"
@@ -315,7 +316,7 @@ def test_float64_policy_follows_float32_and_gives_the_same_rollouts_with_narrowe
     ):
         out = tmp_path / f"eval-{len(runs)}.json"
         cmd = [sys.executable, "-m", "marineformer.cli", "eval", "--method", "mf-dagger", "--checkpoint",
-               str(shipped), "--test-set", "test-2", "--episodes", "16", "--precision", "float64", "--out",
+               str(shipped), "--test-set", "test-2", "--episodes", "6", "--precision", "float64", "--out",
                str(out)]  # fmt: skip
         subprocess.run(cmd, check=True, env={**os.environ, **env}, capture_output=True)
         rep = json.loads(out.read_text())

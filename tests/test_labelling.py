@@ -47,7 +47,11 @@ def _same_run(a, b) -> None:
     assert all(torch.equal(sa[k], sb[k]) for k in sa), "the students differ"
 
 
+@pytest.mark.slow
 def test_two_ray_label_workers_give_the_labels_and_student_of_one_in_process(tmp_path):
+    """Slow since issue 54 (36 s, most of it starting Ray and its workers): the default tier keeps what
+    makes the labels the same on any worker count, a chunk that is a function of its numbers only
+    (below), and a sweep on Ray (tests/test_sweep.py)."""
     one = distill(tmp_path / "one", cfg=CHUNKED, seed=1, progress=False)
     two = distill(tmp_path / "two", cfg=dataclasses.replace(CHUNKED, label_workers=2), seed=1, progress=False)
     _same_run(one, two)
@@ -156,7 +160,11 @@ def _weights(run: Path) -> dict[str, torch.Tensor]:
     return load_file(str(run / rel / "model.safetensors"))
 
 
+@pytest.mark.slow
 def test_a_recipe_killed_with_sigkill_in_a_collection_and_in_a_fit_resumes_to_the_same_student(tmp_path):
+    """Four runs of the CLI (one whole, one killed twice and resumed). Slow since issue 54 (40 s): the
+    default tier keeps a run killed inside a fit (tests/test_distill.py) and a chunked collection
+    stopped and resumed (test_distill's Ctrl-C tests)."""
     whole = tmp_path / "whole"
     proc = _cli(whole)
     out, _ = proc.communicate(timeout=400)

@@ -206,13 +206,24 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+def _run(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
+    """``marineformer train ARGS --no-progress`` in this process (the function ``python -m marineformer``
+    runs, without the start of a process: issue 54): its exit status and stderr."""
+    from marineformer.cli import main
+
+    code = main(["train", *args, "--no-progress"])
+    return code, capsys.readouterr().err
+
+
 @pytest.mark.parametrize("algo", ["sac", "td3"])
-def test_train_recipe_resumes_and_loads_as_its_method(tmp_path: Path, algo: str) -> None:
+def test_train_recipe_resumes_and_loads_as_its_method(
+    tmp_path: Path, algo: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     recipe = tmp_path / "tiny.toml"
     recipe.write_text(TINY.format(algo=algo))
     out = tmp_path / "run"
-    proc = _cli("--config", str(recipe), "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
+    code, err = _run(capsys, "--config", str(recipe), "--out", str(out))
+    assert code == 0, err
     cfg = json.loads(
         (out / json.loads((out / "latest.json").read_text())["checkpoint"] / "config.json").read_text()
     )
@@ -220,13 +231,11 @@ def test_train_recipe_resumes_and_loads_as_its_method(tmp_path: Path, algo: str)
     assert cfg["demonstrations"]["episodes"] == 2 and cfg["recipe"]["file"] == str(recipe)
     demos_before = (out / "demos.safetensors").stat().st_mtime_ns
     # an existing --out without --resume refuses and keeps the run
-    again = _cli("--config", str(recipe), "--out", str(out))
-    assert (
-        again.returncode == 2 and "--resume" in again.stderr and len(again.stderr.strip().splitlines()) == 1
-    )
+    code, err = _run(capsys, "--config", str(recipe), "--out", str(out))
+    assert code == 2 and "--resume" in err and len(err.strip().splitlines()) == 1
     # --resume keeps the recorded recipe and extends it with --steps; the demonstrations are reused
-    more = _cli("--resume", str(out), "--steps", "320")
-    assert more.returncode == 0, more.stderr
+    code, err = _run(capsys, "--resume", str(out), "--steps", "320")
+    assert code == 0, err
     cfg2 = json.loads(
         (out / json.loads((out / "latest.json").read_text())["checkpoint"] / "config.json").read_text()
     )
@@ -241,19 +250,23 @@ def test_train_recipe_resumes_and_loads_as_its_method(tmp_path: Path, algo: str)
     assert pol.act(obs).shape == (2, 2)
 
 
-def test_recipe_errors_name_what_to_fix(tmp_path: Path) -> None:
+def test_recipe_errors_name_what_to_fix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The first through ``python -m marineformer`` (the process's exit status and stderr), the others
+    in this process (the same function, issue 54)."""
     recipe = tmp_path / "bad.toml"
     recipe.write_text(TINY.format(algo="sac") + "\n[offpolicy.extra]\n")
+    proc = _cli("--config", str(recipe), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2, proc.stderr
+    assert "unknown keys ['extra']" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     for args, message in [
-        (["--config", str(recipe)], "unknown keys ['extra']"),
         (["--config", str(tmp_path / "none.toml")], "does not exist"),
         (["--algo", "sac", "--set", "offpolicy.batch=0"], "offpolicy.batch=0 is out of range"),
         (["--algo", "sac", "--set", "offpolicy.batch=many"], "offpolicy.batch='many' should be an integer"),
         (["--algo", "sac", "--set", "batch=3"], "TABLE.KEY=VALUE"),
     ]:
-        proc = _cli(*args, "--out", str(tmp_path / "o"))
-        assert proc.returncode == 2, proc.stderr
-        assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        code, err = _run(capsys, *args, "--out", str(tmp_path / "o"))
+        assert code == 2, err
+        assert message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o").exists()
 
 

@@ -1,4 +1,7 @@
-"""``marineformer sweep``: trials on a local Ray, their markers and table, resume, bad input."""
+"""``marineformer sweep``: trials on a local Ray, their markers and table, resume, bad input.
+
+Issue 54 made the end-to-end test smaller (one Ray start instead of two: the killed trial is made by
+the trial function without Ray before the sweep), with the same checks."""
 
 from __future__ import annotations
 
@@ -66,18 +69,42 @@ def _files(run: Path) -> dict[str, int]:
 
 
 def test_sweep_runs_resumes_and_never_reruns_a_done_trial(tmp_path: Path) -> None:
+    """One sweep on a local Ray in which one trial starts anew and another resumes a run killed during
+    its training (made beforehand by the trial function itself, without Ray, then set back to its first
+    checkpoint as a kill leaves it); then the same sweep again, which reruns nothing (issue 54: one Ray
+    start instead of two, the same checks)."""
     pytest.importorskip("ray")
+    from marineformer.train.sweep import load_sweep, prepare_sweep_dir, run_trial, trial_specs
+
     cfg = _write(tmp_path)
     out = tmp_path / "sweep"
+    runs = [out / "base-seed0", out / "base-seed1"]
+    sweep = load_sweep(cfg)
+    prepare_sweep_dir(sweep, out)
+    spec = next(s for s in trial_specs(sweep, out) if s["seed"] == 1)
+    first = run_trial(spec)  # what the trial's Ray task runs, here in this process
+    assert first["status"] == "done" and first["action"] == "new", first
+    # a sweep killed during seed 1's training: no done.json, no eval, latest.json at the first checkpoint
+    killed = runs[1]
+    (killed / "done.json").unlink()
+    (killed / "eval-val-1.json").unlink()
+    latest = json.loads((killed / "latest.json").read_text())
+    assert latest["checkpoint"].endswith("192")
+    (killed / "latest.json").write_text(
+        json.dumps({"checkpoint": latest["checkpoint"].replace("192", "096")})
+    )
+
     proc = _sweep(cfg, out)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    runs = [out / "base-seed0", out / "base-seed1"]
+    assert "0 done, 1 to resume, 1 new" in proc.stdout
     for seed, run in enumerate(runs):
         done = json.loads((run / "done.json").read_text())
         assert done["seed"] == seed and done["method"] == "mf-sac" and done["num_timesteps"] == 192
+        assert done["action"] == ("new", "resumed")[seed]
         report = json.loads((run / "eval-val-1.json").read_text())
         assert report["test_set"] == "val-1" and report["summary"]["episodes"] == 2
         assert done["evals"]["val-1"]["success_rate"] == report["summary"]["success_rate"]
+    assert "train --resume" in (out / "logs" / "base-seed1.log").read_text()
     table = json.loads((out / "sweep.json").read_text())
     assert [(t["name"], t["status"]) for t in table["trials"]] == [
         ("base-seed0", "done"),
@@ -94,26 +121,7 @@ def test_sweep_runs_resumes_and_never_reruns_a_done_trial(tmp_path: Path) -> Non
     assert again.returncode == 0, again.stdout + again.stderr
     assert "2 done, 0 to resume, 0 new" in again.stdout and "running" not in again.stdout
     assert [_files(run) for run in runs] == before
-
-    # a sweep killed during seed 1's training: no done.json, no eval, latest.json at the first checkpoint
-    killed = runs[1]
-    (killed / "done.json").unlink()
-    (killed / "eval-val-1.json").unlink()
-    latest = json.loads((killed / "latest.json").read_text())
-    assert latest["checkpoint"].endswith("192")
-    (killed / "latest.json").write_text(
-        json.dumps({"checkpoint": latest["checkpoint"].replace("192", "096")})
-    )
-    third = _sweep(cfg, out)
-    assert third.returncode == 0, third.stdout + third.stderr
-    assert "1 done, 1 to resume, 0 new" in third.stdout
-    done = json.loads((killed / "done.json").read_text())
-    assert done["action"] == "resumed" and done["num_timesteps"] == 192
-    assert (killed / "eval-val-1.json").is_file()
-    assert "train --resume" in (out / "logs" / "base-seed1.log").read_text()
-    assert _files(runs[0]) == before[0]
-    table = json.loads((out / "sweep.json").read_text())
-    assert all(t["status"] == "done" for t in table["trials"])
+    assert json.loads((out / "sweep.json").read_text())["trials"] == table["trials"]
 
 
 def _error(capsys: pytest.CaptureFixture[str], *argv: str) -> str:

@@ -74,7 +74,10 @@ def _run_episodes(
     return bag, report
 
 
-@pytest.mark.parametrize(("policy", "shield"), [("mpc", ""), ("apf", "mpc")])
+# model:=mpc alone: slow since issue 54 (the shield's case, which plans with the MPC too, stays)
+@pytest.mark.parametrize(
+    ("policy", "shield"), [pytest.param("mpc", "", marks=pytest.mark.slow), ("apf", "mpc")]
+)
 def test_lockstep_mpc_and_shield_reproduce_marineformer_eval(
     ros_install: Path, domain_id: int, tmp_path: Path, policy: str, shield: str
 ) -> None:
@@ -93,7 +96,11 @@ def test_lockstep_mpc_and_shield_reproduce_marineformer_eval(
 
 @pytest.mark.parametrize(
     ("policy", "shield", "precision"),
-    [("default", "", "float32"), ("models/mf-dagger5", "mpc", "float32"), ("default", "", "float64")],
+    [
+        ("default", "", "float32"),
+        pytest.param("models/mf-dagger5", "mpc", "float32", marks=pytest.mark.slow),  # slow: issue 54
+        pytest.param("default", "", "float64", marks=pytest.mark.slow),
+    ],
     ids=["default-traced", "default-shield", "default-float64"],
 )
 def test_run_episodes_check_holds_for_a_learned_policy(
@@ -554,7 +561,10 @@ def test_policy_node_answers_a_restarted_simulator(
         assert _wait_topic(node, ex, lambda: answered(early), 10.0)
 
 
-@pytest.mark.parametrize("lock_step", [True, False], ids=["lock-step", "free-running"])
+# free-running: slow since issue 54 (about 40 s: two simulators in real time); lock-step stays
+@pytest.mark.parametrize(
+    "lock_step", [True, pytest.param(False, marks=pytest.mark.slow)], ids=["lock-step", "free-running"]
+)
 def test_a_restarted_simulator_is_driven_from_its_first_step(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path, lock_step: bool
 ) -> None:
@@ -611,6 +621,7 @@ def test_a_restarted_simulator_is_driven_from_its_first_step(
             assert own >= 0.9 * steps, ends
 
 
+@pytest.mark.slow  # issue 54: the two boats' namespaces stay in the default tier
 def test_two_boats_under_use_sim_time_see_one_clock(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path
 ) -> None:
@@ -726,6 +737,7 @@ def test_recorder_closes_bag_on_sigterm(ros_install: Path, ros_env: dict[str, st
     assert counts["/usv/odom"] > 5 and counts["/clock"] > 5 and counts["/usv/markers"] >= 1
 
 
+@pytest.mark.slow  # issue 54: the recorder's clean close on SIGTERM stays in the default tier
 def test_recorder_killed_outright_loses_at_most_a_second(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path
 ) -> None:

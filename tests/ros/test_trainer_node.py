@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import ros_helpers as rh
 
 import marineformer
@@ -26,6 +27,7 @@ def _run(ros_install: Path, ros_env: dict[str, str], params: dict[str, object], 
     return text
 
 
+@pytest.mark.slow  # issue 54: bags mode stays in the default tier with labels:=mpc
 def test_trainer_node_bags_mode_clones_the_recorded_commands(ros_install, ros_env, tmp_path):
     out = tmp_path / "bc"
     params = {"mode": "bags", "bags": str(DEMO_BAG), "epochs": 120, "arch": "mlp", "out": str(out)}

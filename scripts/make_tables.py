@@ -34,6 +34,7 @@ MODELS = ROOT / "models"
 # model card, models/<name>/README.md): the paper trains every MarineFormer row from scratch, ours but
 # one start from the distilled student models/mf-dagger5. "{steps}": the env steps its run took
 # (models/<name>/report.json).
+# fmt: off
 ROWS = [
     ("APF", "apf", None, 62, 201.84, 60, 195.23),
     ("ORCA", "orca", None, 7, 112.46, 5, 105.57),
@@ -42,111 +43,30 @@ ROWS = [
     ("M-A-IQN (from scratch, {steps} env steps)", "m-a-iqn", "models/m-a-iqn", 70, 60.73, 70, 94.28),
     ("M-AC-IQN (from scratch, {steps} env steps)", "m-ac-iqn", "models/m-ac-iqn", 75, 87.59, 73, 74.91),
     ("M-SAC (from scratch, {steps} env steps)", "m-sac", "models/m-sac", 81, 86.69, 77, 86.36),
-    (
-        "M-AC-IQN + velocity (from scratch, {steps} env steps)",
-        "m-ac-iqn-vel",
-        "models/m-ac-iqn-vel",
-        81,
-        77.02,
-        74,
-        62.85,
-    ),
-    (
-        "M-SAC + velocity (from scratch, {steps} env steps)",
-        "m-sac-vel",
-        "models/m-sac-vel",
-        80,
-        82.28,
-        76,
-        81.21,
-    ),
-    (
-        "M-A-IQN + velocity (from scratch, {steps} env steps)",
-        "m-a-iqn-vel",
-        "models/m-a-iqn-vel",
-        82,
-        45.39,
-        78,
-        49.66,
-    ),
-    (
-        "M-DQN + velocity (from scratch, {steps} env steps)",
-        "m-dqn-vel",
-        "models/m-dqn-vel",
-        83,
-        48.85,
-        73,
-        49.22,
-    ),
+    ("M-AC-IQN + velocity (from scratch, {steps} env steps)", "m-ac-iqn-vel", "models/m-ac-iqn-vel", 81, 77.02, 74, 62.85),
+    ("M-SAC + velocity (from scratch, {steps} env steps)", "m-sac-vel", "models/m-sac-vel", 80, 82.28, 76, 81.21),
+    ("M-A-IQN + velocity (from scratch, {steps} env steps)", "m-a-iqn-vel", "models/m-a-iqn-vel", 82, 45.39, 78, 49.66),
+    ("M-DQN + velocity (from scratch, {steps} env steps)", "m-dqn-vel", "models/m-dqn-vel", 83, 48.85, 73, 49.22),
     # not in the paper: receding-horizon planning on the observation alone (marineformer.baselines.mpc)
     ("MPC (not in the paper)", "mpc", None, None, None, None, None),
     ("PPO+GRU (from scratch, {steps} env steps)", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
     # the paper's own recipe: PPO from scratch at its 8e7 env steps with the authors' PPO settings
     # (configs/mf-ppo-scratch.toml); "not yet run" until models/mf-ppo-scratch holds its reports
-    (
-        "MF-PPO (from scratch, 8e7 steps: the paper's recipe)",
-        "mf-ppo",
-        "models/mf-ppo-scratch",
-        91,
-        61.47,
-        87,
-        61.93,
-    ),
+    ("MF-PPO (from scratch, 8e7 steps: the paper's recipe)", "mf-ppo", "models/mf-ppo-scratch", 91, 61.47, 87, 61.93),
     # PPO from the distilled student with a decaying cloning term toward MPC demonstrations (configs/mf-ppo-dapg.toml)
     ("MF-PPO (from the MF-DAgger student mf-dagger5, DAPG)", "mf-ppo", "models/mf-ppo", 91, 61.47, 87, 61.93),
     # off-policy from the same student, half of every batch the MPC's episodes (configs/mf-sac.toml, mf-td3.toml)
-    (
-        "MF-SAC (from the MF-DAgger student mf-dagger5, MPC demonstrations)",
-        "mf-sac",
-        "models/mf-sac",
-        93,
-        58.51,
-        87,
-        59.53,
-    ),
-    (
-        "MF-TD3 (from the MF-DAgger student mf-dagger5, TD3+BC on MPC demonstrations)",
-        "mf-td3",
-        "models/mf-td3",
-        92,
-        60.28,
-        86,
-        61.37,
-    ),
+    ("MF-SAC (from the MF-DAgger student mf-dagger5, MPC demonstrations)", "mf-sac", "models/mf-sac", 93, 58.51, 87, 59.53),
+    ("MF-TD3 (from the MF-DAgger student mf-dagger5, TD3+BC on MPC demonstrations)", "mf-td3", "models/mf-td3", 92, 60.28, 86, 61.37),
     # not in the paper: MarineFormer imitating the privileged planner (DAgger, `marineformer distill`): the best
     # student on the validation sets (the earlier students' rows are in docs/experiments.md)
-    (
-        "MF-DAgger (DAgger from the sensor-level planner; not in the paper)",
-        "mf-dagger",
-        "models/mf-dagger-long",
-        None,
-        None,
-        None,
-        None,
-    ),
+    ("MF-DAgger (DAgger from the sensor-level planner; not in the paper)", "mf-dagger", "models/mf-dagger-long", None, None, None, None),
     # not in the paper: a learned policy drives, the MPC's model checks its action near obstacles.
     # MF-DAgger (models/mf-dagger-long) is the best MarineFormer on the validation sets (the validation table)
-    (
-        "MF-DAgger + MPC shield (not in the paper)",
-        "mf-dagger",
-        "models/mf-dagger-long",
-        None,
-        None,
-        None,
-        None,
-        "mpc",
-    ),
-    (
-        "MF-PPO + MPC shield (the DAPG row's policy; not in the paper)",
-        "mf-ppo",
-        "models/mf-ppo",
-        None,
-        None,
-        None,
-        None,
-        "mpc",
-    ),
+    ("MF-DAgger + MPC shield (not in the paper)", "mf-dagger", "models/mf-dagger-long", None, None, None, None, "mpc"),
+    ("MF-PPO + MPC shield (the DAPG row's policy; not in the paper)", "mf-ppo", "models/mf-ppo", None, None, None, None, "mpc"),
 ]
+# fmt: on
 # rows that render as "not yet run" (with how to run them) until their reports exist
 PENDING = {
     "models/mf-ppo-scratch": "not yet run: `marineformer train --config configs/mf-ppo-scratch.toml --out "

@@ -1,4 +1,7 @@
-"""Device and compile settings of distill and eval: CPU paths run here, CUDA-only ones skip with their reason."""
+"""Device and compile settings of distill and eval: CPU paths run here, CUDA-only ones skip with their reason.
+
+The CUDA ones are marked ``cuda`` (``scripts/gpu_check.sh`` runs them on a GPU machine); the compiled
+fit is marked ``slow`` (issue 54)."""
 
 from __future__ import annotations
 
@@ -46,18 +49,24 @@ def test_compile_on_a_torch_without_it_or_without_a_compiler_is_refused_naming_t
 
 
 @pytest.mark.skipif(not NO_CUDA, reason="this machine has CUDA: the refusal is for machines without it")
-def test_cuda_is_refused_in_one_line_where_torch_sees_none(tmp_path):
+def test_cuda_is_refused_in_one_line_where_torch_sees_none(tmp_path, capsys):
     with pytest.raises(ConfigError, match=r"run\.device='cuda': torch .* sees no CUDA device"):
         resolve_device("cuda")
-    for cmd in (
-        ["eval", "--method", "mf-dagger", "--test-set", "val-1", "--episodes", "2", "--device", "cuda"],
-        ["distill", "--out", str(tmp_path / "d"), "--rounds", "1", "--device", "cuda"],
-    ):
-        p = subprocess.run([sys.executable, "-m", "marineformer", *cmd], capture_output=True, text=True)
-        assert p.returncode == 2, p.stderr
-        lines = p.stderr.strip().splitlines()
-        assert len(lines) == 1 and "sees no CUDA device" in lines[0], p.stderr
+    # distill through python -m marineformer; eval by the same function in this process (issue 54)
+    cmd = ["distill", "--out", str(tmp_path / "d"), "--rounds", "1", "--device", "cuda"]
+    p = subprocess.run([sys.executable, "-m", "marineformer", *cmd], capture_output=True, text=True)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "sees no CUDA device" in lines[0], p.stderr
     assert not (tmp_path / "d").exists()  # refused before any work
+    from marineformer.cli import main
+
+    assert (
+        main(["eval", "--method", "mf-dagger", "--test-set", "val-1", "--episodes", "2", "--device", "cuda"])
+        == 2
+    )
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "sees no CUDA device" in lines[0], lines
 
 
 def test_distill_on_cpu_or_auto_is_the_default_run_bit_for_bit(tmp_path):
@@ -67,7 +76,10 @@ def test_distill_on_cpu_or_auto_is_the_default_run_bit_for_bit(tmp_path):
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
+@pytest.mark.slow
 def test_a_compiled_fit_follows_the_eager_one(tmp_path):
+    """torch.compile of the student's fit gives the eager fit's labels, loss and weights. Slow since
+    issue 54 (162-213 s on a 2-core machine, nearly all of it compiling): ``-m slow`` runs it."""
     eager = distill(tmp_path / "eager", cfg=dataclasses.replace(TINY, rounds=1), seed=3, progress=False)
     comp = distill(
         tmp_path / "comp", cfg=dataclasses.replace(TINY, rounds=1), seed=3, progress=False, compile=True
@@ -78,6 +90,7 @@ def test_a_compiled_fit_follows_the_eager_one(tmp_path):
     assert max(float((sa[k] - sb[k]).abs().max()) for k in sa) < 1e-4
 
 
+@pytest.mark.cuda
 @pytest.mark.skipif(NO_CUDA, reason="needs a CUDA device (torch sees none here)")
 def test_a_student_fitted_on_cuda_evaluates_on_the_cpu_with_the_same_actions(tmp_path):
     run = distill(tmp_path / "gpu", cfg=TINY, seed=3, progress=False, device="cuda")

@@ -304,7 +304,8 @@ def test_float64_policy_follows_float32_and_gives_the_same_rollouts_with_narrowe
     with pytest.raises(ConfigError, match="--precision 'half' is invalid"):
         evaluate("apf", "test-1", episodes=1, precision="half")
     # the same episodes with torch's kernels held to scalar code: float64 gives identical rollouts
-    # (of a saved network: an untrained one's initial weights are drawn by those kernels too)
+    # (of a saved network: an untrained one's initial weights are drawn by those kernels too). Six
+    # episodes (16 before issue 54: 45 s on the shared 2-core machine, most of it scalar kernels)
     from pathlib import Path
 
     shipped = Path(__file__).resolve().parents[1] / "models" / "mf-dagger5"
@@ -315,7 +316,7 @@ def test_float64_policy_follows_float32_and_gives_the_same_rollouts_with_narrowe
     ):
         out = tmp_path / f"eval-{len(runs)}.json"
         cmd = [sys.executable, "-m", "marineformer.cli", "eval", "--method", "mf-dagger", "--checkpoint",
-               str(shipped), "--test-set", "test-2", "--episodes", "16", "--precision", "float64", "--out",
+               str(shipped), "--test-set", "test-2", "--episodes", "6", "--precision", "float64", "--out",
                str(out)]  # fmt: skip
         subprocess.run(cmd, check=True, env={**os.environ, **env}, capture_output=True)
         rep = json.loads(out.read_text())
@@ -461,6 +462,7 @@ def test_plot_episode_marks_where_and_with_what_the_usv_collided():
 def test_draw_episodes_makes_one_panel_per_episode_under_one_flow_colour_bar():
     import matplotlib.pyplot as plt
 
+    from marineformer.errors import ConfigError
     from marineformer.evaluation.plots import EpisodeRecord, draw_episodes, record_episode
     from marineformer.sim.render import Layout
 
@@ -497,6 +499,15 @@ def test_draw_episodes_makes_one_panel_per_episode_under_one_flow_colour_bar():
         assert len(labels) == len(set(labels))  # one legend for the figure, each entry once
     finally:
         plt.close(fig)
+    fig = draw_episodes(recs[:2] * 3, rows=2)  # six panels in two rows (the demo's figure)
+    try:
+        panels = [a for a in fig.axes if a.get_label() != "<colorbar>"]
+        grid = {(a.get_subplotspec().rowspan.start, a.get_subplotspec().colspan.start) for a in panels}
+        assert len(panels) == 6 and grid == {(r, c) for r in range(2) for c in range(3)}
+    finally:
+        plt.close(fig)
+    with pytest.raises(ConfigError, match=r"rows=3 for 2 episodes: give 1\.\.2"):
+        draw_episodes(recs[:2], rows=3)
 
 
 def test_the_evaluation_cost_bench_times_the_default_policy_the_shield_and_the_mpc_on_one_set(tmp_path):

@@ -60,7 +60,7 @@ from marineformer.mapping.statics import StaticMap, StaticMapParams
 from marineformer.mapping.tracks import FORECASTS, TrackTable, forecast_cv, forecast_orca
 
 if TYPE_CHECKING:
-    from marineformer.policies.registry import BatchPolicy
+    from marineformer.protocols import BatchPolicy
 from marineformer.sim.sensors import nearest_obstacle_distances
 from marineformer.sim.world import NO_GRID, world_params
 

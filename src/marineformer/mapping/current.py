@@ -38,6 +38,7 @@ import numpy as np
 import marineformer.sim._jitcache  # noqa: F401  (numba cache keyed by all kernel sources; before any njit)
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
+from marineformer.mapping.cells import CellSet
 
 __all__ = ["CurrentMap", "CurrentMapParams", "MapField"]
 
@@ -215,15 +216,19 @@ class CurrentMap:
     # -- state ----------------------------------------------------------------------------------
     def reset(self) -> None:
         self.n = 0
-        self._keys: set[tuple[int, int]] = set()
+        self._cells_taken = CellSet(self.p.cell, self._pts.shape[0])
         self.theta = np.zeros(2)
         self.rms = math.inf  # RMS residual (m/s) of the fit on the kept samples
         self.lam = 1e-3
         self.rejected = 0  # samples dropped as NaN / out of range
-        self.dropped = 0  # samples past max_samples
         self.steps = 0
         self._stall = 0  # steps to wait before the next discovery after a failed one
         self._last = np.zeros(2)
+
+    @property
+    def dropped(self) -> int:
+        """Samples refused once ``max_samples`` were kept."""
+        return self._cells_taken.dropped
 
     @property
     def n_singularities(self) -> int:
@@ -248,17 +253,10 @@ class CurrentMap:
         ok = np.isfinite(vec).all(axis=1) & (np.hypot(vec[:, 0], vec[:, 1]) <= self.p.max_speed)
         self.rejected += int((~ok).sum())
         self._last = np.array([x, y])
-        keys = np.floor(pts / self.p.cell).astype(np.int64)
         added = 0
-        cap = self._pts.shape[0]
         for j in np.flatnonzero(ok):
-            key = (int(keys[j, 0]), int(keys[j, 1]))
-            if key in self._keys:
+            if not self._cells_taken.claim(pts[j, 0], pts[j, 1]):
                 continue
-            if self.n >= cap:
-                self.dropped += 1
-                continue
-            self._keys.add(key)
             self._pts[self.n] = pts[j]
             self._w[self.n, 0] = vec[j, 0]
             self._w[self.n, 1] = -vec[j, 1]

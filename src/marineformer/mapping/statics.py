@@ -22,6 +22,7 @@ import numpy as np
 
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
+from marineformer.mapping.cells import CellSet
 
 __all__ = ["StaticMap", "StaticMapParams"]
 
@@ -83,12 +84,11 @@ class StaticMap:
 
     def reset(self) -> None:
         self.n = 0
-        self._keys: set[tuple[int, int]] = set()
+        self._cells_taken = CellSet(self.p.point_cell, self._pts.shape[0])
         self._clusters: list[_Cluster] = []
         self._free_a: list[np.ndarray] = []  # free beam segments, one (B, 2) array of starts / ends per step
         self._free_b: list[np.ndarray] = []
         self.rejected = 0  # scans dropped as NaN / out of range
-        self.dropped = 0  # returns past max_points
         self.steps = 0
 
     # -- input ----------------------------------------------------------------------------------
@@ -119,18 +119,9 @@ class StaticMap:
         self._free_a.append(np.repeat(o[None], d.shape[0], 0))
         self._free_b.append(o + free_len[:, None] * d)
         added = 0
-        cap = self._pts.shape[0]
         for b in np.flatnonzero(hit):
-            key = (
-                int(math.floor(ends[b, 0] / self.p.point_cell)),
-                int(math.floor(ends[b, 1] / self.p.point_cell)),
-            )
-            if key in self._keys:
+            if not self._cells_taken.claim(ends[b, 0], ends[b, 1]):
                 continue
-            if self.n >= cap:
-                self.dropped += 1
-                continue
-            self._keys.add(key)
             self._pts[self.n] = ends[b]
             self._dir[self.n] = d[b]
             self._join(self.n)
@@ -234,6 +225,11 @@ class StaticMap:
         if not cen:
             return np.zeros((0, 2)), np.zeros(0)
         return np.ascontiguousarray(np.concatenate(cen)), np.ascontiguousarray(np.concatenate(rad))
+
+    @property
+    def dropped(self) -> int:
+        """Returns refused once ``max_points`` were kept."""
+        return self._cells_taken.dropped
 
     @property
     def n_fitted(self) -> int:

@@ -95,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
             "overrides": kw, "summary": summary}  # fmt: skip
     print(json.dumps(head))
     if args.out:  # a report `marineformer compare` reads (paired by episode index)
-        report = head | {"method": "mpc", "test_set": args.set, "start": 0, "episodes": results}
+        # "precision" as `marineformer eval` records it for the MPC (which plans in float64 whatever it says)
+        report = head | {"method": "mpc", "test_set": args.set, "start": 0, "precision": "float32", "episodes": results}
         write_report(args.out, report)
     return 0
 

@@ -15,7 +15,13 @@ from marineformer.evaluation.episodes import evaluate
 from marineformer.sim.env import MarineNavEnv
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-SHIPPED = sorted(p for p in MODELS.glob("*") if (p / "config.json").exists())
+SHIPPED = sorted(
+    p
+    for p in MODELS.glob("*")
+    if (p / "config.json").exists()
+    # models/forecaster is the MPC's traffic forecaster, not a policy (tests/test_mapping.py)
+    and json.loads((p / "config.json").read_text()).get("kind") != "forecaster"
+)
 FILES = (
     "config.json",
     "model.safetensors",

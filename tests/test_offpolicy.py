@@ -279,6 +279,13 @@ def test_shipped_recipes_parse() -> None:
     assert len(recipes) >= 14  # the MarineFormer recipes (one a distill recipe) and Lin et al.'s eight
     for path in recipes:
         r = load_recipe(path)
+        if "forecaster" in r:  # configs/forecaster.toml: the MPC's traffic forecaster (marineformer forecaster)
+            from marineformer.mapping.forecaster import ForecasterConfig
+            from marineformer.train.forecaster import ForecasterTrainConfig
+
+            build_dataclass(ForecasterConfig, "forecaster", r["forecaster"])
+            build_dataclass(ForecasterTrainConfig, "train", r["train"])
+            continue
         algo = r["run"].get("algo")
         if algo is None:  # a distill recipe (configs/mf-dagger.toml)
             from marineformer.train.cli import recipe_configs

@@ -5,4 +5,5 @@
     lock_step: false
     diagnostics: true       # also record /diagnostics
     markers: true           # also record <ns>/markers
+    maps: true              # also record the policy node's maps (<ns>/current_map, static_map, forecasts)
     flush_period: 0.5       # s: at most this much is lost if the recorder is killed

@@ -17,7 +17,8 @@ only when it is full: a killed recorder left an empty file.)
 Parameters: output (bag directory, must not exist; default bags/rec-<time>), flush_period (s),
 lock_step (reliable sensor subscriptions, as the lock-step simulator
 publishes; otherwise best effort), diagnostics (also record /diagnostics),
-markers (also record <ns>/markers).
+markers (also record <ns>/markers), maps (also record the policy node's map topics
+<ns>/current_map, <ns>/static_map, <ns>/forecasts).
 """
 
 from __future__ import annotations
@@ -59,6 +60,9 @@ class RecorderNode(Node):
         declare(self, "diagnostics", True, "also record /diagnostics")
         declare(self, "markers", True, "also record <ns>/markers")
         declare(
+            self, "maps", True, "also record the policy node's maps (<ns>/current_map, static_map, forecasts)"
+        )
+        declare(
             self,
             "flush_period",
             0.5,
@@ -76,7 +80,9 @@ class RecorderNode(Node):
             raise FileExistsError(f"bag {self.path} exists already: choose another -p output:=…")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         ns = self.get_namespace()  # record this namespace's topics (and the global ones)
-        wanted = topics.recorded_topics(ns, diagnostics=bool(p("diagnostics").value))
+        wanted = topics.recorded_topics(
+            ns, diagnostics=bool(p("diagnostics").value), maps=bool(p("maps").value)
+        )
         if not bool(p("markers").value):
             wanted.pop(topics.topic(topics.MARKERS, ns))
         self.typestore = get_typestore(Stores.ROS2_JAZZY)

@@ -13,6 +13,11 @@ standard field of Odometry, whose twist is the ground velocity V_ego = V_cf +
 V_steer expressed in ``base_link`` (REP-105). It is a ``geometry_msgs/TwistStamped``
 in ``base_link`` with ``linear.x = v`` and every other component 0: the USV's
 velocity relative to the water.
+
+The policy node's maps (docs/spec.md §8a) go out as ``visualization_msgs/MarkerArray`` in ``map``,
+one topic each under its namespace (:data:`MAP_TOPICS`): ``current_map`` (arrows of the mapped
+current around the USV), ``static_map`` (a cylinder per disc of the static map), ``forecasts`` (a
+line strip per tracked obstacle's forecast).
 """
 
 from __future__ import annotations
@@ -30,6 +35,10 @@ __all__ = [
     "CMD",
     "EPISODE",
     "MARKERS",
+    "CURRENT_MAP",
+    "STATIC_MAP",
+    "FORECASTS",
+    "MAP_TOPICS",
     "CLOCK",
     "DIAGNOSTICS",
     "SENSOR_TOPICS",
@@ -53,12 +62,17 @@ GOAL = "goal"
 CMD = "cmd"
 EPISODE = "episode"
 MARKERS = "markers"
+CURRENT_MAP = "current_map"  # the policy node's current map: arrows (m/s) around the USV
+STATIC_MAP = "static_map"  # its static-obstacle map: one cylinder per disc
+FORECASTS = "forecasts"  # the tracked obstacles' forecasts: one line strip each
 # global names
 CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
 
 #: the per-step observation topics; one control step is complete when all carry its stamp
 SENSOR_TOPICS = (ODOM, WATER_SPEED, SONAR, OBSTACLES, FLOW)
+#: the policy node's map topics (MarkerArray, ``map`` frame)
+MAP_TOPICS = (CURRENT_MAP, STATIC_MAP, FORECASTS)
 
 #: ROS 2 type names (``pkg/msg/Type``, the schema names rosbag2 uses)
 MSG_TYPES: dict[str, str] = {
@@ -71,6 +85,9 @@ MSG_TYPES: dict[str, str] = {
     CMD: "geometry_msgs/msg/TwistStamped",
     EPISODE: "std_msgs/msg/String",
     MARKERS: "visualization_msgs/msg/MarkerArray",
+    CURRENT_MAP: "visualization_msgs/msg/MarkerArray",
+    STATIC_MAP: "visualization_msgs/msg/MarkerArray",
+    FORECASTS: "visualization_msgs/msg/MarkerArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
@@ -93,9 +110,14 @@ def topic(name: str, namespace: str = DEFAULT_NAMESPACE) -> str:
     return f"{ns}/{name}"
 
 
-def recorded_topics(namespace: str = DEFAULT_NAMESPACE, diagnostics: bool = True) -> dict[str, str]:
-    """Fully qualified name -> type name of what the recorder writes: every USV topic and /clock."""
+def recorded_topics(
+    namespace: str = DEFAULT_NAMESPACE, diagnostics: bool = True, maps: bool = True
+) -> dict[str, str]:
+    """Fully qualified name -> type name of what the recorder writes: every USV topic and /clock (the
+    policy node's map topics unless ``maps`` is false)."""
     names = [ODOM, WATER_SPEED, SONAR, OBSTACLES, FLOW, GOAL, CMD, EPISODE, MARKERS, CLOCK]
+    if maps:
+        names += list(MAP_TOPICS)
     if diagnostics:
         names.append(DIAGNOSTICS)
     return {topic(n, namespace): MSG_TYPES[n] for n in names}

@@ -54,10 +54,13 @@ def run(
     shield: str = "",
     namespace: str = "",
     precision: str = "float32",
+    mpc: str = "",
+    node_params: dict[str, object] | None = None,
 ) -> dict:
     """Run the episodes, record ``bag``; returns the bag evaluation report (``shield``: the policy
     node's ``shield`` parameter, "" for none; ``namespace``: every node's ``-r __ns:=…``, "" for /usv;
-    ``precision``: the node's, float32 or float64)."""
+    ``precision``: the node's, float32 or float64; ``mpc``: its ``mpc_params``, "" for the MPC's
+    defaults; ``node_params``: more of the policy node's parameters)."""
     install = install if install is not None else rosnodes.default_install()
     env = rosnodes.node_env(install, rosnodes.domain_id())
     logs.mkdir(parents=True, exist_ok=True)
@@ -83,6 +86,8 @@ def run(
                 "test_set": test_set,
                 "lock_step": True,
                 "precision": precision,
+                "mpc_params": mpc,
+                **(node_params or {}),
             },
             env,
             install,
@@ -133,12 +138,13 @@ def check_against_eval(
     shield: str = "",
     precision: str = "float32",
     traced: bool = True,
+    mpc: str = "",
 ) -> tuple[list[tuple[int, str, int]], list[tuple[int, str, int]]]:
     """(index, outcome, steps) of the core evaluation of the same episodes and of the bag ``report``.
 
     Like with like: the core episodes are driven by the policy the node acted with
-    (:func:`marineformer.policies.deployment.node_policy`: the same resolution, precision, traced forward and
-    shield), at batch 1 on one torch thread, as the node acts. So a float32 check is exact on this
+    (:func:`marineformer.policies.deployment.node_policy`: the same resolution, precision, traced forward,
+    shield and ``mpc_params``, ``mpc``), at batch 1 on one torch thread, as the node acts. So a float32 check is exact on this
     machine whatever its kernels (``marineformer eval``, at batch 64 on every core with the eager
     forward, rounds the last bits of a learned action otherwise and can end an episode otherwise);
     a float64 check (``--precision float64``) equals ``marineformer eval --precision float64`` on
@@ -151,7 +157,9 @@ def check_against_eval(
     from marineformer.policies.deployment import node_policy
     from marineformer.sim.scenes import fixed_scene
 
-    made = node_policy(policy, env_config_for(test_set), traced=traced, precision=precision, shield=shield)
+    made = node_policy(
+        policy, env_config_for(test_set), traced=traced, precision=precision, shield=shield, mpc=mpc
+    )
     idx = list(range(start, start + episodes))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the node's default (its `threads` parameter)
@@ -287,6 +295,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shield", default="", help="the policy node's safety shield: mpc (default: none)")
     ap.add_argument("--namespace", default="", help="every node's namespace (-r __ns:=…; default /usv)")
     ap.add_argument(
+        "--mpc-params",
+        default="",
+        help="the policy node's mpc_params: MPCParams overrides for --policy mpc and --shield mpc, e.g. "
+        "flow_model=map,static_model=map,forecast=learned (default: the MPC's defaults)",
+    )
+    ap.add_argument(
         "--precision",
         choices=("float32", "float64"),
         default="float32",
@@ -314,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
         shield=args.shield,
         namespace=args.namespace,
         precision=args.precision,
+        mpc=args.mpc_params,
     )
     print(format_episodes(report["episodes"]))
     s = report["summary"]
@@ -329,7 +344,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
     if args.check:
         want, got = check_against_eval(
-            report, args.test_set, args.start, args.episodes, args.policy, args.shield, args.precision
+            report,
+            args.test_set,
+            args.start,
+            args.episodes,
+            args.policy,
+            args.shield,
+            args.precision,
+            mpc=args.mpc_params,
         )
         print("the core episodes agree" if want == got else f"MISMATCH: core {want} vs ROS {got}")
         return 0 if want == got else 1

@@ -192,6 +192,7 @@ class MPCPolicy:
         self._plans = np.zeros((E, self.p.horizon, 2))  # row 0: the action last taken
         self._labels = np.zeros((E, 2))
         self._ids: list[np.ndarray] = [np.zeros(0, np.int64)] * E  # this step's track ids per env
+        self.last_forecast: list[np.ndarray | None] = [None] * E  # each env's last forecast (H + 1, n, 2)
         self._reach = np.full(E, self.known_r)  # the known_r each env's current model plans with
         self.cost = np.zeros(E)
         G, ext = cfg.sensors.flow_grid, cfg.sensors.flow_extent
@@ -219,6 +220,8 @@ class MPCPolicy:
             if maps is not None:
                 for i in np.flatnonzero(m):
                     maps[i].reset()
+        for i in np.flatnonzero(m):
+            self.last_forecast[i] = None
 
     # -- the model from one observation --------------------------------------------------
     def remember(self, obs: dict[str, np.ndarray]) -> None:
@@ -259,6 +262,7 @@ class MPCPolicy:
         pos = np.array([x, y]) + ao[:, 0:2] @ rot.T
         vel = ao[:, 2:4] @ rot.T
         traj = np.ascontiguousarray(self.forecast(obs, i, pos, vel))
+        self.last_forecast[i] = traj  # what it plans with (the ROS policy node shows it)
         ao_r = np.ascontiguousarray(ao[:, -1])
         state = np.array([x, y, th, v])
         field, grid = self.current_model(obs, i, x, y, rot, grid, gpose)

@@ -11,7 +11,9 @@ bare ``.mcap`` file, as written by ``marine_nav recorder_node``.
   successes) of every *complete* episode (a start and an end event).
 * ``--policy P`` (a checkpoint directory or a method name) replays the recorded
   observations open-loop through P (history reset at each episode start) and
-  reports how its commands differ from the recorded ones, step by step.
+  reports how its commands differ from the recorded ones, step by step;
+  ``--mpc-params`` gives ``--policy mpc`` the policy node's ``mpc_params`` (its maps
+  and forecasts are rebuilt from the recorded observations, as the node built them).
 * A truncated bag (recorder killed: no MCAP summary or no ``metadata.yaml``) is
   scanned record by record up to the damage: a warning says what was recovered,
   the complete episodes it holds are evaluated and the partial ones named;
@@ -45,7 +47,7 @@ from marineformer.contract.bags import (
     step_observations,
 )
 from marineformer.errors import MarineFormerError
-from marineformer.policies.deployment import command_from_action, make_node_policy
+from marineformer.policies.deployment import command_from_action, make_node_policy, mpc_params
 
 __all__ = ["evaluate_bag", "format_episodes", "register_cli", "main"]
 
@@ -65,8 +67,9 @@ def _odom_path_length(ep: EpisodeRecord) -> float:
     return float(np.sum(np.hypot(*np.diff(p, axis=0).T)))
 
 
-def evaluate_bag(path: Path | str, policy: str | None = None) -> dict[str, Any]:
-    """Per-episode outcomes and the summary of a bag; with ``policy``, the open-loop replay."""
+def evaluate_bag(path: Path | str, policy: str | None = None, mpc: str = "") -> dict[str, Any]:
+    """Per-episode outcomes and the summary of a bag; with ``policy``, the open-loop replay (``mpc``: the
+    MPCParams overrides of ``policy`` mpc, as the node's ``mpc_params``)."""
     from marineformer.evaluation.episodes import summarise
 
     contents = read_bag(path)
@@ -109,9 +112,10 @@ def evaluate_bag(path: Path | str, policy: str | None = None) -> dict[str, Any]:
     }
     if policy is not None and episodes:
         label = policy
+        params = mpc_params(mpc)
         for ep in episodes:
             cfg = episode_env_config(ep)
-            pol, label, pcfg = make_node_policy(policy, cfg)
+            pol, label, pcfg = make_node_policy(policy, cfg, params)
             replay_rows.append(_replay(ep, pol, pcfg))
         report["replay"] = {"policy": label, "episodes": replay_rows, "summary": _replay_summary(replay_rows)}
     return report
@@ -186,7 +190,7 @@ def _plural(n: int, word: str) -> str:
 def _cmd_bag_eval(args: argparse.Namespace, prog: str = "marineformer bag-eval") -> int:
     """The command; exit status 0 (episodes evaluated, a recovered bag included: its warnings on
     stderr), 1 (no complete episode in the bag), 2 (bad input: no bag, or not a marine_nav recording)."""
-    report = evaluate_bag(args.bag, policy=args.policy)
+    report = evaluate_bag(args.bag, policy=args.policy, mpc=args.mpc_params)
     s = report["summary"]
     for warn in report["warnings"]:
         print(f"{prog}: warning: {warn}", file=sys.stderr)
@@ -241,6 +245,12 @@ def _bag_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", type=Path, help="rosbag2 directory or .mcap file (marine_nav recorder_node)")
     p.add_argument(
         "--policy", default=None, help="replay the bag open-loop through this checkpoint or method"
+    )
+    p.add_argument(
+        "--mpc-params",
+        default="",
+        help="with --policy mpc: MPCParams overrides, as the policy node's mpc_params (e.g. "
+        "flow_model=map,static_model=map,forecast=learned; default: the MPC's defaults)",
     )
     p.add_argument("--out", default=None, help="write the JSON report here")
 

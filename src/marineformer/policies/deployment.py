@@ -6,19 +6,24 @@
   traced forward, its shield), so that an offline check can act exactly as the node does;
 * :func:`command_from_action`: the ``cmd`` encoding of an action, as the env computes it;
 * :func:`with_shield`: a policy under a named shield (:data:`SHIELDS`), as eval and the node take it;
+* :func:`mpc_params`: what ``-p mpc_params:=…`` (and ``--mpc-params``) means: ``MPCParams`` overrides
+  for ``model:=mpc`` and ``shield:=mpc``, e.g. ``flow_model=map,static_model=map,forecast=learned``;
 * :func:`display_path`: a path as reports print it (relative to the working directory below it).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from marineformer.config import EnvConfig
 from marineformer.errors import CheckpointError, ConfigError
 from marineformer.policies.registry import BatchPolicy
+
+if TYPE_CHECKING:
+    from marineformer.baselines.mpc import MPCParams
 
 __all__ = [
     "SHIELDS",
@@ -27,6 +32,7 @@ __all__ = [
     "default_model_dir",
     "display_path",
     "make_node_policy",
+    "mpc_params",
     "node_policy",
     "with_shield",
 ]
@@ -40,10 +46,51 @@ def default_model_dir() -> Path | None:
     return path if (path / "config.json").is_file() else None
 
 
-def make_node_policy(spec: str | None, cfg: EnvConfig) -> tuple[Any, str, EnvConfig]:
+def mpc_params(spec: str | None) -> MPCParams | None:
+    """``MPCParams`` from comma-separated ``key=value`` overrides of its defaults (values as Python
+    literals, a bare word as a string: ``flow_model=map,static_model=map,forecast=learned``,
+    ``noise=(0.02, 0.05)``); None for "" (the defaults). An unknown field or a bad value is a
+    ConfigError that names it."""
+    import ast
+    from dataclasses import fields
+
+    from marineformer.baselines.mpc import MPCParams
+
+    text = (spec or "").strip()
+    if not text:
+        return None
+    items, depth, cur = [], 0, ""
+    for ch in text:  # split on the commas outside brackets (a tuple value keeps its own)
+        depth += ch in "([{"
+        depth -= ch in ")]}"
+        if ch == "," and depth == 0:
+            items.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    items.append(cur)
+    known = [f.name for f in fields(MPCParams)]
+    kw: dict[str, Any] = {}
+    for item in (i.strip() for i in items):
+        key, eq, value = (part.strip() for part in item.partition("="))
+        if not eq or not key:
+            raise ConfigError(f"mpc_params item {item!r}: give key=value (e.g. flow_model=map)")
+        if key not in known:
+            raise ConfigError(f"mpc_params: {key!r} is no MPCParams field (fields: {', '.join(known)})")
+        try:
+            kw[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            kw[key] = value  # a bare word: a string such as map
+    return MPCParams(**kw)
+
+
+def make_node_policy(
+    spec: str | None, cfg: EnvConfig, mpc: MPCParams | None = None
+) -> tuple[Any, str, EnvConfig]:
     """The batch-of-one policy for ``spec``: a checkpoint directory, a method name (a learned one
     stands for its shipped policy, refused if it has none), or "" / "default" for the default policy
     (:data:`marineformer.policies.catalog.DEFAULT_POLICY` under ``models/``) when present, else APF. Returns (policy, label naming what it resolved to, env config).
+    ``mpc``: the MPC's parameters when ``spec`` is ``mpc`` (None: its defaults).
 
     A path that does not exist is refused (CheckpointError), an unknown method too (ConfigError)."""
     from marineformer.policies.catalog import SHIPPED, shipped_checkpoint
@@ -68,6 +115,10 @@ def make_node_policy(spec: str | None, cfg: EnvConfig) -> tuple[Any, str, EnvCon
             f"no policy directory at {spec!r}: give an existing checkpoint directory, 'default', or a method "
             f"({', '.join(available_methods())})"
         )
+    if spec == "mpc" and mpc is not None:
+        from marineformer.baselines.mpc import MPCPolicy
+
+        return MPCPolicy(cfg, 1, mpc), spec, cfg
     return make_policy(spec, cfg, 1), spec, cfg
 
 
@@ -85,17 +136,20 @@ def node_policy(
     traced: bool = True,
     precision: str = "float32",
     shield: str = "",
+    mpc: str = "",
 ) -> NodePolicy:
-    """What ``policy_node -p model:=SPEC -p traced:=… -p precision:=… -p shield:=…`` acts with. A
-    learned model in float32 acts with its traced forward when ``traced`` (one whose trace does not
-    check out acts eagerly, with a warning); in float64 it acts eagerly. Act with it on one torch
-    thread, as the node does by default."""
+    """What ``policy_node -p model:=SPEC -p traced:=… -p precision:=… -p shield:=… -p mpc_params:=…``
+    acts with. A learned model in float32 acts with its traced forward when ``traced`` (one whose
+    trace does not check out acts eagerly, with a warning); in float64 it acts eagerly. ``mpc``: the
+    MPC's parameters for ``model:=mpc`` and ``shield:=mpc`` (:func:`mpc_params`; "" the defaults).
+    Act with it on one torch thread, as the node does by default."""
     from marineformer.errors import ConfigError
     from marineformer.policies.checkpoints import PRECISIONS
 
     if precision not in PRECISIONS:
         raise ConfigError(f"precision={precision!r} is invalid: allowed {', '.join(PRECISIONS)}")
-    policy, name, env_cfg = make_node_policy(spec, cfg)
+    params = mpc_params(mpc)
+    policy, name, env_cfg = make_node_policy(spec, cfg, params)
     resolved = name.removeprefix("checkpoint ")
     warnings: list[str] = []
     if hasattr(policy, "set_precision"):
@@ -111,9 +165,11 @@ def node_policy(
             except TraceError as exc:  # this network's trace did not check out: act eagerly, and say so
                 warnings.append(f"{exc}; acting with the eager forward")
     shield = (shield or "").strip()
-    policy = with_shield(policy, shield, env_cfg, 1)
+    policy = with_shield(policy, shield, env_cfg, 1, params)
     if shield:
         name += f" + shield {shield}"
+    if params is not None and (resolved == "mpc" or shield):
+        name += f" ({(mpc or '').strip()})"
     return NodePolicy(policy, name, resolved, env_cfg, warnings)
 
 
@@ -128,8 +184,11 @@ def command_from_action(water_speed: float, action: np.ndarray, cfg: EnvConfig) 
 SHIELDS = (None, "mpc")  # what ``evaluate(shield=...)`` / ``marineformer eval --shield`` take
 
 
-def with_shield(policy: BatchPolicy, shield: str | None, cfg: EnvConfig, num_envs: int) -> BatchPolicy:
-    """``policy`` under the named shield (None or "" for none); ConfigError for an unknown one."""
+def with_shield(
+    policy: BatchPolicy, shield: str | None, cfg: EnvConfig, num_envs: int, mpc: MPCParams | None = None
+) -> BatchPolicy:
+    """``policy`` under the named shield (None or "" for none; ``mpc``: the shield's MPCParams, None its
+    defaults); ConfigError for an unknown one."""
     if not shield:
         return policy
     if shield not in SHIELDS:
@@ -139,7 +198,7 @@ def with_shield(policy: BatchPolicy, shield: str | None, cfg: EnvConfig, num_env
         )
     from marineformer.baselines.mpc import ShieldedPolicy
 
-    return ShieldedPolicy(policy, cfg, num_envs)
+    return ShieldedPolicy(policy, cfg, num_envs, mpc)
 
 
 def display_path(path: Path) -> Path:

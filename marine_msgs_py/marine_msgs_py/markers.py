@@ -1,9 +1,16 @@
-"""visualization_msgs/MarkerArray codec of the scene: obstacles, goal, USV and flow arrows (map frame).
+"""visualization_msgs/MarkerArray codec of the scene and of the policy node's maps (map frame).
 
 :func:`scene_markers` (episode start: clear all, static obstacles, goal) and
 :func:`dynamic_markers` (each update: USV arrow, dynamic obstacles, flow arrows of
 length ``FLOW_ARROW_SCALE`` m per m/s) build the arrays the simulator publishes, so a
 bag opens meaningfully in Foxglove or RViz; :func:`decode_markers` reads them back.
+
+:func:`current_map_markers` (an arrow per point), :func:`static_map_markers` (a cylinder per disc) and
+:func:`forecast_markers` (a line strip per tracked obstacle) build the policy node's map topics
+(docs/spec.md §9), each array a DELETEALL first and then the whole map, as serialized CDR for a
+``publish(bytes)``: built with rosbags' generated classes and serializer, they cost about a tenth of
+rclpy's message objects (whose field setters check every value), and the node builds them between
+steps.
 """
 
 from __future__ import annotations
@@ -15,9 +22,19 @@ import numpy as np
 
 from marineformer.contract import codecs, topics
 
-__all__ = ["FLOW_ARROW_SCALE", "scene_markers", "dynamic_markers", "decode_markers"]
+__all__ = [
+    "FLOW_ARROW_SCALE",
+    "FORECAST_STRIDE",
+    "scene_markers",
+    "dynamic_markers",
+    "decode_markers",
+    "current_map_markers",
+    "static_map_markers",
+    "forecast_markers",
+]
 
 FLOW_ARROW_SCALE = 0.4  # arrow length (m) per m/s of flow
+FORECAST_STRIDE = 4  # a forecast's line strip has a point every this many steps (1 s), and its last
 
 
 def _marker(ns: str, mid: int, mtype: int, stamp_ns: int, rgba: tuple[float, float, float, float]) -> Any:
@@ -118,3 +135,139 @@ def decode_markers(msg: Any) -> dict[str, list[dict[str, Any]]]:
             }
         )
     return out
+
+
+# ---------------------------------------------------------------------------- the policy node's maps
+
+_MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+_TYPES: Any = None  # rosbags' Jazzy type store, made on first use
+
+
+def _typestore() -> Any:
+    global _TYPES
+    if _TYPES is None:
+        from rosbags.typesys import Stores, get_typestore
+
+        _TYPES = get_typestore(Stores.ROS2_JAZZY)
+    return _TYPES
+
+
+class _Maker:
+    """Markers of one namespace as rosbags message classes, sharing the parts that never change."""
+
+    ARROW, CYLINDER, LINE_STRIP, ADD, DELETEALL = 0, 3, 4, 0, 3  # visualization_msgs/Marker constants
+
+    def __init__(self, stamp_ns: int, ns: str) -> None:
+        t = _typestore().types
+        self.t, self.ns = t, ns
+        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+        self.header = t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=topics.MAP_FRAME
+        )
+        empty = np.zeros(0, np.uint8)
+        self.image = t["sensor_msgs/msg/CompressedImage"](
+            header=t["std_msgs/msg/Header"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""
+            ),
+            format="",
+            data=empty,
+        )
+        self.mesh = t["visualization_msgs/msg/MeshFile"](filename="", data=empty)
+        self.forever = t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0)
+        self.upright = t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+
+    def point(self, x: float, y: float, z: float = 0.0) -> Any:
+        return self.t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=float(z))
+
+    def marker(
+        self,
+        mid: int,
+        mtype: int,
+        rgba: tuple[float, float, float, float],
+        scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
+        position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        points: list[Any] | None = None,
+        action: int = 0,
+    ) -> Any:
+        t = self.t
+        return t["visualization_msgs/msg/Marker"](
+            header=self.header,
+            ns=self.ns,
+            id=int(mid),
+            type=mtype,
+            action=action,
+            pose=t["geometry_msgs/msg/Pose"](position=self.point(*position), orientation=self.upright),
+            scale=t["geometry_msgs/msg/Vector3"](x=float(scale[0]), y=float(scale[1]), z=float(scale[2])),
+            color=t["std_msgs/msg/ColorRGBA"](r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
+            lifetime=self.forever,
+            frame_locked=False,
+            points=points or [],
+            colors=[],
+            texture_resource="",
+            texture=self.image,
+            uv_coordinates=[],
+            text="",
+            mesh_resource="",
+            mesh_file=self.mesh,
+            mesh_use_embedded_materials=False,
+        )
+
+    def array(self, markers: list[Any]) -> bytes:
+        """DELETEALL (the previous map goes), then ``markers``: the MarkerArray's CDR."""
+        clear = self.marker(0, self.ARROW, (0.0, 0.0, 0.0, 0.0), action=self.DELETEALL)
+        clear.ns = ""  # as the simulator's scene markers clear: every namespace of the topic
+        msg = self.t[_MARKER_ARRAY](markers=[clear, *markers])
+        return bytes(_typestore().serialize_cdr(msg, _MARKER_ARRAY))
+
+
+def current_map_markers(
+    stamp_ns: int, points: np.ndarray, current: np.ndarray, trusted: bool, max_length: float = 2.0
+) -> bytes:
+    """The current map: an arrow from each point (n, 2) along its current (n, 2, m/s, map frame),
+    ``FLOW_ARROW_SCALE`` m per m/s up to ``max_length`` m; teal while the map is trusted (it explains
+    its samples), grey before. Non-finite rows are left out."""
+    mk = _Maker(stamp_ns, "current_map")
+    rgba = (0.0, 0.6, 0.7, 0.9) if trusted else (0.6, 0.6, 0.6, 0.7)
+    pts, vec = np.asarray(points, np.float64).reshape(-1, 2), np.asarray(current, np.float64).reshape(-1, 2)
+    ok = np.isfinite(pts).all(1) & np.isfinite(vec).all(1)
+    pts, vec = pts[ok], vec[ok]
+    length = np.hypot(vec[:, 0], vec[:, 1]) * FLOW_ARROW_SCALE
+    ends = pts + vec * (FLOW_ARROW_SCALE * np.minimum(1.0, max_length / np.maximum(length, 1e-12)))[:, None]
+    out = [
+        mk.marker(k, mk.ARROW, rgba, (0.05, 0.14, 0.14), points=[mk.point(*a), mk.point(*b)])
+        for k, (a, b) in enumerate(zip(pts, ends, strict=True))
+    ]
+    return mk.array(out)
+
+
+def static_map_markers(stamp_ns: int, centres: np.ndarray, radii: np.ndarray) -> bytes:
+    """The static map: a cylinder per disc (centres (S, 2), radii (S,), map frame), semi-transparent
+    orange beside the simulator's brown ``static_obstacles``. Non-finite discs are left out."""
+    mk = _Maker(stamp_ns, "static_map")
+    c, r = np.asarray(centres, np.float64).reshape(-1, 2), np.asarray(radii, np.float64).reshape(-1)
+    ok = np.isfinite(c).all(1) & np.isfinite(r) & (r > 0)
+    rgba = (1.0, 0.55, 0.1, 0.6)
+    out = [
+        mk.marker(k, mk.CYLINDER, rgba, (2 * rk, 2 * rk, 0.6), position=(ck[0], ck[1], -0.3))
+        for k, (ck, rk) in enumerate(zip(c[ok], r[ok], strict=True))
+    ]
+    return mk.array(out)
+
+
+def forecast_markers(stamp_ns: int, forecasts: np.ndarray, stride: int = FORECAST_STRIDE) -> bytes:
+    """The forecasts: a line strip per tracked obstacle through its forecast positions (H + 1, n, 2,
+    map frame) every ``stride`` steps and at the horizon. A track with a non-finite position is left
+    out."""
+    mk = _Maker(stamp_ns, "forecasts")
+    f = np.asarray(forecasts, np.float64)
+    f = f.reshape(f.shape[0], -1, 2) if f.size else np.zeros((0, 0, 2))
+    if f.shape[0]:
+        keep = sorted({*range(0, f.shape[0], max(int(stride), 1)), f.shape[0] - 1})
+        f = f[keep]
+    rgba = (0.85, 0.2, 0.85, 0.9)
+    out = [
+        mk.marker(j, mk.LINE_STRIP, rgba, (0.05, 0.0, 0.0), points=[mk.point(*q) for q in f[:, j]])
+        for j in range(f.shape[1])
+        if np.isfinite(f[:, j]).all()
+    ]
+    return mk.array(out)

@@ -6,8 +6,9 @@ core's observation, runs the policy and returns the ``cmd`` to publish. It also 
 node reports and how it stays safe: input freshness on a steady clock (the safe command: hold the
 heading, slow down by the largest Δv of one period), the rejected messages, the inference and
 sensor-to-command latencies (and where a step's time goes: its messages arriving, the last one to
-the forward, the forward, the command's publication), the shield's work, and the diagnostic statuses
-built from them.
+the forward, the forward, the command's publication), the shield's work, the maps and forecasts (:class:`marine_nav.node_maps.NodeMaps`: fed before
+the policy acts, for a pose jump, and after the command went out) and the diagnostic statuses built
+from them.
 Every time is passed in (``time.monotonic()`` / ``time.perf_counter()`` values), so the whole
 core is tested without ROS and without waiting (tests/ros/test_policy_core.py).
 """
@@ -51,10 +52,14 @@ class PolicyCore:
         stale_after: float,
         shield: Any = None,
         node_name: str = "policy_node",
+        maps: Any = None,
     ) -> None:
         self.policy, self.policy_name, self.cfg, self.node_name = policy, policy_name, cfg, node_name
         self.stale_after = stale_after  # s without a complete step before the safe command
         self.shield = shield  # the ShieldedPolicy (policy itself) when one is on, for its diagnostics
+        self.maps = maps  # the NodeMaps, or None
+        self.map_rate = 0.0  # Hz the node publishes the maps at (0: it does not)
+        self._fed: tuple[dict[str, np.ndarray], int] | None = None  # the last acted step, for the maps
         self.layout = SensorLayout.from_config(cfg)
         self.asm = StepAssembler(self.layout)
         from rosbags.typesys import Stores, get_typestore
@@ -116,6 +121,7 @@ class PolicyCore:
         """An episode ``start`` event: forget other stamps' messages (a restarted simulator's clock too)
         and the policy's history; the episode's first step when all of it came before the event."""
         self.asm.episode_start(stamp_ns)
+        self.forget_maps()  # before the policy's reset, which resets an MPC's maps (their counts kept)
         self.policy.reset(np.ones(1, bool))
         self.episodes += 1
         return self.asm.pop_complete()
@@ -125,12 +131,25 @@ class PolicyCore:
         self.asm.clear()
         self.last_step_wall = 0.0
         self.safe_mode = False
+        self.forget_maps()
+
+    def forget_maps(self) -> None:
+        """Reset the maps (an episode starts, the simulator is done, the node deactivates)."""
+        self._fed = None
+        if self.maps is not None:
+            self.maps.reset()
 
     # -- acting --------------------------------------------------------------------------------
     def act(self, step: StepData, clock: Any) -> Command:
         """The command for ``step``; ``clock()`` is perf_counter (the latencies are measured with it).
         A policy that fails or returns a non-finite action raises ValueError naming it."""
         obs = build_observation(step, self.layout)
+        if self.maps is not None:
+            try:
+                self.maps.before_step(obs, step.stamp_ns)  # a pose jump resets them, before the model maps
+            except Exception as exc:  # noqa: BLE001 - the maps must never take the command down
+                self.maps.failed(f"pose check: {type(exc).__name__}: {exc}")
+            self._fed = (obs, step.stamp_ns)
         t0 = clock()
         try:
             action = np.asarray(self.policy.act({k: v[None] for k, v in obs.items()}), np.float32)[0]
@@ -164,6 +183,22 @@ class PolicyCore:
         self.last_step_wall = now
         left, self.safe_mode = self.safe_mode, False
         return left
+
+    def after_command(self) -> None:
+        """The last acted step into the node's own maps (call once its command went out: off the command
+        path); a failure is counted in the maps' diagnostics, never raised."""
+        if self.maps is None or self._fed is None:
+            return
+        obs, stamp = self._fed
+        self._fed = None
+        try:
+            self.maps.after_step(obs, stamp)
+        except Exception as exc:  # noqa: BLE001 - the maps must never take the node down
+            self.maps.failed(f"update: {type(exc).__name__}: {exc}")
+
+    def step_in_progress(self) -> bool:
+        """Whether messages of a step not acted on yet have arrived (work now would delay its command)."""
+        return bool(self.first_rx)
 
     # -- staying safe --------------------------------------------------------------------------
     def watching(self) -> bool:
@@ -251,6 +286,8 @@ class PolicyCore:
             {"active": self.safe_mode},
         )
         statuses = [self.freshness(self.age(now)), lat, inp, safe]
+        if self.maps is not None:
+            statuses.append(self.maps_status(pct))
         if self.shield is not None:
             sh = self.shield
             statuses.append(
@@ -268,3 +305,26 @@ class PolicyCore:
                 )
             )
         return statuses
+
+    def maps_status(self, pct: Any) -> codecs.DiagStatus:
+        """The maps: where each comes from (the model's, the node's, none), what they hold, and the counts
+        since the node started (rejected samples, reacquired tracks, pose jumps, resets, failed jobs)."""
+        m = self.maps
+        src = m.source
+        c = m.counts()
+        shown = f"published at {self.map_rate:g} Hz" if self.map_rate > 0 else "not published"
+        msg = (
+            f"current {src['current']} ({c['current_samples']} samples, "
+            f"{'trusted' if c['current_trusted'] else 'not trusted yet'}), static {src['static']} "
+            f"({c['static_discs']} discs), tracks {src['tracks']} ({c['tracks']}), forecasts {src['forecasts']} "
+            f"({m.params.forecast}); {shown}"
+        )
+        if m.error_active:
+            msg += f"; last map job failed: {m.last_error}"
+        values = {f"{k}_source": v for k, v in src.items()} | c
+        values |= {
+            "forecast": m.params.forecast,
+            "map_job_p50_ms": pct(m.job_ms, 50),
+            "map_job_p99_ms": pct(m.job_ms, 99),
+        }
+        return self.status(WARN if m.error_active else OK, "maps", msg, values)

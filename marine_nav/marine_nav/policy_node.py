@@ -28,6 +28,15 @@ conversion to Python messages), and Python's collector runs between steps (after
 on the watchdog's timer), never inside one. /diagnostics' "inference" status also breaks the
 sensor-to-command time into stages.
 
+The maps (issue 52.6, :mod:`marine_nav.node_maps`): the node keeps the current map, the static map
+and the tracked obstacles' forecasts (the model's own when it keeps them: ``model:=mpc`` with the
+maps among its ``MPCParams``, a shield's MPC; otherwise its own) and publishes them as MarkerArrays in
+``map`` on ``current_map`` (arrows), ``static_map`` (cylinders) and ``forecasts`` (line strips) at
+``map_rate`` Hz, between steps (a marker job that falls due while a step's messages are arriving waits
+for its command); ``publish_maps:=false`` turns them off. An episode start, a finished simulator and a
+pose jump reset them; /diagnostics' "maps" status says where each comes from, what it holds and
+counts rejected samples, reacquired tracks, pose jumps and resets.
+
 Input staleness is judged on a steady wall clock whatever ``use_sim_time`` says (a
 stopped simulator freezes /clock), and everything the node publishes is stamped on
 the sensors' clock: a command with its step's stamp, safe commands and diagnostics
@@ -43,7 +52,9 @@ env config whose sensor layout and limits to use; a checkpoint brings its own),
 lock_step (reliable sensor QoS), control_rate (Hz), stale_periods,
 diagnostics_period (s), threads (torch threads, default 1), traced (a learned model acts with its
 traced forward, :mod:`marineformer.nn.traced`; default true), precision (float32, or float64:
-eager, the same episodes on every CPU).
+eager, the same episodes on every CPU), mpc_params (``MPCParams`` overrides for model:=mpc and
+shield:=mpc, e.g. ``flow_model=map,static_model=map,forecast=learned``; "" = its defaults),
+publish_maps (default true), map_rate (Hz, default 2), pose_jump (m per step, default 1).
 """
 
 from __future__ import annotations
@@ -62,12 +73,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 
+from marine_nav.node_maps import NodeMaps
 from marine_nav.policy_core import Command, PolicyCore
 from marineformer.config import WorldConfig, env_config_for
 from marineformer.contract import codecs, topics
 from marineformer.contract.errors import CodecError
 from marineformer.contract.observation import StepData
-from marineformer.policies.deployment import node_policy
+from marineformer.policies.deployment import mpc_params, node_policy
 
 __all__ = ["PolicyNode", "main"]
 
@@ -111,6 +123,17 @@ class PolicyNode(ManagedNode):
                 "same actions up to float rounding, ~2.5x faster); false: the eager forward")  # fmt: skip
         declare(self, "precision", "float32", "a learned model's arithmetic: float32 (as trained), or float64 "
                 "(eager; the same episodes on every CPU, as marineformer eval --precision float64)")  # fmt: skip
+        declare(self, "mpc_params", "", "MPCParams overrides for model:=mpc and shield:=mpc (and the forecasts "
+                "the node shows for another model), comma-separated key=value, e.g. "
+                "flow_model=map,static_model=map,forecast=learned; '' = its defaults")  # fmt: skip
+        declare(self, "publish_maps", True, "publish the current map (current_map), the static map (static_map) "
+                "and the forecasts (forecasts) as MarkerArrays in map; false: none, and no maps beyond the "
+                "model's own")  # fmt: skip
+        declare(self, "map_rate", 2.0, "Hz of the map markers (built between steps, never inside one)",
+                low=0.01, high=100.0)  # fmt: skip
+        declare(self, "pose_jump", 1.0, "m per step elapsed: an odometry position this far from where the last "
+                "step's position and ground velocity put it is a pose jump (counted; the maps reset)",
+                low=0.01, high=1000.0)  # fmt: skip
         self.add_on_set_parameters_callback(self._on_set_parameters)  # check
         self.add_post_set_parameters_callback(self._after_set_parameters)  # apply
         self._resolving = False
@@ -123,7 +146,7 @@ class PolicyNode(ManagedNode):
     def configure(self) -> None:
         """Resolve and load the model (its traced forward, its shield), warm it up; make the publishers."""
         p = self.get_parameter
-        for name in ("control_rate", "stale_periods", "diagnostics_period"):
+        for name in ("control_rate", "stale_periods", "diagnostics_period", "map_rate", "pose_jump"):
             if not float(p(name).value) > 0:
                 raise ValueError(f"{name} must be > 0, got {p(name).value}")
 
@@ -132,8 +155,9 @@ class PolicyNode(ManagedNode):
         torch.set_num_threads(max(1, int(p("threads").value)))
         cfg = env_config_for(str(p("test_set").value))
         shield = str(p("shield").value).strip()
+        mpc = str(p("mpc_params").value)
         made = node_policy(
-            str(p("model").value), cfg, bool(p("traced").value), str(p("precision").value), shield
+            str(p("model").value), cfg, bool(p("traced").value), str(p("precision").value), shield, mpc
         )
         self.policy, self.policy_name, self.cfg = made.policy, made.name, made.cfg
         for w in made.warnings:
@@ -145,6 +169,11 @@ class PolicyNode(ManagedNode):
         finally:
             self._resolving = False
         _warm_up(self.policy, self.cfg)
+        publish_maps = bool(p("publish_maps").value)
+        maps = NodeMaps(self.policy, self.cfg, publish_maps, mpc_params(mpc), float(p("pose_jump").value))
+        view = maps.warm_up(_warm_up_observation(self.cfg))
+        if view is not None and publish_maps:
+            _map_messages(view)  # the encoders' first use, too
         gc.collect()
         gc.freeze()  # what start-up made (torch, the network) leaves the collector's scans: shorter pauses
         gc.disable()  # and the collections run between steps (collect_between_steps), never inside one
@@ -156,6 +185,17 @@ class PolicyNode(ManagedNode):
             float(p("stale_periods").value) * self.period,
             shield=self.policy if shield else None,  # the ShieldedPolicy, for its diagnostics
             node_name=self.get_fully_qualified_name(),
+            maps=maps,
+        )
+        self.core.map_rate = float(p("map_rate").value) if publish_maps else 0.0
+        self._maps_due = False  # a marker job waits for the command of the step arriving
+        self.pub_maps = (
+            {
+                name: self.create_lifecycle_publisher(msg_class(name), name, qos.MARKER_QOS)
+                for name in topics.MAP_TOPICS
+            }
+            if publish_maps
+            else {}
         )
         self.pub_cmd = self.create_lifecycle_publisher(msg_class(topics.CMD), topics.CMD, qos.CMD_QOS)
         self.pub_diag = self.create_lifecycle_publisher(
@@ -197,6 +237,10 @@ class PolicyNode(ManagedNode):
                 float(p("diagnostics_period").value), self._publish_diagnostics, clock=self.steady
             ),
         ]
+        if self.pub_maps:
+            self.timers_.append(
+                self.create_timer(1.0 / self.core.map_rate, self._on_map_timer, clock=self.steady)
+            )
 
     def deactivate(self) -> None:
         """The stop command (steering speed 0, no turning), then silence: no subscription, no timer."""
@@ -224,6 +268,9 @@ class PolicyNode(ManagedNode):
             if pub is not None:
                 self.destroy_lifecycle_publisher(pub)
                 setattr(self, name, None)
+        for pub in getattr(self, "pub_maps", {}).values():
+            self.destroy_lifecycle_publisher(pub)
+        self.pub_maps = {}
         self.policy = None
         self.core = None
         gc.unfreeze()
@@ -243,6 +290,10 @@ class PolicyNode(ManagedNode):
                 "threads",
                 "traced",
                 "precision",
+                "mpc_params",
+                "publish_maps",
+                "map_rate",
+                "pose_jump",
             ):
                 return SetParametersResult(successful=False, reason=f"{prm.name} is fixed at start-up")
             if prm.name in ("stale_periods", "diagnostics_period") and not float(prm.value) > 0:
@@ -298,7 +349,10 @@ class PolicyNode(ManagedNode):
         self.pub_cmd.publish(codecs.encode_cmd(cmd.stamp_ns, cmd.speed, cmd.dtheta, self.cfg.world.dt))
         if self.core.sent(cmd.stamp_ns, time.perf_counter(), time.monotonic()):
             self.get_logger().info("fresh input again: leaving safe mode")
-        collect_between_steps()  # the command is out: the collector's turn, until the next step comes
+        self.core.after_command()  # the command is out: the step into the node's own maps
+        if self._maps_due:
+            self._publish_maps()
+        collect_between_steps()  # and the collector's turn, until the next step comes
 
     def _on_control_timer(self) -> None:
         """Freshness watchdog: a safe command and a WARN while input is stale."""
@@ -327,6 +381,35 @@ class PolicyNode(ManagedNode):
     def _publish_cmd(self, cmd: Command) -> None:
         self.pub_cmd.publish(codecs.encode_cmd(cmd.stamp_ns, cmd.speed, cmd.dtheta, self.cfg.world.dt))
 
+    # -- maps ------------------------------------------------------------------------
+    def _on_map_timer(self) -> None:
+        """The marker job, now, or after the command of a step whose messages are arriving (at most one
+        period late: a step that never completes does not hold the maps back)."""
+        if self.core.step_in_progress() and not self._maps_due:
+            self._maps_due = True
+            return
+        self._publish_maps()
+
+    def _publish_maps(self) -> None:
+        """Build the map markers (what changed since the last job) and publish them; a failure is counted
+        in the "maps" diagnostics and logged, never raised."""
+        self._maps_due = False
+        maps = self.core.maps
+        t0 = time.perf_counter()
+        try:
+            view = maps.view()
+            if view is None:
+                return  # no step since the last job: the markers out there are current
+            for name, data in _map_messages(view).items():
+                self.pub_maps[name].publish(data)
+        except Exception as exc:  # noqa: BLE001 - the maps must never take the node down
+            maps.failed(f"{type(exc).__name__}: {exc}")
+            self.get_logger().warn(
+                f"map markers failed: {type(exc).__name__}: {exc}", throttle_duration_sec=5.0
+            )
+            return
+        maps.done(1e3 * (time.perf_counter() - t0))
+
     # -- diagnostics -----------------------------------------------------------------
     def _publish_status(self, statuses: list[codecs.DiagStatus]) -> None:
         now_ns = self.core.now_ns(time.monotonic(), int(self.get_clock().now().nanoseconds))
@@ -336,19 +419,40 @@ class PolicyNode(ManagedNode):
         self._publish_status(self.core.diagnostics(time.monotonic()))
 
 
-def _warm_up(policy: Any, cfg: Any) -> None:
-    """Act once on a made-up observation (an obstacle 1 m ahead), then forget it: the planner's kernels
-    are compiled (numba, on a machine whose cache is cold: seconds) and torch's first call is made before
-    the node takes its first real step, where a lock-step simulator would not wait for them."""
+def _map_messages(view: Any) -> dict[str, bytes]:
+    """The three map topics' MarkerArrays (serialized) of a :class:`marine_nav.node_maps.MapView`."""
+    from marine_msgs_py.markers import current_map_markers, forecast_markers, static_map_markers
+
+    return {
+        topics.CURRENT_MAP: current_map_markers(view.stamp_ns, view.points, view.current, view.trusted),
+        topics.STATIC_MAP: static_map_markers(view.stamp_ns, view.centres, view.radii),
+        topics.FORECASTS: forecast_markers(view.stamp_ns, view.forecasts),
+    }
+
+
+def _warm_up_observation(cfg: Any) -> dict[str, np.ndarray]:
+    """A made-up observation (unbatched): heading east, a goal 10 m ahead, an obstacle 1 m ahead, a
+    sonar return 2 m ahead, a 0.5 m/s current."""
     from marineformer.spaces import obs_shapes
 
-    obs = {k: np.zeros((1, *s), np.float32) for k, s in obs_shapes(cfg).items()}
-    obs["ego"][0, 4] = 10.0  # a goal 10 m ahead
-    obs["ego"][0, 7] = 1.0  # heading east
-    obs["so"][0, :, 0] = cfg.sensors.sonar_range
-    obs["ao"][0, 0, 0] = 1.0
-    obs["ao"][0, 0, -1] = 0.3
-    obs["ao_mask"][0, 0] = 1.0
+    obs = {k: np.zeros(s, np.float32) for k, s in obs_shapes(cfg).items()}
+    obs["ego"][4] = 10.0  # a goal 10 m ahead
+    obs["ego"][7] = 1.0  # heading east
+    obs["so"][:, 0] = cfg.sensors.sonar_range
+    obs["so"][obs["so"].shape[0] // 2] = (2.0, 1.0)
+    obs["ao"][0, 0] = 1.0
+    obs["ao"][0, 2] = 0.5
+    obs["ao"][0, -1] = 0.3
+    obs["ao_mask"][0] = 1.0
+    obs["cf"][..., 0] = 0.5
+    return obs
+
+
+def _warm_up(policy: Any, cfg: Any) -> None:
+    """Act once on a made-up observation (:func:`_warm_up_observation`), then forget it: the planner's kernels
+    are compiled (numba, on a machine whose cache is cold: seconds) and torch's first call is made before
+    the node takes its first real step, where a lock-step simulator would not wait for them."""
+    obs = {k: v[None] for k, v in _warm_up_observation(cfg).items()}
     policy.act(obs)
     shield_mpc = getattr(policy, "mpc", None)  # a shield plans only when it acts: make it plan once too
     if shield_mpc is not None:

@@ -274,6 +274,60 @@ def test_markers_round_trip_scene_usv_obstacles_and_flow() -> None:
         np.testing.assert_allclose(usv_axes.reshape(obs["cf"].shape), obs["cf"], atol=1e-5)
 
 
+def test_map_markers_are_arrows_cylinders_and_line_strips_in_map_that_rclpy_reads() -> None:
+    """Issue 52.6: the policy node's map topics (serialized by rosbags, published as bytes) read back with
+    rclpy's deserializer and with rosbags: a DELETEALL first, then one marker per arrow, disc or track;
+    arrows FLOW_ARROW_SCALE m per m/s and capped; non-finite rows left out."""
+    from marine_msgs_py.markers import (
+        FLOW_ARROW_SCALE,
+        current_map_markers,
+        decode_markers,
+        forecast_markers,
+        static_map_markers,
+    )
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    stamp = 12_250_000_000
+    pts = np.array([[0.0, 0.0], [2.0, -2.0], [4.0, 0.0], [np.nan, 1.0]])
+    cur = np.array([[1.0, 0.0], [0.0, -0.5], [10.0, 0.0], [1.0, 1.0]])
+    centres, radii = np.array([[3.0, 4.0], [-1.0, 2.5], [np.inf, 0.0]]), np.array([0.3, 1.2, 0.3])
+    fc = np.stack([np.stack([[k * 0.25, 1.0], [5.0, k * 0.5], [np.nan, 0.0]]) for k in range(61)])
+    msgs = {
+        "current_map": current_map_markers(stamp, pts, cur, trusted=True),
+        "static_map": static_map_markers(stamp, centres, radii),
+        "forecasts": forecast_markers(stamp, fc),
+    }
+    for ns, raw in msgs.items():
+        assert isinstance(raw, bytes)
+        for m in (
+            deserialize_message(raw, MarkerArray),
+            TS.deserialize_cdr(raw, "visualization_msgs/msg/MarkerArray"),
+        ):
+            assert m.markers[0].action == Marker.DELETEALL
+            assert {k.header.frame_id for k in m.markers} == {topics.MAP_FRAME}
+            assert {codecs.stamp_to_ns(k.header.stamp) for k in m.markers[1:]} == {stamp}
+            d = decode_markers(m)[ns]
+            if ns == "current_map":
+                assert [x["type"] for x in d] == [Marker.ARROW] * 3
+                seg = np.array([x["points"][:, :2] for x in d])
+                np.testing.assert_allclose(seg[:, 0], pts[:3])
+                np.testing.assert_allclose(seg[:2, 1] - seg[:2, 0], FLOW_ARROW_SCALE * cur[:2])
+                np.testing.assert_allclose(seg[2, 1] - seg[2, 0], [2.0, 0.0])  # 4 m capped at 2 m
+            elif ns == "static_map":
+                assert [x["type"] for x in d] == [Marker.CYLINDER] * 2
+                np.testing.assert_allclose([x["position"][:2] for x in d], centres[:2])
+                np.testing.assert_allclose([x["scale"][0] / 2 for x in d], radii[:2])
+            else:
+                assert [x["type"] for x in d] == [Marker.LINE_STRIP] * 2
+                np.testing.assert_allclose(
+                    d[0]["points"][:, :2], fc[0:61:4, 0]
+                )  # every 4th step, the 60th last
+                np.testing.assert_allclose(d[1]["points"][-1, :2], fc[60, 1])
+    empty = deserialize_message(forecast_markers(stamp, np.zeros((61, 0, 2))), MarkerArray)
+    assert [k.action for k in empty.markers] == [Marker.DELETEALL]
+
+
 def test_node_namespace_follows_ros_namespace(monkeypatch) -> None:
     from marineformer.contract import topics
 

@@ -2,7 +2,7 @@
 """ROS latency benchmark: sensor messages in -> command out, inference alone, lock-step loop rate.
 
     python bench/ros_latency.py [--steps 2000] [--model default|apf|mpc|DIR] [--shield mpc]
-        [--runs single/eager,events/traced] [--no-pin] [--baseline-tree DIR] [--note TEXT] [--out FILE.json]
+        [--runs single/eager,events/traced,events/traced/nomaps] [--no-pin] [--baseline-tree DIR] [--note TEXT] [--out FILE.json]
 
 * ``sensor_to_cmd``: this process plays the lock-step simulator (the core env via
   ``marine_sim.core.SimCore``, test-2 episodes in order): it publishes one step's
@@ -10,7 +10,9 @@
   loopback DDS) answers with the command stamped for that step; p50 / p99 over
   ``--steps`` steps (target p99 <= 3 ms), for each of ``--runs``: an executor (rclpy's
   SingleThreadedExecutor ``single`` or EventsExecutor ``events``, in the node and here) and the
-  node's forward (``eager``, or ``traced``: its ``traced`` parameter, marineformer.nn.traced).
+  node's forward (``eager``, or ``traced``: its ``traced`` parameter, marineformer.nn.traced), and
+  optionally ``/nomaps`` (the node's ``publish_maps:=false``: no map topics, no maps of its own; the
+  default publishes them, issue 52.6).
   The first run is the baseline of the ratios (what the node ran before the traced forward and
   the EventsExecutor became its defaults); the top-level numbers are the node's defaults'.
   With two or more cores the node runs pinned to one core and this process to another
@@ -87,10 +89,13 @@ def inference_latency(policy, observations: list[dict], repeats: int = 1) -> dic
     return _pct(times)
 
 
-def lockstep_run(args: argparse.Namespace, executor: str, forward: str, tree: Path | None = None) -> dict:
+def lockstep_run(
+    args: argparse.Namespace, executor: str, forward: str, tree: Path | None = None, maps: bool = True
+) -> dict:
     """One lock-step run against a policy_node spinning in ``executor`` (this process spins in the same
-    kind) with its ``forward`` ("eager" or "traced"); ``tree``: another checkout whose install/ and src/
-    the node runs from (``--baseline-tree``)."""
+    kind) with its ``forward`` ("eager" or "traced") and its map topics (``maps``: ``publish_maps``);
+    ``tree``: another checkout whose install/ and src/ the node runs from (``--baseline-tree``: its
+    own defaults)."""
     import rclpy
     from geometry_msgs.msg import TwistStamped
     from marine_msgs_py.runtime import EXECUTOR_ENV, collect_between_steps, make_executor
@@ -116,6 +121,7 @@ def lockstep_run(args: argparse.Namespace, executor: str, forward: str, tree: Pa
             "test_set": args.test_set,
             "lock_step": True,
             "traced": forward == "traced",
+            **({} if tree is not None else {"publish_maps": maps}),
         },
         env,
         install,
@@ -232,9 +238,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--runs",
         default="single/eager,single/traced,events/eager,events/traced",
-        help="the lock-step runs, comma-separated EXECUTOR/FORWARD: executor 'single' (rclpy's "
+        help="the lock-step runs, comma-separated EXECUTOR/FORWARD[/nomaps]: executor 'single' (rclpy's "
         "SingleThreadedExecutor) or 'events' (its EventsExecutor), forward 'eager' or 'traced' (the "
-        "node's traced parameter); the first is the baseline of the ratios",
+        "node's traced parameter), '/nomaps' the node's publish_maps:=false; the first is the baseline "
+        "of the ratios",
     )
     ap.add_argument(
         "--pin",
@@ -260,10 +267,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     runs_wanted = [tuple(r.split("/")) for r in args.runs.split(",")]
     if any(
-        len(r) != 2 or r[0] not in ("single", "events") or r[1] not in ("eager", "traced")
+        len(r) not in (2, 3)
+        or r[0] not in ("single", "events")
+        or r[1] not in ("eager", "traced")
+        or r[2:] not in ((), ("nomaps",))
         for r in runs_wanted
     ):
-        ap.error(f"--runs {args.runs!r}: give EXECUTOR/FORWARD items, e.g. single/eager,events/traced")
+        ap.error(
+            f"--runs {args.runs!r}: give EXECUTOR/FORWARD[/nomaps] items, e.g. single/eager,events/traced/nomaps"
+        )
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ["ROS_DOMAIN_ID"] = str(rosnodes.domain_id())
@@ -282,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
             text=True,
         ).stdout.strip()
         runs[f"{baseline_commit}:events/traced"] = lockstep_run(args, "events", "traced", args.baseline_tree)
-    runs |= {f"{ex}/{fw}": lockstep_run(args, ex, fw) for ex, fw in runs_wanted}
+    runs |= {"/".join(r): lockstep_run(args, r[0], r[1], maps=r[2:] != ("nomaps",)) for r in runs_wanted}
     base = next(iter(runs))
     # what the node runs by default (a classical model's forward is the same either way)
     top = next((k for k in (f"{DEFAULT_EXECUTOR}/traced", f"{DEFAULT_EXECUTOR}/eager") if k in runs), base)
@@ -309,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     def forward_p99(run: str) -> float:
         """The bare forward the run's node acts with (its p99, measured in this process, this run)."""
         traced = f"{label} (traced)"
-        key = traced if run.endswith("/traced") and traced in inference else label
+        key = traced if run.split("/")[1] == "traced" and traced in inference else label
         return inference[key]["p99_ms"]
 
     result = {

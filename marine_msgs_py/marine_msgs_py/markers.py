@@ -184,15 +184,16 @@ class _Maker:
         mid: int,
         mtype: int,
         rgba: tuple[float, float, float, float],
-        scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
-        position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        scale: Any = (1.0, 1.0, 1.0),
+        position: Any = (0.0, 0.0, 0.0),
         points: list[Any] | None = None,
         action: int = 0,
+        ns: str | None = None,
     ) -> Any:
         t = self.t
         return t["visualization_msgs/msg/Marker"](
             header=self.header,
-            ns=self.ns,
+            ns=self.ns if ns is None else ns,
             id=int(mid),
             type=mtype,
             action=action,
@@ -212,12 +213,119 @@ class _Maker:
             mesh_use_embedded_materials=False,
         )
 
-    def array(self, markers: list[Any]) -> bytes:
-        """DELETEALL (the previous map goes), then ``markers``: the MarkerArray's CDR."""
-        clear = self.marker(0, self.ARROW, (0.0, 0.0, 0.0, 0.0), action=self.DELETEALL)
-        clear.ns = ""  # as the simulator's scene markers clear: every namespace of the topic
+    def cdr(self, markers: list[Any]) -> bytes:
+        """DELETEALL (every namespace of the topic, as the simulator's scene markers clear), then
+        ``markers``: the MarkerArray's CDR."""
+        clear = self.marker(0, self.ARROW, (0.0, 0.0, 0.0, 0.0), action=self.DELETEALL, ns="")
         msg = self.t[_MARKER_ARRAY](markers=[clear, *markers])
         return bytes(_typestore().serialize_cdr(msg, _MARKER_ARRAY))
+
+
+def _align(pos: int, n: int) -> int:
+    return pos + (-pos) % n
+
+
+def _field_offsets(start: int, ns: str, n_points: int) -> tuple[int, int, int, int]:
+    """Offsets, from a Marker's first byte at CDR stream offset ``start``, of its id, pose.position,
+    scale and first point (XCDR1 alignment: every primitive at a multiple of its size from the stream's
+    origin, after the 4-byte encapsulation header)."""
+    pos = _align(start, 4) + 8  # header.stamp (int32 sec, uint32 nanosec)
+    pos = _align(pos, 4) + 4 + len(topics.MAP_FRAME) + 1  # header.frame_id (length, bytes, NUL)
+    pos = _align(pos, 4) + 4 + len(ns.encode()) + 1  # ns
+    o_id = _align(pos, 4)
+    pos = o_id + 12  # id, type, action
+    o_pose = _align(pos, 8)
+    o_scale = o_pose + 56  # pose: position (3 float64), orientation (4 float64)
+    pos = o_scale + 24 + 16 + 8 + 1  # scale (3 float64), color (4 float32), lifetime, frame_locked
+    o_points = _align(_align(pos, 4) + 4, 8) if n_points else 0  # points: count, then 3 float64 each
+    return o_id - start, o_pose - start, o_scale - start, o_points - start
+
+
+_Layout = tuple[np.ndarray, int, int, int, tuple[int, int]]
+_LAYOUTS: dict[tuple[str, int, int], _Layout] = {}
+
+
+def _layout(ns: str, mtype: int, n_points: int) -> _Layout:
+    """A MarkerArray of DELETEALL and two markers of this namespace, type and number of points, as
+    rosbags serializes it, with where markers 0, 1 and 2 start (stream offsets) and the two markers'
+    sizes (made once per kind)."""
+    key = (ns, mtype, n_points)
+    if key not in _LAYOUTS:
+        mk = _Maker(0, ns)
+
+        def one(k: int) -> Any:
+            return mk.marker(k, mtype, (0.0, 0.0, 0.0, 0.0), points=[mk.point(0.0, 0.0)] * n_points)
+
+        head, first, pair = mk.cdr([]), mk.cdr([one(0)]), mk.cdr([one(0), one(1)])
+        s0, s1, s2 = (_align(len(b) - 4, 4) for b in (head, first, pair))
+        sizes = (len(first) - 4 - s0, len(pair) - 4 - s1)
+        _LAYOUTS[key] = (np.frombuffer(pair, np.uint8), s0, s1, s2, sizes)
+    return _LAYOUTS[key]
+
+
+def _markers_cdr(
+    stamp_ns: int,
+    ns: str,
+    mtype: int,
+    rgba: tuple[float, float, float, float],
+    positions: np.ndarray,
+    scales: np.ndarray,
+    points: np.ndarray,
+    fast: bool = True,
+) -> bytes:
+    """The CDR of a MarkerArray: DELETEALL, then markers 0 .. n - 1 of one namespace and type, all
+    stamped ``stamp_ns``, marker k at ``positions[k]`` (3,) with ``scales[k]`` (3,) and ``points[k]``
+    (P, 3) (P the same for all).
+
+    ``fast``: copies of a two-marker array rosbags serialized once for this kind (:func:`_layout`), with
+    each marker's stamp, id, position, scale, colour and points written in with numpy. The markers
+    share one layout (the same strings, P points) and start 4-aligned, so their offsets modulo 8
+    repeat every two markers, and with them every padding byte: the result is rosbags' serialization
+    of the whole array byte for byte (tested), at well under a microsecond a marker instead of ~20."""
+    n = positions.shape[0]
+    if not fast or n < 2:
+        mk = _Maker(stamp_ns, ns)
+        return mk.cdr(
+            [
+                mk.marker(k, mtype, rgba, scales[k], positions[k], [mk.point(*q) for q in points[k]])
+                for k in range(n)
+            ]
+        )
+    pair, s0, s1, s2, sizes = _layout(ns, mtype, points.shape[1])
+    period = s2 - s0
+    assert period % 8 == 0, period  # two 4-aligned markers: back at the same offset modulo 8
+    npairs = -(-n // 2)
+    out = np.zeros(4 + s0 + npairs * period, np.uint8)
+    out[: 4 + s0] = pair[: 4 + s0]
+    out[4:8] = np.frombuffer(np.array([n + 1], "<u4").tobytes(), np.uint8)  # the sequence's length
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    stamp = np.frombuffer(np.array([sec], "<i4").tobytes() + np.array([nsec], "<u4").tobytes(), np.uint8)
+    out[8:16] = stamp  # the DELETEALL's header.stamp: it opens the stream's first marker
+    block = out[4 + s0 :].reshape(npairs, period)
+    block[:] = np.concatenate([pair[4 + s0 :], np.zeros(4 + s0 + period - pair.shape[0], np.uint8)])
+    color = np.frombuffer(np.array(rgba, "<f4").tobytes(), np.uint8)
+    for parity, start in ((0, s0), (1, s1)):
+        k = np.arange(parity, n, 2)
+        base = start - s0
+        o_id, o_pose, o_scale, o_points = (base + o for o in _field_offsets(start, ns, points.shape[1]))
+        rows = block[: k.shape[0]]
+
+        def put(
+            offset: int, values: np.ndarray, dtype: str, rows: np.ndarray = rows, m: int = k.shape[0]
+        ) -> None:
+            raw = np.ascontiguousarray(values, dtype).reshape(m, -1).view(np.uint8)
+            rows[:, offset : offset + raw.shape[1]] = raw
+
+        rows[:, base : base + 8] = stamp  # header.stamp: each marker's first field
+        put(o_id, k, "<i4")
+        put(o_pose, positions[k], "<f8")
+        put(o_scale, scales[k], "<f8")
+        rows[:, o_scale + 24 : o_scale + 40] = color  # after the scale's 3 float64
+        if points.shape[1]:
+            put(o_points, points[k], "<f8")
+    last = n - 1
+    end = 4 + s0 + (last // 2) * period + (s1 - s0) * (last % 2) + sizes[last % 2]
+    return out[:end].tobytes()
 
 
 def current_map_markers(
@@ -226,48 +334,46 @@ def current_map_markers(
     """The current map: an arrow from each point (n, 2) along its current (n, 2, m/s, map frame),
     ``FLOW_ARROW_SCALE`` m per m/s up to ``max_length`` m; teal while the map is trusted (it explains
     its samples), grey before. Non-finite rows are left out."""
-    mk = _Maker(stamp_ns, "current_map")
-    rgba = (0.0, 0.6, 0.7, 0.9) if trusted else (0.6, 0.6, 0.6, 0.7)
     pts, vec = np.asarray(points, np.float64).reshape(-1, 2), np.asarray(current, np.float64).reshape(-1, 2)
     ok = np.isfinite(pts).all(1) & np.isfinite(vec).all(1)
     pts, vec = pts[ok], vec[ok]
     length = np.hypot(vec[:, 0], vec[:, 1]) * FLOW_ARROW_SCALE
     ends = pts + vec * (FLOW_ARROW_SCALE * np.minimum(1.0, max_length / np.maximum(length, 1e-12)))[:, None]
-    out = [
-        mk.marker(k, mk.ARROW, rgba, (0.05, 0.14, 0.14), points=[mk.point(*a), mk.point(*b)])
-        for k, (a, b) in enumerate(zip(pts, ends, strict=True))
-    ]
-    return mk.array(out)
+    seg = np.zeros((pts.shape[0], 2, 3))
+    seg[:, 0, :2], seg[:, 1, :2] = pts, ends
+    n = pts.shape[0]
+    rgba = (0.0, 0.6, 0.7, 0.9) if trusted else (0.6, 0.6, 0.6, 0.7)
+    scales = np.tile([0.05, 0.14, 0.14], (n, 1))  # shaft diameter, head diameter, head length
+    return _markers_cdr(stamp_ns, "current_map", _Maker.ARROW, rgba, np.zeros((n, 3)), scales, seg)
 
 
 def static_map_markers(stamp_ns: int, centres: np.ndarray, radii: np.ndarray) -> bytes:
     """The static map: a cylinder per disc (centres (S, 2), radii (S,), map frame), semi-transparent
     orange beside the simulator's brown ``static_obstacles``. Non-finite discs are left out."""
-    mk = _Maker(stamp_ns, "static_map")
     c, r = np.asarray(centres, np.float64).reshape(-1, 2), np.asarray(radii, np.float64).reshape(-1)
     ok = np.isfinite(c).all(1) & np.isfinite(r) & (r > 0)
-    rgba = (1.0, 0.55, 0.1, 0.6)
-    out = [
-        mk.marker(k, mk.CYLINDER, rgba, (2 * rk, 2 * rk, 0.6), position=(ck[0], ck[1], -0.3))
-        for k, (ck, rk) in enumerate(zip(c[ok], r[ok], strict=True))
-    ]
-    return mk.array(out)
+    c, r = c[ok], r[ok]
+    n = c.shape[0]
+    positions = np.concatenate([c, np.full((n, 1), -0.3)], 1)
+    scales = np.stack([2 * r, 2 * r, np.full(n, 0.6)], 1)
+    return _markers_cdr(
+        stamp_ns, "static_map", _Maker.CYLINDER, (1.0, 0.55, 0.1, 0.6), positions, scales, np.zeros((n, 0, 3))
+    )
 
 
 def forecast_markers(stamp_ns: int, forecasts: np.ndarray, stride: int = FORECAST_STRIDE) -> bytes:
     """The forecasts: a line strip per tracked obstacle through its forecast positions (H + 1, n, 2,
     map frame) every ``stride`` steps and at the horizon. A track with a non-finite position is left
     out."""
-    mk = _Maker(stamp_ns, "forecasts")
     f = np.asarray(forecasts, np.float64)
     f = f.reshape(f.shape[0], -1, 2) if f.size else np.zeros((0, 0, 2))
     if f.shape[0]:
-        keep = sorted({*range(0, f.shape[0], max(int(stride), 1)), f.shape[0] - 1})
-        f = f[keep]
-    rgba = (0.85, 0.2, 0.85, 0.9)
-    out = [
-        mk.marker(j, mk.LINE_STRIP, rgba, (0.05, 0.0, 0.0), points=[mk.point(*q) for q in f[:, j]])
-        for j in range(f.shape[1])
-        if np.isfinite(f[:, j]).all()
-    ]
-    return mk.array(out)
+        f = f[sorted({*range(0, f.shape[0], max(int(stride), 1)), f.shape[0] - 1})]
+    f = f[:, np.isfinite(f).all(axis=(0, 2))]
+    n = f.shape[1]
+    strips = np.zeros((n, f.shape[0], 3))
+    strips[:, :, :2] = f.transpose(1, 0, 2)
+    scales = np.tile([0.05, 0.0, 0.0], (n, 1))  # the line's width
+    return _markers_cdr(
+        stamp_ns, "forecasts", _Maker.LINE_STRIP, (0.85, 0.2, 0.85, 0.9), np.zeros((n, 3)), scales, strips
+    )

@@ -10,8 +10,9 @@
 - a shield's MPC (``shield:=mpc``) remembers every step, so its current and static maps are shown too;
   it forecasts only on the steps it checks, so the node keeps its own track table beside it;
 - everything else (any model) is the node's own, fed with each step's observation after the command
-  went out (the cheap part: the samples, the returns, the track association) and refitted when the
-  markers are built (:meth:`NodeMaps.view`, at the marker rate): never on the command path. Its
+  went out (the cheap part, ~0.3 ms: the samples, the returns, the track association) and refitted
+  when the markers are built (:meth:`NodeMaps.view`, at the marker rate; one refit of the current map
+  a job, where the MPC refits once a step): never on the command path. Its
   forecasts are those of the ``MPCParams`` the node was given (``mpc_params``; the defaults'
   ``forecast`` otherwise).
 
@@ -42,7 +43,7 @@ from marineformer.mapping.tracks import TrackTable, forecast_cv, forecast_orca
 __all__ = ["ARROW_REACH", "ARROW_SPACING", "MapView", "NodeMaps", "world_tracks"]
 
 ARROW_SPACING = 2.0  # m between the current map's arrows (a grid fixed in the map frame)
-ARROW_REACH = 8.0  # m: arrows within this distance of the USV, where the map has samples near
+ARROW_REACH = 6.0  # m: arrows within this distance of the USV, where the map has samples near
 
 
 @dataclass(frozen=True)
@@ -199,8 +200,7 @@ class NodeMaps:
         if self._obs is None or not self._pending:
             return None
         if self.current is not None and self._own("current"):
-            for _ in range(min(self._pending, 2)):  # the MPC refits once per step: here at most twice a job
-                self.current.update()
+            self.current.update()  # one refit a job (the MPC refits once a step): ~1 ms, off the step path
         if self.statics is not None and self._own("static"):
             self.statics.update()
         self._pending = 0

@@ -328,6 +328,21 @@ def test_map_markers_are_arrows_cylinders_and_line_strips_in_map_that_rclpy_read
     assert [k.action for k in empty.markers] == [Marker.DELETEALL]
 
 
+@pytest.mark.parametrize("n_points", [0, 2, 16])
+def test_map_markers_copied_with_numpy_are_rosbags_serialization_byte_for_byte(n_points: int) -> None:
+    """The map topics' fast path (a two-marker array serialized once, copied, fields written in with
+    numpy) gives the bytes rosbags gives for the whole array, for any count, namespace and stamp."""
+    from marine_msgs_py.markers import _markers_cdr
+
+    for n in (0, 1, 2, 3, 4, 7, 40):
+        for ns in ("current_map", "static_map", "forecasts", "", "x"):
+            stamp = int(RNG.integers(0, 2**60))
+            rgba = tuple(float(c) for c in RNG.uniform(size=4))
+            args = (RNG.normal(size=(n, 3)), RNG.uniform(size=(n, 3)), RNG.normal(size=(n, n_points, 3)))
+            fast = _markers_cdr(stamp, ns, 4, rgba, *args)
+            assert fast == _markers_cdr(stamp, ns, 4, rgba, *args, fast=False), (n, ns)
+
+
 def test_node_namespace_follows_ros_namespace(monkeypatch) -> None:
     from marineformer.contract import topics
 

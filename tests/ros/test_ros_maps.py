@@ -91,6 +91,7 @@ def test_maps_are_published_recorded_and_start_afresh_each_episode_and_restarted
     would put discs where that one's were), each forecast starts at an obstacle tracked at its step,
     every marker is in map, and the bag with the three new topics still evaluates."""
     from marine_msgs_py.markers import decode_markers
+    from marine_nav.node_maps import ARROW_REACH
     from visualization_msgs.msg import Marker
 
     from marineformer.config import env_config_for
@@ -181,7 +182,7 @@ def test_maps_are_published_recorded_and_start_afresh_each_episode_and_restarted
             usv = codecs.decode_odom(
                 odom[(run_of(t), codecs.stamp_to_ns(msg.markers[-1].header.stamp))]
             ).position
-            assert max(np.hypot(*(a["points"][0, :2] - usv)) for a in arrows) <= 8.0 + 1e-6
+            assert max(np.hypot(*(a["points"][0, :2] - usv)) for a in arrows) <= ARROW_REACH + 1e-6
     report = evaluate_bag(bag)  # bag readers that know nothing of the maps: unchanged
     assert report["errors"] == [] and [e["index"] for e in report["episodes"]] == [2, 3, 7]
     diag = [

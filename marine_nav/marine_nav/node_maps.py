@@ -119,6 +119,7 @@ class NodeMaps:
             "tracks_rejected": 0,
         }
         self.job_ms: deque[float] = deque(maxlen=500)  # time of each marker job (view + encode + publish)
+        self.step_ms: deque[float] = deque(maxlen=2000)  # time of each step's feeding (after its command)
         self._clear()
 
     def _pick(self, what: str, owner: Any, attr: str, make: Any) -> Any:

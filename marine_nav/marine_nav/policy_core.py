@@ -184,17 +184,20 @@ class PolicyCore:
         left, self.safe_mode = self.safe_mode, False
         return left
 
-    def after_command(self) -> None:
+    def after_command(self, clock: Any) -> None:
         """The last acted step into the node's own maps (call once its command went out: off the command
-        path); a failure is counted in the maps' diagnostics, never raised."""
+        path; ``clock()`` is perf_counter, it times the work); a failure is counted in the maps'
+        diagnostics, never raised."""
         if self.maps is None or self._fed is None:
             return
         obs, stamp = self._fed
         self._fed = None
+        t0 = clock()
         try:
             self.maps.after_step(obs, stamp)
         except Exception as exc:  # noqa: BLE001 - the maps must never take the node down
             self.maps.failed(f"update: {type(exc).__name__}: {exc}")
+        self.maps.step_ms.append(1e3 * (clock() - t0))
 
     def step_in_progress(self) -> bool:
         """Whether messages of a step not acted on yet have arrived (work now would delay its command)."""
@@ -324,6 +327,9 @@ class PolicyCore:
         values = {f"{k}_source": v for k, v in src.items()} | c
         values |= {
             "forecast": m.params.forecast,
+            # the node's own maps fed after each command, and each marker job (refit, encode, publish)
+            "map_step_p50_ms": pct(m.step_ms, 50),
+            "map_step_p99_ms": pct(m.step_ms, 99),
             "map_job_p50_ms": pct(m.job_ms, 50),
             "map_job_p99_ms": pct(m.job_ms, 99),
         }

@@ -349,7 +349,7 @@ class PolicyNode(ManagedNode):
         self.pub_cmd.publish(codecs.encode_cmd(cmd.stamp_ns, cmd.speed, cmd.dtheta, self.cfg.world.dt))
         if self.core.sent(cmd.stamp_ns, time.perf_counter(), time.monotonic()):
             self.get_logger().info("fresh input again: leaving safe mode")
-        self.core.after_command()  # the command is out: the step into the node's own maps
+        self.core.after_command(time.perf_counter)  # the command is out: the step into the node's own maps
         if self._maps_due:
             self._publish_maps()
         collect_between_steps()  # and the collector's turn, until the next step comes

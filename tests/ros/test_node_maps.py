@@ -61,7 +61,7 @@ def _drive(core, test_set: str, episode: int, steps: int, stamp0: int = 1_000_00
         step = [core.add(n, m, 0.0) for n, m in step_messages(sim.payload(), stamp, sim.cfg)][-1]
         cmd = core.act(step, iter([0.0, 0.0]).__next__)
         core.sent(cmd.stamp_ns, 0.0, now=float(k))
-        core.after_command()
+        core.after_command(iter([0.0, 0.001]).__next__)
         sim.step(sim.action_from_cmd(cmd.speed, cmd.dtheta))
         if sim.done:
             break
@@ -149,13 +149,14 @@ def test_a_pose_jump_is_counted_and_resets_the_maps_which_stay_usable():
     step = [core.add(n, m, 0.0) for n, m in step_messages(p, stamp, sim.cfg)][-1]
     cmd = core.act(step, iter([0.0, 0.0]).__next__)
     core.sent(cmd.stamp_ns, 0.0, now=30.0)
-    core.after_command()
+    core.after_command(iter([0.0, 0.001]).__next__)
     c = maps.counts()
     assert c["pose_jumps"] == 1 and 0 < c["current_samples"] <= 64  # only the step after the jump
     view = maps.view()
     assert view is not None and np.isfinite(view.current).all() and np.isfinite(view.forecasts).all()
     status = next(s for s in core.diagnostics(now=31.0) if s.name == "policy_node: maps")
     assert status.level == 0 and status.values["pose_jumps"] == "1"
+    assert status.values["map_step_p99_ms"] == "1.000"  # each step's feeding, timed by the clock passed in
     # normal steps again: no further jump
     sim.step(sim.action_from_cmd(cmd.speed, cmd.dtheta))
     step = [core.add(n, m, 0.0) for n, m in step_messages(sim.payload(), stamp + 250_000_000, sim.cfg)][-1]

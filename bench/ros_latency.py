@@ -20,7 +20,8 @@
   ``sensor_to_cmd_p99_vs_forward_p99``: that p99 over the p99 of the bare forward the node acts
   with (``inference`` below, this run; target <= 2x, issue 55). ``in_the_node``: the node's own
   diagnostics, its sensor-to-command time also stage by stage (the step's messages arriving, the last
-  one to the forward, the forward, the command's publication).
+  one to the forward, the forward, the command's publication), and its maps' work off the command
+  path (``map_step_*``: its own maps fed after each command; ``map_job_*``: each marker job).
 * ``inference``: the policy's ``act`` alone at batch 1 on one torch thread, over the
   same observations (target p99 <= 2 ms): the node's model, and the MarineFormer
   network (its default config; untrained weights time like trained ones) when the
@@ -149,7 +150,7 @@ def lockstep_run(
 
     def on_diag(msg: DiagnosticArray) -> None:
         for st in msg.status:
-            if st.name.endswith("inference"):
+            if st.name.endswith(("inference", "maps")):  # the maps: their feeding and marker jobs' times
                 node_side.update({kv.key: float(kv.value) for kv in st.values if kv.key.endswith("_ms")})
 
     node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS_QOS)

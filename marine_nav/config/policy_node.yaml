@@ -14,7 +14,7 @@
     traced: true            # a learned model acts with its traced forward (false: eager)
     precision: float32      # float64: eager, the same episodes on every CPU
     mpc_params: ""          # MPCParams overrides for mpc / shield mpc, e.g. flow_model=map,static_model=map,forecast=learned
-    publish_maps: true      # current_map, static_map, forecasts (MarkerArrays in map); false: none
+    publish_maps: true      # current_map, static_map, forecasts (MarkerArrays in map); false: none (maps kept for diagnostics)
     map_rate: 2.0           # Hz of the map markers (between steps)
     pose_jump: 1.0          # m per step off the odometry's own prediction: a pose jump (counted, maps reset)
     autostart: true         # configure and activate at start-up (false: wait unconfigured for a lifecycle manager)

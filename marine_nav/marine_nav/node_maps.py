@@ -16,7 +16,8 @@
   forecasts are those of the ``MPCParams`` the node was given (``mpc_params``; the defaults'
   ``forecast`` otherwise).
 
-With ``publish`` false the node keeps nothing beyond the model's own.
+With ``publish`` false the node keeps its maps all the same (their counts are its diagnostics) but
+builds no view and no forecast of its own.
 
 Every map is reset when an episode starts (the episode topic: a new episode or a restarted
 simulator), when the simulator is done, and on a *pose jump*: an odometry position farther than
@@ -106,6 +107,8 @@ class NodeMaps:
                 from marineformer.mapping.forecaster import load_forecaster
 
                 self.forecaster = load_forecaster(self.params.forecast_model or None)
+        self._supported: set[tuple[int, ...]] = set()  # arrow points (lattice indices) with a sample near
+        self._unsupported: dict[tuple[int, ...], int] = {}  # the others tested: the map's samples then
         # counts since the node started (the maps' own are per episode: folded in at each reset)
         self.pose_jumps = 0
         self.resets = 0
@@ -127,8 +130,8 @@ class NodeMaps:
         if kept is not None:
             self.source[what] = "model"
             return kept[0]
-        self.source[what] = "node" if self.publish else "none"
-        return make() if self.publish else None
+        self.source[what] = "node"
+        return make()
 
     def _own(self, what: str) -> bool:
         return self.source[what] == "node"
@@ -140,6 +143,8 @@ class NodeMaps:
         self._obs: dict[str, np.ndarray] | None = None
         self._ids = np.zeros(0, np.int64)
         self._last: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, position, ground velocity)
+        self._supported = set()
+        self._unsupported = {}
 
     # -- the episode ---------------------------------------------------------------------------
     def reset(self) -> None:
@@ -215,13 +220,38 @@ class NodeMaps:
             grid = np.round(usv / ARROW_SPACING) * ARROW_SPACING
             pts = (grid + ARROW_SPACING * np.stack(np.meshgrid(k, k, indexing="ij"), -1)).reshape(-1, 2)
             pts = pts[np.hypot(*(pts - usv).T) <= ARROW_REACH]
-            points = pts[self.current.supported(pts)]
+            points = pts[self._support(pts)]
             current = self.current.query(points)
             trusted = self.current.trusted
         centres, radii = self.statics.discs() if self.statics is not None else (np.zeros((0, 2)), np.zeros(0))
         return MapView(
             self._stamp, points, current, trusted, centres, radii, self._forecasts(obs, centres, radii)
         )
+
+    def _support(self, pts: np.ndarray) -> np.ndarray:
+        """Which grid points (on the ARROW_SPACING lattice) the current map supports. A map keeps every
+        sample until its reset, so a supported point stays supported, and one that was not is tested
+        again only once samples came since: most jobs test few points or none."""
+        assert self.current is not None
+        n = self.current.n
+        if n < max(self._unsupported.values(), default=0) or (self._supported and n == 0):
+            self._supported, self._unsupported = set(), {}  # the map was reset under us (the model's)
+        keys = [tuple(k) for k in np.round(pts / ARROW_SPACING).astype(np.int64).tolist()]
+        known = np.array([k in self._supported for k in keys], bool)
+        fresh = np.array(
+            [not known[j] and self._unsupported.get(k, -1) < n for j, k in enumerate(keys)], bool
+        )
+        if fresh.any():
+            idx = np.flatnonzero(fresh)
+            hit = self.current.supported(pts[idx])
+            for j, h in zip(idx, hit, strict=True):
+                if h:
+                    self._supported.add(keys[j])
+                    self._unsupported.pop(keys[j], None)
+                else:
+                    self._unsupported[keys[j]] = n
+            known[idx[hit]] = True
+        return known
 
     def _forecasts(self, obs: dict[str, np.ndarray], centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
         H, dt = int(self.params.horizon), float(self.cfg.world.dt)

@@ -33,9 +33,10 @@ and the tracked obstacles' forecasts (the model's own when it keeps them: ``mode
 maps among its ``MPCParams``, a shield's MPC; otherwise its own) and publishes them as MarkerArrays in
 ``map`` on ``current_map`` (arrows), ``static_map`` (cylinders) and ``forecasts`` (line strips) at
 ``map_rate`` Hz, between steps (a marker job that falls due while a step's messages are arriving waits
-for its command); ``publish_maps:=false`` turns them off. An episode start, a finished simulator and a
-pose jump reset them; /diagnostics' "maps" status says where each comes from, what it holds and
-counts rejected samples, reacquired tracks, pose jumps and resets.
+for its command); ``publish_maps:=false`` turns the topics off (the maps are kept for the diagnostics).
+An episode start, a finished simulator and a pose jump reset them; /diagnostics' "maps" status says
+where each comes from, what it holds and counts rejected samples, reacquired tracks, pose jumps and
+resets.
 
 Input staleness is judged on a steady wall clock whatever ``use_sim_time`` says (a
 stopped simulator freezes /clock), and everything the node publishes is stamped on
@@ -127,8 +128,8 @@ class PolicyNode(ManagedNode):
                 "the node shows for another model), comma-separated key=value, e.g. "
                 "flow_model=map,static_model=map,forecast=learned; '' = its defaults")  # fmt: skip
         declare(self, "publish_maps", True, "publish the current map (current_map), the static map (static_map) "
-                "and the forecasts (forecasts) as MarkerArrays in map; false: none, and no maps beyond the "
-                "model's own")  # fmt: skip
+                "and the forecasts (forecasts) as MarkerArrays in map; false: none (the maps are kept for the "
+                "maps diagnostic)")  # fmt: skip
         declare(self, "map_rate", 2.0, "Hz of the map markers (built between steps, never inside one)",
                 low=0.01, high=100.0)  # fmt: skip
         declare(self, "pose_jump", 1.0, "m per step elapsed: an odometry position this far from where the last "

@@ -93,8 +93,9 @@ def test_the_node_keeps_the_models_maps_when_it_has_them_and_its_own_otherwise()
     maps, made = _maps("apf", mpc=MAPS_MPC, shield="mpc")
     assert maps.source == {"current": "model", "static": "model", "tracks": "node", "forecasts": "node"}
     assert maps.current is made.policy.mpc.current_maps[0]
+    # not published: the maps are kept all the same (their counts are the diagnostics), no forecasts made
     maps, _ = _maps("apf", publish=False)
-    assert maps.source == {"current": "none", "static": "none", "tracks": "none", "forecasts": "none"}
+    assert maps.source == {"current": "node", "static": "node", "tracks": "node", "forecasts": "none"}
     assert maps.view() is None and maps.counts()["current_samples"] == 0
 
 
@@ -132,6 +133,36 @@ def test_an_episode_start_resets_every_map_so_none_is_carried_into_the_next(mode
     assert _near_statics(view.centres, view.radii, sim0.env.scene).all()  # episode 0's obstacles only
     assert not _near_statics(view.centres, view.radii, fixed_scene("val-1", 4, sim0.cfg)).any()
     assert view.stamp_ns >= 50_000_000_000
+
+
+def test_the_arrows_are_where_the_current_map_has_samples_near_as_its_own_test_says():
+    """The node remembers which arrow points the map supports (a map never drops a sample until reset):
+    the arrows shown are exactly the points within ARROW_REACH that CurrentMap.supported accepts."""
+    from marine_nav.node_maps import ARROW_REACH, ARROW_SPACING, NodeMaps
+
+    from marineformer.sim.env import MarineNavEnv
+
+    cfg = env_config_for("val-1")
+    maps = NodeMaps(Still(), cfg, True)
+    env = MarineNavEnv(cfg, test_set="val-1")
+    obs, _ = env.reset(options={"episode": 3})
+    action = np.array([0.1, 0.02], np.float32)  # speeding up along a gentle turn: new ground each step
+    for k in range(60):
+        stamp = 1_000_000_000 + k * 250_000_000
+        maps.before_step(obs, stamp)
+        maps.after_step(obs, stamp)
+        if k % 3 == 2:
+            view = maps.view()
+            assert view is not None and maps.current is not None
+            usv = obs["ego"][0:2].astype(np.float64)
+            r = int(ARROW_REACH // ARROW_SPACING)
+            g = np.round(usv / ARROW_SPACING) * ARROW_SPACING
+            lattice = np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing="ij"), -1)
+            pts = (g + ARROW_SPACING * lattice).reshape(-1, 2)
+            pts = pts[np.hypot(*(pts - usv).T) <= ARROW_REACH]
+            want = pts[maps.current.supported(pts)]
+            assert sorted(map(tuple, view.points)) == sorted(map(tuple, want)), k
+        obs, *_ = env.step(action)
 
 
 def test_a_pose_jump_is_counted_and_resets_the_maps_which_stay_usable():

@@ -440,6 +440,8 @@ def bench_md(headline: bool = False) -> str:
         ("shield", "--model models/mf-dagger5 --shield mpc --runs single/eager,events/traced"),
         # issue 55.5: the node of 60e1f5e (a checkout of it, its ROS packages built) first in the same run
         ("issue55", '--baseline-tree $BASE_60e1f5e --note "…"'),
+        # issue 52.6: the node without, then with, its map topics (publish_maps) in the same run
+        ("maps", '--runs events/traced/nomaps,events/traced --note "…"'),
     ):
         p = RESULTS / f"bench-ros-{name}.json"
         if p.exists() and not headline:
@@ -512,10 +514,16 @@ def _node_view_text(b: dict) -> str:
                 ("publish", "the command's publication"),
             )
         )
+    maps = ""
+    if v.get("map_job_p50_ms", float("nan")) == v.get("map_job_p50_ms"):  # a node that published its maps
+        maps = (
+            f"; its maps, off the command path: fed after each command p50 {v['map_step_p50_ms']:.2f} / p99 "
+            f"{v['map_step_p99_ms']:.2f} ms, a marker job p50 {v['map_job_p50_ms']:.2f} / p99 {v['map_job_p99_ms']:.2f} ms"
+        )
     return (
         f" In the node (its diagnostics): first message in → command published p50 {v['sensor_to_cmd_p50_ms']:.2f} / "
         f"p99 {v['sensor_to_cmd_p99_ms']:.2f} ms, inference p50 {v['inference_p50_ms']:.2f} / p99 "
-        f"{v['inference_p99_ms']:.2f} ms" + stages + "."
+        f"{v['inference_p99_ms']:.2f} ms" + stages + maps + "."
     )
 
 

@@ -133,6 +133,7 @@ def test_an_episode_start_resets_every_map_so_none_is_carried_into_the_next(mode
     assert _near_statics(view.centres, view.radii, sim0.env.scene).all()  # episode 0's obstacles only
     assert not _near_statics(view.centres, view.radii, fixed_scene("val-1", 4, sim0.cfg)).any()
     assert view.stamp_ns >= 50_000_000_000
+    assert maps.counts()["pose_jumps"] == 0  # the simulator's own odometry: no jump, two episodes long
 
 
 def test_the_arrows_are_where_the_current_map_has_samples_near_as_its_own_test_says():

@@ -200,7 +200,8 @@ def test_lockstep_mpc_with_maps_reproduces_the_core_and_bag_eval_replays_it(
 ) -> None:
     """model:=mpc with mpc_params (the maps and the learned forecasts) over ROS: run_episodes --check's
     comparison with the same MPC in the core holds, bag-eval's open-loop replay through it gives the
-    recorded commands exactly, and the bag holds the MPC's own forecasts."""
+    recorded commands exactly, the bag holds the MPC's own forecasts, and the simulator's odometry never
+    reads as a pose jump."""
     import run_episodes
     from marine_msgs_py.markers import decode_markers
 
@@ -220,3 +221,14 @@ def test_lockstep_mpc_with_maps_reproduces_the_core_and_bag_eval_replays_it(
     strips = sum(len(decode_markers(m).get("forecasts", [])) for _, m in contents.messages["/usv/forecasts"])
     assert strips > 0
     assert len(episode_sequences(bag)) == 2
+    maps = [
+        st
+        for _, arr in contents.messages["/diagnostics"]
+        for st in arr.status
+        if st.name == "policy_node: maps"
+    ]
+    values = {kv.key: kv.value for kv in maps[-1].values}
+    assert values["current_source"] == "model" and values["forecasts_source"] == "model"
+    assert (
+        values["pose_jumps"] == "0"
+    )  # the simulator's odometry keeps within pose_jump (1 m) of its prediction

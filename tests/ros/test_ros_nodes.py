@@ -570,6 +570,13 @@ def test_a_nodes_help_prints_its_parameters_and_exits(
         ("marine_nav", "policy_node", {"model": "mlp-ppo"}, "no shipped policy"),
         ("marine_nav", "policy_node", {"control_rate": -1.0}, "control_rate out of range"),
         ("marine_nav", "policy_node", {"test_set": "bogus"}, "unknown test set"),
+        (
+            "marine_nav",
+            "policy_node",
+            {"model": "mpc", "mpc_params": "flow=map"},
+            "'flow' is no MPCParams field",
+        ),
+        ("marine_nav", "policy_node", {"map_rate": 0.0}, "map_rate out of range"),
         ("marine_nav", "recorder_node", {"output": str(rh.REPO / "bags" / "demo")}, "exists already"),
         ("marine_nav", "trainer_node", {"mode": "bogus"}, "mode must be"),
         ("marine_sim", "sim_node", {"test_set": "bogus"}, "test_set must be one of"),

@@ -14,7 +14,6 @@ ratios (target: the variant's p99 <= 5 ms). Prints one JSON object.
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import platform
 import time
@@ -67,16 +66,10 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     from marineformer.baselines.mpc import MPCParams
+    from marineformer.policies.deployment import mpc_params
 
-    kw = {}
-    for item in args.variant:
-        key, _, value = item.partition("=")
-        try:
-            kw[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            kw[key] = value
     base = MPCParams(flow_model="fit", static_model="sonar", forecast="cv")
-    variant = MPCParams(**kw)
+    variant = mpc_params(",".join(args.variant)) or MPCParams()
     res = {
         "machine": f"{platform.processor() or platform.machine()}, {platform.python_version()}",
         "set": args.set,

@@ -72,9 +72,7 @@ def test_stale_input_gives_a_slowing_safe_command_on_the_sensors_clock_until_a_s
     assert safe.dtheta == 0.0 and safe.speed == pytest.approx(max(cmd.speed - w.max_delta_v, 0.0))
     assert safe.stamp_ns == 1_000_000_000 + 1_000_000_000  # the last step's stamp + 1 s of steady time
     core.safe_mode = True
-    assert (
-        core.sent(cmd.stamp_ns, 0.0, now=102.0) is True and not core.safe_mode
-    )  # fresh input: safe mode ends
+    assert core.sent(cmd.stamp_ns, 0.0, now=102.0) is True and not core.safe_mode  # fresh input: safe mode ends
     core.idle()
     assert not core.watching()
 

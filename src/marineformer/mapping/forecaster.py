@@ -79,8 +79,9 @@ class ForecastNet(nn.Module):
     def forward(self, target: Tensor, nb: Tensor, nb_mask: Tensor, st: Tensor, st_mask: Tensor) -> Tensor:
         """(B, outputs, 2): displacement beyond constant velocity, in the target's frame."""
         t = self.target(target)
-        a = masked_attention(self.q_nb(t), self.nb(nb), self.nb(nb), nb_mask)
-        b = masked_attention(self.q_st(t), self.st(st), self.st(st), st_mask)
+        hn, hs = self.nb(nb), self.st(st)  # each token's embedding is its key and its value
+        a = masked_attention(self.q_nb(t), hn, hn, nb_mask)
+        b = masked_attention(self.q_st(t), hs, hs, st_mask)
         return self.head(torch.cat([t, a, b], -1)).view(-1, self.cfg.outputs, 2)
 
 

@@ -88,6 +88,7 @@ class StaticMap:
         self._clusters: list[_Cluster] = []
         self._free_a: list[np.ndarray] = []  # free beam segments, one (B, 2) array of starts / ends per step
         self._free_b: list[np.ndarray] = []
+        self._free_cat: tuple[np.ndarray, np.ndarray] | None = None  # both lists concatenated
         self.rejected = 0  # scans dropped as NaN / out of range
         self.steps = 0
 
@@ -147,8 +148,9 @@ class StaticMap:
     def _free_near(self, centre: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
         if not self._free_a:
             return np.zeros((0, 2)), np.zeros((0, 2))
-        a = np.concatenate(self._free_a)
-        b = np.concatenate(self._free_b)
+        if self._free_cat is None or self._free_cat[0].shape[0] != len(self._free_a) * self._beam.shape[0]:
+            self._free_cat = (np.concatenate(self._free_a), np.concatenate(self._free_b))  # once per new scan
+        a, b = self._free_cat
         keep = _seg_dist(centre, a, b) < reach
         return a[keep], b[keep]
 

@@ -47,6 +47,10 @@ MapField = tuple[
 ]  # uniform, vort pos/str, src pos/str
 
 
+def _rms_of(r: np.ndarray) -> float:
+    return float(math.sqrt((r * r).sum() / max(r.shape[0], 1)))
+
+
 @dataclass(frozen=True)
 class CurrentMapParams:
     cell: float = 0.5  # one sample kept per cell of this side (m)
@@ -308,8 +312,13 @@ class CurrentMap:
         return theta
 
     def _rms(self, theta: np.ndarray, idx: np.ndarray | slice | None = None) -> float:
-        r = self._residual(theta, idx)
-        return float(math.sqrt((r * r).sum() / max(r.shape[0], 1)))
+        return _rms_of(self._residual(theta, idx))
+
+    def _rms_at(self, theta: np.ndarray, pts: np.ndarray, w: np.ndarray) -> float:
+        """The RMS residual of ``theta`` on samples already gathered (``pts``, ``w`` contiguous)."""
+        out = np.empty_like(pts)
+        _model(pts, theta, self.core_sq, out)
+        return _rms_of(w - out)
 
     def _lm(self, iters: int) -> None:
         P = self.theta.shape[0]
@@ -330,7 +339,7 @@ class CurrentMap:
                     self.lam *= 10
                     continue
                 cand = self._clip(self.theta + step)
-                r = self._rms(cand, idx)
+                r = self._rms_at(cand, pts, w)
                 if r < self.rms:
                     self.theta = cand
                     self.rms = r
@@ -354,6 +363,7 @@ class CurrentMap:
             return
         idx = self._subset(int(self.p.score_samples))
         res = self._residual(self.theta, idx)
+        rms_now = _rms_of(res)
         res -= res.mean(axis=0)
         score = np.empty(cand.shape[0])
         _score_candidates(
@@ -363,7 +373,7 @@ class CurrentMap:
         centres = np.array([self.theta[4 + 4 * k : 6 + 4 * k] for k in range(K)] + [best]).reshape(-1, 2)
         trial = self._linear_strengths(centres, self._subset(int(self.p.fit_samples)))
         r = self._rms(trial, idx)
-        if r < self.p.accept_gain * self._rms(self.theta, idx):
+        if r < self.p.accept_gain * rms_now:
             self.theta = trial
             self.rms = r
             self.lam = 1e-3

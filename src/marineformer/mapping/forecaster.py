@@ -28,7 +28,7 @@ import torch
 from torch import Tensor, nn
 
 from marineformer.errors import ConfigError
-from marineformer.nn.layers import make_mlp, masked_attention
+from marineformer.nn.layers import MASK_NEG, make_mlp, masked_attention
 
 if TYPE_CHECKING:
     from marineformer.mapping.tracks import TrackTable
@@ -104,66 +104,123 @@ def features(
     frame = np.stack([ex, ey], 2)  # (n, 2, 2): world = frame @ local
 
     tgt = np.zeros((n, L * 5 + 8), np.float32)
-    for m in range(n):
-        hist = tracks.history(int(ids[m]))[-L:] if ids[m] >= 0 else np.full((L, 5), np.nan)
-        seen = np.isfinite(hist[:, 0])
-        rel = np.where(seen[:, None], hist[:, 1:3] - pos[m], 0.0)
-        hv = np.where(seen[:, None], hist[:, 3:5], 0.0)
-        block = np.concatenate([rel @ frame[m], hv @ frame[m] / cfg.speed_max, seen[:, None]], 1)
-        tgt[m, : L * 5] = block.reshape(-1)
-        top = tracks.top_speed[int(ids[m])] if ids[m] >= 0 else sp[m]
-        tgt[m, L * 5 :] = (
-            min(sp[m], 2 * cfg.speed_max) / cfg.speed_max,
-            min(top, 2 * cfg.speed_max) / cfg.speed_max,
-            pos[m, 0] / cfg.arena_half,
-            pos[m, 1] / cfg.arena_half,
-            ex[m, 0],
-            ex[m, 1],
+    hist = tracks.histories(ids)[:, -L:]  # (n, L, 5)
+    seen = np.isfinite(hist[..., 0])
+    rel = np.where(seen[..., None], hist[..., 1:3] - pos[:, None], 0.0)
+    hv = np.where(seen[..., None], hist[..., 3:5], 0.0)
+    block = np.concatenate(
+        [np.einsum("nli,nij->nlj", rel, frame), np.einsum("nli,nij->nlj", hv, frame) / cfg.speed_max, seen[..., None]],
+        2,
+    )
+    tgt[:, : L * 5] = block.reshape(n, L * 5)
+    ids = np.asarray(ids, np.int64)
+    top = np.where(ids >= 0, tracks.top_speed[np.maximum(ids, 0)], sp)
+    tgt[:, L * 5 :] = np.stack(
+        [
+            np.minimum(sp, 2 * cfg.speed_max) / cfg.speed_max,
+            np.minimum(top, 2 * cfg.speed_max) / cfg.speed_max,
+            pos[:, 0] / cfg.arena_half,
+            pos[:, 1] / cfg.arena_half,
+            ex[:, 0],
+            ex[:, 1],
             # distance to the arena's edge along and across the heading, scaled
-            _edge(pos[m], ex[m], cfg.arena_half) / (2 * cfg.arena_half),
-            _edge(pos[m], -ex[m], cfg.arena_half) / (2 * cfg.arena_half),
-        )
+            _edges(pos, ex, cfg.arena_half) / (2 * cfg.arena_half),
+            _edges(pos, -ex, cfg.arena_half) / (2 * cfg.arena_half),
+        ],
+        1,
+    )
     N = cfg.neighbours
     nb = np.zeros((n, N, 5), np.float32)
     nb_mask = np.zeros((n, N), np.bool_)
     if n > 1:
         d = np.hypot(pos[None, :, 0] - pos[:, None, 0], pos[None, :, 1] - pos[:, None, 1])
         np.fill_diagonal(d, np.inf)
-        order = np.argsort(d, 1)[:, :N]
-        for m in range(n):
-            o = order[m][np.isfinite(d[m, order[m]])]
-            k = o.shape[0]
-            nb[m, :k, 0:2] = (pos[o] - pos[m]) @ frame[m]
-            nb[m, :k, 2:4] = (vel[o] - vel[m]) @ frame[m] / cfg.speed_max
-            nb[m, :k, 4] = d[m, o] / 10.0
-            nb_mask[m, :k] = True
+        order = np.argsort(d, 1)[:, :N]  # (n, k): each target's nearest others (never itself: inf last)
+        k = order.shape[1]
+        dn = np.take_along_axis(d, order, 1)
+        ok = np.isfinite(dn)
+        nb[:, :k, 0:2] = np.einsum("nki,nij->nkj", pos[order] - pos[:, None], frame)
+        nb[:, :k, 2:4] = np.einsum("nki,nij->nkj", vel[order] - vel[:, None], frame) / cfg.speed_max
+        nb[:, :k, 4] = np.where(ok, dn, 0.0) / 10.0
+        nb[:, :k] = np.where(ok[..., None], nb[:, :k], 0.0)
+        nb_mask[:, :k] = ok
     S = cfg.statics
     st = np.zeros((n, S, 3), np.float32)
     st_mask = np.zeros((n, S), np.bool_)
     if static_pos.shape[0]:
         d = np.hypot(static_pos[None, :, 0] - pos[:, None, 0], static_pos[None, :, 1] - pos[:, None, 1])
         order = np.argsort(d, 1)[:, :S]
-        for m in range(n):
-            o = order[m]
-            st[m, : o.shape[0], 0:2] = (static_pos[o] - pos[m]) @ frame[m]
-            st[m, : o.shape[0], 2] = static_r[o]
-            st_mask[m, : o.shape[0]] = True
+        k = order.shape[1]
+        st[:, :k, 0:2] = np.einsum("nki,nij->nkj", static_pos[order] - pos[:, None], frame)
+        st[:, :k, 2] = static_r[order]
+        st_mask[:, :k] = True
     return tgt, nb, nb_mask, st, st_mask, frame
 
 
-def _edge(p: np.ndarray, d: np.ndarray, half: float) -> float:
-    ts = [((half if dc > 0 else -half) - c) / dc for c, dc in zip(p, d, strict=True) if abs(dc) > 1e-9]
-    return float(min(max(min(ts), 0.0), 2 * half)) if ts else 2 * half
+def _edges(p: np.ndarray, d: np.ndarray, half: float) -> np.ndarray:
+    """(n,) distance from each point p along its direction d to the square arena's edge, in [0, 2 half]."""
+    moving = np.abs(d) > 1e-9
+    wall = np.where(d > 0, half, -half)
+    ts = np.where(moving, (wall - p) / np.where(moving, d, 1.0), np.inf).min(1)
+    return np.where(np.isfinite(ts), np.clip(ts, 0.0, 2 * half), 2 * half)
+
+
+def _mlp_layers(seq: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, bool]]:
+    """A ``make_mlp`` Sequential as (Wᵀ, b, ReLU after) per Linear, float32."""
+    mods = list(seq)
+    out = []
+    for j, m in enumerate(mods):
+        if isinstance(m, nn.Linear):
+            relu = j + 1 < len(mods) and isinstance(mods[j + 1], nn.ReLU)
+            out.append((m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy(), relu))
+    return out
+
+
+class _NumpyNet:
+    """:class:`ForecastNet`'s forward in NumPy float32, for one step's few targets: the same
+    arithmetic without torch's per-op dispatch (about a fifth of the time at batch 1-10)."""
+
+    def __init__(self, net: ForecastNet) -> None:
+        self.outputs = net.cfg.outputs
+        self.target, self.nb, self.st, self.head = (
+            _mlp_layers(m) for m in (net.target, net.nb, net.st, net.head)
+        )
+        self.q_nb = (net.q_nb.weight.detach().numpy().T.copy(), net.q_nb.bias.detach().numpy().copy())
+        self.q_st = (net.q_st.weight.detach().numpy().T.copy(), net.q_st.bias.detach().numpy().copy())
+
+    @staticmethod
+    def _mlp(x: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray, bool]]) -> np.ndarray:
+        for w, b, relu in layers:
+            x = x @ w + b
+            if relu:
+                np.maximum(x, 0.0, out=x)
+        return x
+
+    @staticmethod
+    def _attend(q: np.ndarray, kv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        scores = np.einsum("bnd,bd->bn", kv, q) * np.float32(1.0 / np.sqrt(q.shape[-1]))
+        scores = np.where(mask, scores, np.float32(MASK_NEG))
+        w = np.exp(scores - scores.max(-1, keepdims=True))
+        w = w / w.sum(-1, keepdims=True) * mask
+        return np.einsum("bn,bnd->bd", w.astype(np.float32), kv)
+
+    def __call__(self, tgt: np.ndarray, nb: np.ndarray, nbm: np.ndarray, st: np.ndarray, stm: np.ndarray) -> np.ndarray:
+        t = self._mlp(tgt, self.target)
+        hn, hs = self._mlp(nb, self.nb), self._mlp(st, self.st)
+        a = self._attend(t @ self.q_nb[0] + self.q_nb[1], hn, nbm)
+        b = self._attend(t @ self.q_st[0] + self.q_st[1], hs, stm)
+        return self._mlp(np.concatenate([t, a, b], -1), self.head).reshape(-1, self.outputs, 2)
 
 
 class LearnedForecaster:
-    """A trained :class:`ForecastNet` as the MPC's forecast (``MPCParams.forecast = "learned"``)."""
+    """A trained :class:`ForecastNet` as the MPC's forecast (``MPCParams.forecast = "learned"``);
+    inference runs the same weights in NumPy (:class:`_NumpyNet`)."""
 
     def __init__(self, net: ForecastNet) -> None:
         self.net = net.eval()
         self.cfg = net.cfg
+        self._np = _NumpyNet(self.net)
 
-    @torch.no_grad()
     def forecast(
         self,
         tracks: TrackTable,
@@ -185,13 +242,13 @@ class LearnedForecaster:
         sp = np.zeros((0, 2)) if static_pos is None else static_pos
         sr = np.zeros(0) if static_r is None else static_r
         tgt, nb, nbm, st, stm, frame = features(self.cfg, tracks, ids, pos, vel, sp, sr)
-        out = self.net(*(torch.from_numpy(a) for a in (tgt, nb, nbm, st, stm))).numpy().astype(np.float64)
-        knots = np.arange(0, self.cfg.horizon + 1, self.cfg.stride)
-        delta_local = np.concatenate([np.zeros((n, 1, 2)), out], 1)  # (n, outputs + 1, 2)
+        out = self._np(tgt, nb, nbm, st, stm).astype(np.float64)
+        delta_local = np.concatenate([np.zeros((n, 1, 2)), out], 1)  # (n, outputs + 1, 2) at the knots
+        stride = self.cfg.stride
         steps = np.minimum(k, self.cfg.horizon)
-        interp = np.stack(
-            [np.stack([np.interp(steps, knots, delta_local[m, :, c]) for c in range(2)], 1) for m in range(n)]
-        )  # (n, H + 1, 2)
+        j = np.minimum(steps // stride, self.cfg.outputs - 1).astype(np.int64)  # the knot at or before
+        slope = (delta_local[:, j + 1] - delta_local[:, j]) / stride
+        interp = slope * (steps - j * stride)[None, :, None] + delta_local[:, j]  # (n, H + 1, 2): linear
         world = np.einsum("nkj,nij->nki", interp, frame)
         return cv + world.transpose(1, 0, 2)
 

@@ -18,8 +18,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+import numba
 import numpy as np
 
+import marineformer.sim._jitcache  # noqa: F401  (numba cache keyed by all kernel sources; before any njit)
 from marineformer.config import EnvConfig
 from marineformer.errors import ConfigError
 from marineformer.mapping.cells import CellSet
@@ -60,6 +62,92 @@ def _seg_dist(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     t = np.clip(((c - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
     q = a + t[:, None] * ab
     return np.hypot(q[:, 0] - c[0], q[:, 1] - c[1])
+
+
+@numba.njit(cache=True)
+def _gn_circle(
+    pts: np.ndarray, fa: np.ndarray, fb: np.ndarray, cx: float, cy: float, r: float, r_min: float, r_max: float,
+    iters: int,
+) -> tuple[np.ndarray, float, float, float]:
+    """Gauss-Newton on (centre, radius): each return's distance to the circle, and each free beam
+    segment fa[i]-fb[i] that cuts the circle pushed out; r kept in [r_min, r_max]. Returns (centre,
+    r, the returns' RMS distance to the circle, the deepest cut of a free beam (-1 without beams))."""
+    n, m = pts.shape[0], fa.shape[0]
+    for _ in range(iters):
+        a = np.zeros((3, 3))
+        g = np.zeros(3)
+        for i in range(n):
+            dx, dy = pts[i, 0] - cx, pts[i, 1] - cy
+            d = math.hypot(dx, dy)
+            dm = max(d, 1e-9)
+            j0, j1, j2, res = -dx / dm, -dy / dm, -1.0, d - r
+            a[0, 0] += j0 * j0
+            a[0, 1] += j0 * j1
+            a[0, 2] += j0 * j2
+            a[1, 1] += j1 * j1
+            a[1, 2] += j1 * j2
+            a[2, 2] += j2 * j2
+            g[0] -= j0 * res
+            g[1] -= j1 * res
+            g[2] -= j2 * res
+        for i in range(m):
+            qx, qy, sd = _seg_point(cx, cy, fa[i, 0], fa[i, 1], fb[i, 0], fb[i, 1])
+            if sd < r:  # a free beam inside the circle: push it out
+                sm = max(sd, 1e-9)
+                j0, j1, j2, res = -(cx - qx) / sm, -(cy - qy) / sm, 1.0, r - sd
+                a[0, 0] += j0 * j0
+                a[0, 1] += j0 * j1
+                a[0, 2] += j0 * j2
+                a[1, 1] += j1 * j1
+                a[1, 2] += j1 * j2
+                a[2, 2] += j2 * j2
+                g[0] -= j0 * res
+                g[1] -= j1 * res
+                g[2] -= j2 * res
+        a[1, 0], a[2, 0], a[2, 1] = a[0, 1], a[0, 2], a[1, 2]
+        tr = a[0, 0] + a[1, 1] + a[2, 2]
+        for k in range(3):
+            a[k, k] += 1e-12 * tr + 1e-15  # the least-squares step, rank-deficient cases kept finite
+        s0, s1, s2 = _solve3(a, g)
+        cx += s0
+        cy += s1
+        r = min(max(r + s2, r_min), r_max)
+    ss = 0.0
+    for i in range(n):
+        e = math.hypot(pts[i, 0] - cx, pts[i, 1] - cy) - r
+        ss += e * e
+    depth = -1.0
+    for i in range(m):
+        sd = _seg_point(cx, cy, fa[i, 0], fa[i, 1], fb[i, 0], fb[i, 1])[2]
+        depth = max(depth, r - sd) if i > 0 else r - sd
+    return np.array([cx, cy]), r, math.sqrt(ss / max(n, 1)), depth
+
+
+@numba.njit(cache=True)
+def _solve3(a: np.ndarray, g: np.ndarray) -> tuple[float, float, float]:
+    """x with a x = g for a symmetric positive-definite 3 x 3 ``a`` (Cholesky)."""
+    l00 = math.sqrt(a[0, 0])
+    l10 = a[1, 0] / l00
+    l20 = a[2, 0] / l00
+    l11 = math.sqrt(a[1, 1] - l10 * l10)
+    l21 = (a[2, 1] - l20 * l10) / l11
+    l22 = math.sqrt(a[2, 2] - l20 * l20 - l21 * l21)
+    y0 = g[0] / l00
+    y1 = (g[1] - l10 * y0) / l11
+    y2 = (g[2] - l20 * y0 - l21 * y1) / l22
+    x2 = y2 / l22
+    x1 = (y1 - l21 * x2) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2) / l00
+    return x0, x1, x2
+
+
+@numba.njit(cache=True)
+def _seg_point(cx: float, cy: float, ax: float, ay: float, bx: float, by: float) -> tuple[float, float, float]:
+    """The point of segment a-b nearest to c, and its distance."""
+    abx, aby = bx - ax, by - ay
+    t = min(max(((cx - ax) * abx + (cy - ay) * aby) / max(abx * abx + aby * aby, 1e-12), 0.0), 1.0)
+    qx, qy = ax + t * abx, ay + t * aby
+    return qx, qy, math.hypot(qx - cx, qy - cy)
 
 
 class StaticMap:
@@ -164,38 +252,11 @@ class StaticMap:
         r = 0.5 * (self.r_min + self.r_max)
         centre = pts.mean(0) + r * dirs.mean(0) / max(np.linalg.norm(dirs.mean(0)), 1e-9)
         fa, fb = self._free_near(centre, self.r_max + 1.0)
-        for _ in range(int(self.p.gn_iters)):
-            dv = pts - centre
-            dist = np.hypot(dv[:, 0], dv[:, 1])
-            res = [dist - r]
-            jac = [
-                np.stack(
-                    [
-                        -dv[:, 0] / np.maximum(dist, 1e-9),
-                        -dv[:, 1] / np.maximum(dist, 1e-9),
-                        -np.ones_like(dist),
-                    ],
-                    1,
-                )
-            ]
-            if fa.shape[0]:
-                sd = _seg_dist(centre, fa, fb)
-                cut = sd < r
-                if cut.any():  # a free beam inside the circle: push it out
-                    ab = fb[cut] - fa[cut]
-                    t = np.clip(((centre - fa[cut]) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
-                    q = fa[cut] + t[:, None] * ab
-                    u = (centre - q) / np.maximum(sd[cut], 1e-9)[:, None]
-                    res.append(r - sd[cut])
-                    jac.append(np.stack([-u[:, 0], -u[:, 1], np.ones(int(cut.sum()))], 1))
-            rv = np.concatenate(res)
-            jm = np.concatenate(jac)
-            step, *_ = np.linalg.lstsq(jm, -rv, rcond=None)
-            centre = centre + step[:2]
-            r = float(min(max(r + step[2], self.r_min), self.r_max))
-        dist = np.hypot(*(pts - centre).T)
-        rms = float(np.sqrt(((dist - r) ** 2).mean()))
-        depth = float((r - _seg_dist(centre, fa, fb)).max()) if fa.shape[0] else -1.0
+        fa, fb = np.ascontiguousarray(fa, np.float64), np.ascontiguousarray(fb, np.float64)
+        centre, r, rms, depth = _gn_circle(
+            np.ascontiguousarray(pts, np.float64), fa, fb, centre[0], centre[1], r, self.r_min, self.r_max,
+            int(self.p.gn_iters),
+        )  # fmt: skip
         if rms <= self.p.fit_tol and depth <= self.p.free_tol and np.isfinite(centre).all():
             cl.centre = centre
             cl.radius = r

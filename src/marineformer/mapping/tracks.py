@@ -144,14 +144,16 @@ class TrackTable:
 
     def history(self, j: int) -> np.ndarray:
         """Track ``j``'s kept history (L, 5): rows (step, x, y, vx, vy) oldest first, NaN where unseen."""
+        return self.histories(np.array([j]))[0]
+
+    def histories(self, ids: np.ndarray) -> np.ndarray:
+        """:meth:`history` of each track in ``ids`` (n, L, 5); an id < 0 gives all NaN."""
         L = self.hist.shape[1]
-        out = np.full((L, 5), np.nan)
-        for k in range(L):
-            step = self.t - (L - 1 - k)
-            row = self.hist[j, step % L]
-            if step >= 0 and row[0] == step:
-                out[k] = row
-        return out
+        steps = self.t - (L - 1 - np.arange(L))
+        ids = np.asarray(ids, np.int64)
+        rows = self.hist[np.maximum(ids, 0)][:, steps % L]  # (n, L, 5)
+        ok = (steps >= 0)[None] & (rows[..., 0] == steps[None]) & (ids >= 0)[:, None]
+        return np.where(ok[..., None], rows, np.nan)
 
 
 def forecast_cv(pos: np.ndarray, vel: np.ndarray, horizon: int, dt: float) -> np.ndarray:

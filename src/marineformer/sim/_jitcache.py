@@ -34,6 +34,7 @@ KERNEL_MODULES = (
     "baselines/oracle.py",
     "mapping/current.py",
     "mapping/tracks.py",
+    "mapping/statics.py",
 )
 
 

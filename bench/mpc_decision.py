@@ -5,8 +5,8 @@
 
 Each MPC drives the set's first ``--episodes`` episodes one at a time (batch 1, one torch thread,
 numba single-threaded), its ``act`` timed on every step: its maps and forecasts are updated inside
-``act``, so the time is the whole decision. The baseline is ``MPCParams()`` as it was before the
-maps (``flow_model="fit"``, ``static_model="sonar"``, ``forecast="cv"``), measured in the same run;
+``act``, so the time is the whole decision. The baseline is the MPC as it was before the maps
+(``MPC_BEFORE_MAPS``: ``flow_model="fit"``, ``static_model="sonar"``, ``forecast="cv"``), measured in the same run;
 the variant defaults to the MPC's current defaults. Prints p50 / p99 / max (ms) of each and the
 ratios (target: the variant's p99 <= 5 ms). The two take turns, ``--rounds`` times each, and each
 one's figures pool its rounds (a shared machine's slow spell then falls on both). Prints one JSON
@@ -72,10 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from marineformer.baselines.mpc import MPCParams
+    from marineformer.baselines.mpc import MPC_BEFORE_MAPS, MPCParams
     from marineformer.policies.deployment import mpc_params
 
-    base = MPCParams(flow_model="fit", static_model="sonar", forecast="cv")
+    base = MPCParams(**MPC_BEFORE_MAPS)
     variant = mpc_params(",".join(args.variant)) or MPCParams()
     pooled: dict[str, list[float]] = {"baseline": [], "variant": []}
     for _ in range(max(args.rounds, 1)):
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         "set": args.set,
         "episodes": args.episodes,
         "rounds": args.rounds,
-        "baseline": {"params": "flow_model=fit static_model=sonar forecast=cv"} | _summary(pooled["baseline"]),
+        "baseline": {"params": "MPC_BEFORE_MAPS"} | _summary(pooled["baseline"]),
         "variant": {"params": " ".join(args.variant) or "the defaults"} | _summary(pooled["variant"]),
     }
     res["ratio_p50"] = res["variant"]["p50_ms"] / res["baseline"]["p50_ms"]

@@ -875,9 +875,12 @@ def test_the_mpc_teacher_recipe_is_the_long_recipe_with_only_its_teacher_changed
     assert {k: v for k, v in mpc.items() if k != "oracle"} == {
         k: v for k, v in planner.items() if k != "oracle"
     }
-    assert mpc["oracle"] == {"teacher": "mpc"} and planner["oracle"]["teacher"] == "sensor"
+    from marineformer.baselines.mpc import MPC_BEFORE_MAPS, MPCParams
+
+    # the MPC as it was when the recipe ran: its maps became MPCParams' defaults later (issue 52)
+    assert mpc["oracle"] == {"teacher": "mpc"} | MPC_BEFORE_MAPS and planner["oracle"]["teacher"] == "sensor"
     (_, a, _), (_, b, _) = recipe_configs(mpc), recipe_configs(planner)
-    assert a.mpc is not None and b.mpc is None
+    assert a.mpc == MPCParams(**MPC_BEFORE_MAPS) and b.mpc is None
     assert dataclasses.replace(a, mpc=None, oracle=b.oracle) == b
 
 
@@ -989,3 +992,16 @@ def test_a_fit_with_near_weight_marks_the_stored_steps_near_an_obstacle_once(cfg
     assert (d._near == (np.minimum(d_ao, d_so) < 3.0)).all() and len(d._near) == d.data.size
     with pytest.raises(ConfigError, match="near_weight"):
         dataclasses.replace(TINY, near_weight=0.5).validate()
+
+
+def test_a_run_recorded_before_the_maps_resumes_with_the_mpc_it_had():
+    """A run's stored MPC settings that predate the maps' fields keep the MPC before the maps on resume
+    (issue 52 made the maps the defaults: without the rule a resumed run would change teacher mid-run)."""
+    from marineformer.baselines.mpc import MPC_BEFORE_MAPS, MPCParams
+
+    stored = DistillConfig(mpc=MPCParams(**MPC_BEFORE_MAPS)).to_dict()
+    for key in MPC_BEFORE_MAPS:
+        del stored["mpc"][key]
+    assert DistillConfig.from_dict(stored).mpc == MPCParams(**MPC_BEFORE_MAPS)
+    today = DistillConfig(mpc=MPCParams()).to_dict()
+    assert DistillConfig.from_dict(today).mpc == MPCParams() != MPCParams(**MPC_BEFORE_MAPS)

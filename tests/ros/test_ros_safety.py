@@ -201,25 +201,18 @@ def test_a_policy_shut_down_or_stopped_sends_the_stop_command(
         assert (stop.linear.x, stop.angular.z) == (0.0, 0.0)
 
 
-@pytest.mark.parametrize(
-    "lock_step",
-    [
-        False,
-        # open (issue 55.3): in lock-step under use_sim_time the probe has received no /clock in the
-        # fresh-clone runs since the map topics' merge (the episode itself ends as eval's); being looked at
-        pytest.param(True, marks=pytest.mark.xfail(reason="no /clock seen in lock-step: open, issue 55.3", strict=False)),
-    ],
-    ids=["free-running", "lock-step"],
-)
+@pytest.mark.parametrize("lock_step", [False, True], ids=["free-running", "lock-step"])
 def test_use_sim_time_on_every_node_is_harmless(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path, lock_step: bool
 ) -> None:
     """Issue 55.3: -p use_sim_time:=true on both nodes (as a launch file sets it for a whole stack): the
     simulator warns once that it ignores it, keeps its own time, publishes /clock and runs its episode
     (its timers waited for a /clock only its own steps publish: it hung, silent)."""
+    from marine_msgs_py.runtime import msg_class
     from rosgraph_msgs.msg import Clock
 
     from marine_msgs_py import qos
+    from marineformer.contract.topics import SENSOR_TOPICS, topic
     from marineformer.evaluation.episodes import evaluate
 
     k = 8  # test-1 episode 8: apf reaches the goal in 36 steps
@@ -230,7 +223,7 @@ def test_use_sim_time_on_every_node_is_harmless(
         log=tmp_path / "policy.log",
     )  # fmt: skip
     params = {"test_set": "test-1", "episode_start": k, "episode_count": 1, "lock_step": lock_step,
-              "rate": 10.0, "use_sim_time": True, "marker_period": 0}  # fmt: skip
+              "rate": 10.0, "use_sim_time": True, "marker_period": 0, "wait_for_subscribers": 2}  # fmt: skip
     sim = None
     try:
         with _probe(ros_env) as (node, ex):
@@ -238,8 +231,13 @@ def test_use_sim_time_on_every_node_is_harmless(
             node.create_subscription(
                 Clock, "/clock", lambda m: stamps.append(m.clock.sec * 10**9 + m.clock.nanosec), qos.CLOCK_QOS
             )
-            # the probe listens before the simulator starts: a lock-step episode of 36 steps can end
-            # before a probe started after it has discovered the /clock publisher
+            # A lock-step episode of 36 steps ends within a second of its start, and the simulator then
+            # exits: a /clock reader it has not matched by then gets nothing (the clock is latched,
+            # but only while its publisher lives). So the probe also reads every sensor topic and the
+            # simulator waits for two readers of each (the policy's and the probe's): it starts once it
+            # has matched the probe, whose /clock reader was announced first.
+            for name in SENSOR_TOPICS:
+                node.create_subscription(msg_class(name), topic(name), lambda m: None, qos.sensor_qos(lock_step))
             sim = rh.start_node(ros_install, "marine_sim", "sim_node", ros_env, params, log=tmp_path / "sim.log")
             assert _wait_topic(node, ex, lambda: sim.poll() is not None, 120.0), (
                 tmp_path / "sim.log"

@@ -218,9 +218,10 @@ class DistillConfig:
                 o["noise"] = tuple(o["noise"])
             d["oracle"] = OracleConfig(**o)
         if d.get("mpc") is not None:
-            from marineformer.baselines.mpc import MPCParams
+            from marineformer.baselines.mpc import MPC_BEFORE_MAPS, MPCParams
 
-            m = dict(d["mpc"])
+            # a run recorded before the maps' options had the MPC before the maps (they are its defaults now)
+            m = MPC_BEFORE_MAPS | dict(d["mpc"])
             if "noise" in m:
                 m["noise"] = tuple(m["noise"])
             d["mpc"] = MPCParams(**m)

@@ -38,8 +38,13 @@ rollout collides.
 Defaults: the sensor-level planner of ``experiments/failure_analysis.py`` section 4
 (horizon 60, 24 noisy plans, 0.6 m soft margin, smoothness 1, planned afresh each
 step). Chosen on the validation sets (``docs/experiments.md``, 2026-12-18): the
-fitted current (``flow_model="fit"``), the shield's 16-step (4 s) check and its
-0.6 m margin.
+shield's 16-step (4 s) check and its 0.6 m margin; and (2026-12-25, issue 52) the
+episode's maps of :mod:`marineformer.mapping` in place of the last moments of sensing
+above: the current map (``flow_model="map"``, its field held at the 10 m circle
+beyond, ``map_reach=10.0``; the one-singularity fit until the map is trusted), the
+static map (``static_model="map"``) and the learned forecaster (``forecast="learned"``,
+models/forecaster). :data:`MPC_BEFORE_MAPS` gives the MPC as it was before them (the
+demonstrations and teacher of the recipes shipped before, and the benchmark's baseline).
 """
 
 from __future__ import annotations
@@ -64,7 +69,10 @@ if TYPE_CHECKING:
 from marineformer.sim.sensors import nearest_obstacle_distances
 from marineformer.sim.world import NO_GRID, world_params
 
-__all__ = ["FLOW_MODELS", "FORECASTS", "STATIC_MODELS", "MPCParams", "MPCPolicy", "ShieldedPolicy", "fit_singularity"]
+__all__ = [
+    "FLOW_MODELS", "FORECASTS", "MPC_BEFORE_MAPS", "STATIC_MODELS", "MPCParams", "MPCPolicy", "ShieldedPolicy",
+    "fit_singularity",
+]  # fmt: skip
 
 FLOW_MODELS = ("grid", "fit", "map")
 STATIC_MODELS = ("sonar", "map")
@@ -95,16 +103,16 @@ class MPCParams:
     # the current's model: "grid" (the flow grid interpolated, its edge value beyond) or "fit" (a uniform
     # stream plus one vortex-source singularity fitted to the grid by linear least squares, which
     # extrapolates a nearby vortex's or sink's 1/r field beyond the grid; the grid where it fits badly)
-    flow_model: str = "fit"
-    fit_tolerance: float = 0.5  # "fit" is used when its residual is below this share of a uniform stream's
     # "map": the episode's current map (marineformer.mapping.current), "fit" where it does not yet explain its samples
+    flow_model: str = "map"
+    fit_tolerance: float = 0.5  # "fit" is used when its residual is below this share of a uniform stream's
     # the static obstacles: "sonar" (each return a disc for sonar_memory steps) or "map" (the episode's static map)
-    static_model: str = "sonar"
+    static_model: str = "map"
     # the tracked obstacles' future: "cv" (constant velocity), "orca" (ORCA among themselves and the static
     # map), "learned" (the forecaster of forecast_model) (marineformer.mapping.tracks)
-    forecast: str = "cv"
+    forecast: str = "learned"
     forecast_model: str = ""  # the learned forecaster's directory (forecast="learned"; "" the shipped one)
-    map_reach: float = -1.0  # flow_model="map": beyond this distance (m) of the USV, the map's current at that circle (< 0: none)
+    map_reach: float = 10.0  # flow_model="map": beyond this distance (m) of the USV, the map's current at that circle (< 0: none)
 
     def __post_init__(self) -> None:
         for name, allowed in (("flow_model", FLOW_MODELS), ("static_model", STATIC_MODELS), ("forecast", FORECASTS)):
@@ -145,6 +153,11 @@ class MPCParams:
             raise ConfigError(
                 f"MPCParams.shield_horizon={self.shield_horizon}: at most the planning horizon ({self.horizon} steps)"
             )
+
+
+# The MPC before the maps (before 2026-12-25): its current from this step's flow grid (one fitted
+# singularity), sonar discs for 8 steps, constant-velocity forecasts; MPCParams(**MPC_BEFORE_MAPS).
+MPC_BEFORE_MAPS: dict[str, Any] = {"flow_model": "fit", "static_model": "sonar", "forecast": "cv", "map_reach": -1.0}
 
 
 def fit_singularity(

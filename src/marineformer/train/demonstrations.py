@@ -35,13 +35,15 @@ def collect_demonstrations(
     """``episodes`` episodes of the sensor-only MPC on training seeds (``(seed, "demos")``)."""
     from tqdm import tqdm
 
-    from marineformer.baselines.mpc import MPCPolicy
+    from marineformer.baselines.mpc import MPC_BEFORE_MAPS, MPCParams, MPCPolicy
     from marineformer.sim.vector_env import MarineNavVectorEnv
 
     env_seed = int(np.random.SeedSequence([seed, 0xDE40]).generate_state(1)[0])
     n = min(num_envs, episodes)
     env = MarineNavVectorEnv(env_cfg, n, test_set, env_seed)
-    mpc = MPCPolicy(env_cfg, n)
+    # the MPC as it was before the maps: the demonstrations of the shipped mf-ppo / mf-sac / mf-td3
+    # recipes (issue 52 made the maps the MPC's default; these recipes reproduce their models)
+    mpc = MPCPolicy(env_cfg, n, MPCParams(**MPC_BEFORE_MAPS))
     space = env.single_action_space
     assert isinstance(space, gym.spaces.Box)
     low, high = space.low, space.high

@@ -35,7 +35,10 @@ TOP_LEVEL_MODULES = {
     "__init__", "__main__", "cli", "config", "spaces", "protocols", "errors", "recipes", "devices", "sb3"
 }  # fmt: skip
 # imports that run up a layer, each for a stated reason (docs/architecture.md); at most two
-UPWARD_ALLOWED: set[tuple[str, str]] = set()
+UPWARD_ALLOWED: set[tuple[str, str]] = {
+    # the envs add the episode's maps to their observations (SensorConfig.memory; the maps are built on sim/)
+    ("marineformer.sim.vector_env", "marineformer.mapping.features"),
+}
 
 
 def _modules() -> dict[str, Path]:

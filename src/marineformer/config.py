@@ -184,6 +184,13 @@ class SensorConfig:
     n_predictions: int = 5  # K constant-velocity predictions, k*dt ahead
     flow_grid: int = 8
     flow_extent: float = 5.0  # grid covers extent x extent m centred on the USV
+    # the episode's maps as observation features (mem_* keys, docs/spec.md §8b; off: the observation of §5)
+    memory: bool = False
+    memory_grid: int = 8  # mem_cf: the current map sampled on grid x grid cells ...
+    memory_extent: float = 20.0  # ... covering extent x extent m centred on the USV
+    memory_discs: int = 8  # mem_so: the static map's nearest discs, at most this many ...
+    memory_range: float = 12.0  # ... whose surface is within this distance (m) of the USV's centre
+    memory_horizons: tuple[float, ...] = (1.0, 2.0, 4.0)  # mem_ao: the tracks' forecasts at these times (s)
 
     def validate(self) -> None:
         _check(1 <= self.n_beams <= 360, "sensors.n_beams", "1..360", self.n_beams)
@@ -194,11 +201,28 @@ class SensorConfig:
         _check(0 <= self.n_predictions <= 32, "sensors.n_predictions", "0..32", self.n_predictions)
         _check(1 <= self.flow_grid <= 64, "sensors.flow_grid", "1..64", self.flow_grid)
         _check(self.flow_extent > 0, "sensors.flow_extent", "> 0", self.flow_extent)
+        _check(isinstance(self.memory, bool), "sensors.memory", "true or false", self.memory)
+        _check(1 <= self.memory_grid <= 64, "sensors.memory_grid", "1..64", self.memory_grid)
+        _check(self.memory_extent > 0, "sensors.memory_extent", "> 0", self.memory_extent)
+        _check(1 <= self.memory_discs <= 64, "sensors.memory_discs", "1..64", self.memory_discs)
+        _check(self.memory_range > 0, "sensors.memory_range", "> 0", self.memory_range)
+        h = tuple(self.memory_horizons)
+        _check(
+            1 <= len(h) <= 16 and all(0 < x <= 60 and math.isfinite(x) for x in h) and list(h) == sorted(set(h)),
+            "sensors.memory_horizons",
+            "1 to 16 increasing times in (0, 60] s",
+            self.memory_horizons,
+        )
 
     @property
     def ao_features(self) -> int:
         """Per tracked obstacle: x, y, vx, vy, K predicted (x, y), radius."""
         return 4 + 2 * self.n_predictions + 1
+
+    @property
+    def memory_ao_features(self) -> int:
+        """Per tracked obstacle of mem_ao: the forecast (x, y) relative to it at each horizon."""
+        return 2 * len(self.memory_horizons)
 
 
 @dataclass(frozen=True)
@@ -243,6 +267,14 @@ class EnvConfig:
         self.obstacles.validate()
         self.sensors.validate()
         self.reward.validate()
+        if self.sensors.memory:  # mem_ao's forecasts are taken at whole steps
+            steps = [h / self.world.dt for h in self.sensors.memory_horizons]
+            _check(
+                all(abs(k - round(k)) < 1e-6 for k in steps),
+                "sensors.memory_horizons",
+                f"multiples of world.dt = {self.world.dt} s",
+                self.sensors.memory_horizons,
+            )
         return self
 
     def replace(self, **sections: Any) -> EnvConfig:

@@ -198,6 +198,21 @@ def _model(pts: np.ndarray, theta: np.ndarray, core_sq: float, out: np.ndarray) 
         out[j, 1] = mi
 
 
+@numba.njit(cache=True)
+def _any_within(q: np.ndarray, pts: np.ndarray, r_sq: float, out: np.ndarray) -> None:
+    """out[j] = whether some row of ``pts`` (N, 2) lies within sqrt(r_sq) of q[j] (the same squared
+    distances as NumPy's, compared alike; each query stops at its first sample near enough)."""
+    for j in range(q.shape[0]):
+        hit = False
+        for k in range(pts.shape[0]):
+            dx = q[j, 0] - pts[k, 0]
+            dy = q[j, 1] - pts[k, 1]
+            if dx * dx + dy * dy <= r_sq:
+                hit = True
+                break
+        out[j] = hit
+
+
 class CurrentMap:
     """One episode's map of the current (module docstring); :meth:`reset` per episode."""
 
@@ -418,8 +433,9 @@ class CurrentMap:
         flat = q.reshape(-1, 2)
         if self.n == 0:
             return np.zeros(flat.shape[0], np.bool_).reshape(q.shape[:-1])
-        d2 = ((flat[:, None, :] - self._pts[None, : self.n]) ** 2).sum(-1).min(axis=1)
-        return (d2 <= self.p.support_radius**2).reshape(q.shape[:-1])
+        out = np.empty(flat.shape[0], np.bool_)
+        _any_within(np.ascontiguousarray(flat), self._pts[: self.n], float(self.p.support_radius) ** 2, out)
+        return out.reshape(q.shape[:-1])
 
     def query(self, points: np.ndarray) -> np.ndarray:
         """The mapped current (m/s, world frame) at ``points`` (..., 2)."""

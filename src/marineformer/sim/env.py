@@ -24,7 +24,7 @@ from marineformer.config import EnvConfig, env_config_for
 from marineformer.errors import ActionError
 from marineformer.sim.flow import flow_at
 from marineformer.sim.scenes import Scene, episode_seed, generate_scene
-from marineformer.sim.vector_env import check_actions
+from marineformer.sim.vector_env import check_actions, memory_features
 from marineformer.sim.world import COLLISION, HIT_NAMES, OUTCOME_NAMES, SUCCESS, TIMEOUT, World
 from marineformer.spaces import action_space, obs_shapes, observation_space
 
@@ -51,6 +51,7 @@ class MarineNavEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     sonar range and hit flag per beam; ``ao`` (30, 15) tracked obstacles closest first (relative
     position, velocity, five predicted positions, radius) with ``ao_mask`` (30,); ``cf`` (8, 8, 2)
     the flow grid; ``so``, ``ao`` and ``cf`` in the USV frame (x along the heading, y to its left).
+    With ``cfg.sensors.memory`` also the ``mem_*`` features of the episode's maps (docs/spec.md §8b).
 
     ## Rewards
     Paper eq. 8-11 (:mod:`marineformer.sim.reward`): −20 on a collision, +10 at the goal, else the
@@ -84,6 +85,7 @@ class MarineNavEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.action_space = action_space(self.cfg)
         self._obs = {k: np.zeros((1, *s), np.float32) for k, s in obs_shapes(self.cfg).items()}
         self._live = np.ones(1, np.bool_)
+        self.memory = memory_features(self.cfg, 1)  # the mem_* features (cfg.sensors.memory), else None
         self._done = True
         self.scene: Scene | None = None
         self.trajectory: list[np.ndarray] = []
@@ -103,6 +105,9 @@ class MarineNavEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._done = False
         self.trajectory = [self.world.usv_pos[0].copy()]
         self.world.observe(self._live, self._obs)
+        if self.memory is not None:
+            self.memory.reset()
+            self.memory.observe(self._obs, None, self._obs)
         return self._single_obs(), {"outcome": OUTCOME_NAMES[0]}
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
@@ -112,6 +117,8 @@ class MarineNavEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         w = self.world
         w.step(a, self._live)
         w.observe(self._live, self._obs)
+        if self.memory is not None:
+            self.memory.observe(self._obs, None, self._obs)
         out = int(w.outcome[0])
         terminated = out in (SUCCESS, COLLISION)
         truncated = out == TIMEOUT

@@ -15,9 +15,23 @@ from marineformer.sim.scenes import Scene, generate_scene, training_seed
 from marineformer.sim.world import COLLISION, SUCCESS, TIMEOUT, World
 from marineformer.spaces import action_space, obs_shapes, observation_space
 
-__all__ = ["MarineNavVectorEnv", "check_actions"]
+__all__ = ["MarineNavVectorEnv", "check_actions", "memory_features"]
 
 SceneSource = Callable[[int], "Scene | None"]
+
+
+def memory_features(cfg: EnvConfig, num_envs: int) -> Any:
+    """The envs' :class:`~marineformer.mapping.features.MemoryFeatures` where ``cfg.sensors.memory``, else None.
+
+    The one import of ``sim/`` from the layer above it (docs/architecture.md): the env adds the
+    maps' features to its own observations, and the maps are built on ``sim/`` (ORCA, the kernels'
+    cache). Imported here, when asked for, so an env without memory loads and runs as before.
+    """
+    if not cfg.sensors.memory:
+        return None
+    from marineformer.mapping.features import MemoryFeatures
+
+    return MemoryFeatures(cfg, num_envs)
 
 
 def check_actions(actions: np.ndarray, num_envs: int) -> np.ndarray:
@@ -48,7 +62,9 @@ class MarineNavVectorEnv(gym.vector.VectorEnv):
     Observation
         ``Dict`` of float32 arrays with a leading ``num_envs`` axis, laid out as in
         :mod:`marineformer.spaces` (ego in the world frame; sonar, tracks and flow
-        grid in the USV frame; metres, m/s, radians).
+        grid in the USV frame; metres, m/s, radians). With ``cfg.sensors.memory`` also
+        the ``mem_*`` features of the episode's maps (:mod:`marineformer.mapping.features`),
+        computed from this env's own observations since each episode's start.
 
     Action
         ``(num_envs, 2)`` float32: (Δv m/s, Δθ rad), each clipped to ±0.1. NaN or
@@ -98,6 +114,7 @@ class MarineNavVectorEnv(gym.vector.VectorEnv):
         self._rngs: list[np.random.Generator] = []
         self._obs = {k: np.zeros((self.num_envs, *s), np.float32) for k, s in obs_shapes(self.cfg).items()}
         self.live = np.zeros(self.num_envs, np.bool_)
+        self.memory = memory_features(self.cfg, self.num_envs)  # None without sensors.memory
 
     # -- scenes ------------------------------------------------------------------
     def _seed_streams(self, seed: int | None) -> None:
@@ -131,6 +148,9 @@ class MarineNavVectorEnv(gym.vector.VectorEnv):
         for v in self._obs.values():
             v[:] = 0.0
         self.world.observe(self.live, self._obs)
+        if self.memory is not None:
+            self.memory.reset()
+            self.memory.observe(self._obs, self.live, self._obs)
         return self._copy_obs(), {"live": self.live.copy()}
 
     def step(
@@ -145,6 +165,8 @@ class MarineNavVectorEnv(gym.vector.VectorEnv):
         done = terminated | truncated
         reward = w.reward.astype(np.float32)
         w.observe(self.live, self._obs)
+        if self.memory is not None:  # the last observation of an ending episode gets its features too
+            self.memory.observe(self._obs, self.live, self._obs)
         info: dict[str, Any] = {"outcome": outcome}
         if done.any():
             info["_final_obs"] = done
@@ -165,6 +187,9 @@ class MarineNavVectorEnv(gym.vector.VectorEnv):
             for v in self._obs.values():
                 v[ended] = 0.0
             w.observe(restarted, self._obs)
+            if self.memory is not None:
+                self.memory.reset(done)
+                self.memory.observe(self._obs, restarted, self._obs)
         info["live"] = self.live.copy()
         return self._copy_obs(), reward, terminated, truncated, info
 

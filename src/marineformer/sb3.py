@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvO
 
 from marineformer.config import EnvConfig
 from marineformer.nn.marineformer import Backbone, NetworkConfig
-from marineformer.spaces import OBS_KEYS
+from marineformer.spaces import obs_shapes
 from marineformer.spaces import observation_space as marine_observation_space
 
 __all__ = ["SB3VecEnv", "HistoryStack", "MarineFormerExtractor", "HIST_VALID"]
@@ -186,7 +186,8 @@ class MarineFormerExtractor(BaseFeaturesExtractor):
         backbone = Backbone(net_cfg, marine_observation_space(env_cfg), env_cfg)
         super().__init__(observation_space, features_dim=backbone.out_dim)
         self.backbone = backbone
+        self.keys = tuple(obs_shapes(env_cfg))  # OBS_KEYS, and the memory features' with sensors.memory
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
-        obs = {k: observations[k] for k in OBS_KEYS}
+        obs = {k: observations[k] for k in self.keys}
         return self.backbone.window(obs, observations[HIST_VALID] > 0.5)

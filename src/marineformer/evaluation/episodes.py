@@ -266,10 +266,14 @@ def evaluate(
     if precision not in PRECISIONS:
         raise ConfigError(f"--precision {precision!r} is invalid: allowed {', '.join(PRECISIONS)}")
     n_slots = min(num_envs, episodes)
-    from marineformer.policies.catalog import SHIPPED, shipped_checkpoint
+    from marineformer.policies.catalog import METHOD_ARCH, SHIPPED, shipped_checkpoint
 
     if checkpoint is None and method in SHIPPED:  # a learned method alone: its shipped policy, or refused
         checkpoint = display_path(shipped_checkpoint(method))
+    if checkpoint is not None and method in METHOD_ARCH:  # the env makes the memory features it was trained with
+        from marineformer.policies.checkpoints import memory_env_config
+
+        cfg = memory_env_config(cfg, checkpoint)
     from marineformer.devices import resolve_device
 
     dev = resolve_device(device, "--device")

@@ -73,10 +73,22 @@ class InputScaling(nn.Module):
 
 
 class MarineEncoder(nn.Module):
-    """Spatial part of Alg. 1 (steps 1–2): one step's observation dict -> h₀ (B, 3d)."""
+    """Spatial part of Alg. 1 (steps 1–2): one step's observation dict -> h₀ (B, 3d).
+
+    With the memory features (``env_cfg.sensors.memory``: the ``mem_*`` keys, docs/spec.md §8b)
+    each node also reads the episode's maps, with modules of its own (a network without them has
+    exactly the parameters it had before): the cf node attends over one token per memory-grid cell
+    (tanh of its flow and its position; masked by ``mem_cf_mask``) beside the flow-grid tokens; the
+    sonar node over one token per memory disc (its position, radius and surface distance; masked by
+    ``mem_so_mask``) beside the beams, in the dense form in training too; each obstacle's first
+    layer takes its ``mem_ao`` forecasts (over the horizon's top speed, zero in empty slots) beside
+    its ``ao`` features. The alignment matrix stays a function of the ``ao`` features.
+    """
 
     patch_index: Tensor
     beam_dir: Tensor
+    mem_cell_pos: Tensor
+    mem_ao_inv_scale: Tensor
 
     def __init__(self, cfg: NetworkConfig, env_cfg: EnvConfig) -> None:
         super().__init__()
@@ -139,6 +151,29 @@ class MarineEncoder(nn.Module):
         self.ao_q = nn.Linear(d, d)  # Q_ao = Φ_Q^ao(ε_cf)
         self.ao_norm = nn.LayerNorm(d)
         self.out_dim = 3 * d
+        self.memory = bool(s.memory)
+        if self.memory:
+            self._memory_modules(cfg, env_cfg)
+
+    def _memory_modules(self, cfg: NetworkConfig, env_cfg: EnvConfig) -> None:
+        """The memory features' token encoders (class docstring)."""
+        s, w = env_cfg.sensors, env_cfg.world
+        if not self.use_flow:
+            raise ConfigError(
+                "network.no_flow=true has no flow node to read the memory current grid (mem_cf): "
+                "set sensors.memory=false or network.no_flow=false"
+            )
+        gm, half = s.memory_grid, s.memory_extent / 2
+        cells = (torch.arange(gm, dtype=torch.float32) + 0.5) * s.memory_extent / gm - half
+        pos = torch.stack(torch.meshgrid(cells, cells, indexing="ij"), -1).reshape(-1, 2) / half
+        self.register_buffer("mem_cell_pos", pos, persistent=False)  # cell centres over the half extent
+        c1, c2 = cfg.cnn_channels
+        self.mem_cf_net = make_mlp([4, c1, c2], last_act=True)  # [tanh(u), tanh(v), x, y] -> a cf token
+        self.mem_range = s.memory_range
+        self.mem_so_hidden = make_mlp([4] + [cfg.node_hidden] * cfg.node_layers, last_act=True)
+        self.ao_in_mem = nn.Linear(s.memory_ao_features, cfg.node_hidden, bias=False)
+        scale = torch.tensor([w.max_steer_speed * h for h in s.memory_horizons]).repeat_interleave(2)
+        self.register_buffer("mem_ao_inv_scale", 1.0 / scale, persistent=False)
 
     def update_normalizer(self, obs: Obs) -> None:
         assert isinstance(obs, dict)
@@ -159,12 +194,27 @@ class MarineEncoder(nn.Module):
         a = torch.softmax(logits.masked_fill(~mask[:, None, :], MASK_NEG), dim=-1) * both
         return a.sort(dim=-1, descending=True).values
 
-    def _sonar_dense(self, so: Tensor, q_so: Tensor) -> Tensor:
-        """The sonar node's attention message: φ of every beam of every step (B, beams, h)."""
+    def _sonar_phi(self, so: Tensor) -> Tensor:
+        """φ of every beam of every step (B, beams, h)."""
         rng = so[..., 0:1] / self.scaling.sonar_scale
         bdir = self.beam_dir.expand(so.shape[0], -1, -1)
-        phi_so = self.so_hidden(torch.cat([rng, so[..., 1:2], bdir, rng * bdir], -1))
-        return self.so_attn(q_so, phi_so)
+        return self.so_hidden(torch.cat([rng, so[..., 1:2], bdir, rng * bdir], -1))
+
+    def _sonar_dense(self, so: Tensor, q_so: Tensor) -> Tensor:
+        """The sonar node's attention message: φ of every beam of every step (B, beams, h)."""
+        return self.so_attn(q_so, self._sonar_phi(so))
+
+    def _sonar_memory(self, obs: dict[str, Tensor], q_so: Tensor) -> Tensor:
+        """The sonar node's message over the beams and the static map's discs (masked)."""
+        disc = obs["mem_so"]
+        xy, r = disc[..., 0:2], disc[..., 2:3]
+        gap = xy.norm(dim=-1, keepdim=True) - r
+        mask = obs["mem_so_mask"] > 0.5
+        feats = torch.cat([xy / self.mem_range, r, gap / self.mem_range], -1) * mask[..., None]
+        beams = self._sonar_phi(obs["so"])
+        phi = torch.cat([beams, self.mem_so_hidden(feats)], 1)
+        every = torch.ones(beams.shape[:2], dtype=torch.bool, device=beams.device)
+        return self.so_attn(q_so, phi, torch.cat([every, mask], 1))
 
     def _sonar_sparse(self, so: Tensor, q_so: Tensor) -> Tensor:
         """The sonar node's attention message, as the dense form gives it, at a fraction of its cost.
@@ -197,15 +247,27 @@ class MarineEncoder(nn.Module):
             patches = pad.index_select(2, self.patch_index).view(bsz, 2, self.n_cells, 9)
             patches = patches.transpose(1, 2).reshape(bsz, self.n_cells, 18)
             c_t = self.cnn_out(self.cnn_in(patches) + self.cell_embed)  # (B, cells, c2)
-            eps_cf = self.cf_norm(e_ego + self.cf_attn(e_ego, c_t))
+            if self.memory:  # the memory grid's cells as tokens beside the flow grid's (masked)
+                cells = torch.cat(
+                    [torch.tanh(obs["mem_cf"]).reshape(bsz, -1, 2), self.mem_cell_pos.expand(bsz, -1, -1)], -1
+                )
+                tokens = torch.cat([c_t, self.mem_cf_net(cells)], 1)
+                every = torch.ones(c_t.shape[:2], dtype=torch.bool, device=c_t.device)
+                mask_cf = torch.cat([every, obs["mem_cf_mask"].reshape(bsz, -1) > 0.5], 1)
+                eps_cf = self.cf_norm(e_ego + self.cf_attn(e_ego, tokens, mask_cf))
+            else:
+                eps_cf = self.cf_norm(e_ego + self.cf_attn(e_ego, c_t))
         else:
             eps_cf = e_ego  # no_flow ablation: obstacle queries from the ego embedding
 
         # so node (all beams always present; "no return" is the hit flag)
         q_so = self.so_q(eps_cf)
         # acting: the dense form, which the shipped policies' evaluations were made with
-        sonar = self._sonar_sparse if self.training else self._sonar_dense
-        eps_so = self.so_norm(q_so + sonar(obs["so"], q_so))
+        if self.memory:
+            eps_so = self.so_norm(q_so + self._sonar_memory(obs, q_so))
+        else:
+            sonar = self._sonar_sparse if self.training else self._sonar_dense
+            eps_so = self.so_norm(q_so + sonar(obs["so"], q_so))
 
         # ao node. Only the slots up to the batch's last valid one are computed: the
         # others are masked and would contribute exact zeros, so this is exact (and
@@ -220,6 +282,8 @@ class MarineEncoder(nn.Module):
             m = mask[:, :m_eff]
             o = self.scaling.ao(obs["ao"][:, :m_eff], m)
             h = self.ao_in_obs(o)
+            if self.memory:  # each slot's forecasts, appended to its features (the same first layer)
+                h = h + self.ao_in_mem(obs["mem_ao"][:, :m_eff] * self.mem_ao_inv_scale * m[..., None])
             if self.ao_in_align is not None:
                 # the sorted rows are zero beyond m_eff, so only m_eff weight columns matter
                 h = h + self.alignment(o, m) @ self.ao_in_align.weight[:, :m_eff].T

@@ -22,6 +22,11 @@ Two forward modes compute the same function (tested to agree numerically):
   spatial encoder batched over all T·E steps and a banded causal attention mask of
   width τ that also stops at episode starts.
 
+With the memory features in the observation (``SensorConfig.memory``: the episode's maps,
+docs/spec.md §8b) the marineformer and gru encoders read them as further tokens of the cf and so
+nodes and further features of the ao nodes (:class:`~marineformer.nn.encoders.MarineEncoder`);
+the other variants refuse them.
+
 Variants (``NetworkConfig.arch`` and flags): ``marineformer``; ``gru`` (the PPO+GRU
 row of Table I: the spatial part with a GRU in place of the transformer); ``mlp``
 (flattened observation MLP without memory, a simple baseline and the policy for
@@ -52,6 +57,7 @@ from marineformer.nn.encoders import EGO_FEATURES, FlatEncoder, InputScaling, Ma
 from marineformer.nn.layers import KVAttention, Obs, RunningNorm, make_mlp, masked_attention
 from marineformer.nn.lin import LinEncoder, QHead
 from marineformer.nn.temporal import GRUCore, MemoryState, NoCore, TransformerCore, TransformerLayer
+from marineformer.spaces import MEMORY_KEYS
 
 __all__ = [
     "NetworkConfig",
@@ -88,6 +94,23 @@ def _flatten_obs(obs: Obs, n: int) -> Obs:
     return obs.reshape(n, *obs.shape[2:])
 
 
+def _check_memory_keys(cfg: NetworkConfig, obs_space: gym.spaces.Dict, env_cfg: EnvConfig | None) -> None:
+    """ConfigError unless the space holds the memory features exactly when ``env_cfg`` turns them on,
+    and only for a network that reads them (the marineformer and gru encoders): none is ignored."""
+    have = set(MEMORY_KEYS) & set(obs_space.spaces)
+    want = env_cfg is not None and env_cfg.sensors.memory
+    if (have and have != set(MEMORY_KEYS)) or bool(have) != want:
+        raise ConfigError(
+            f"the observation space has memory keys {sorted(have)} but its env config says "
+            f"sensors.memory={want}: build the space from the env config (marineformer.spaces.observation_space)"
+        )
+    if have and cfg.arch not in ("marineformer", "gru"):
+        raise ConfigError(
+            f"network.arch={cfg.arch!r} does not read the memory features (mem_*): use arch marineformer or "
+            "gru, or set sensors.memory=false"
+        )
+
+
 class Backbone(nn.Module):
     """Encoder (one step -> h₀) + temporal core; shared by the actor and the critic."""
 
@@ -96,6 +119,8 @@ class Backbone(nn.Module):
         cfg.validate()
         self.cfg = cfg
         is_marine = isinstance(obs_space, gym.spaces.Dict)
+        if isinstance(obs_space, gym.spaces.Dict):  # the memory features are read, or refused
+            _check_memory_keys(cfg, obs_space, env_cfg)
         if cfg.arch == "lin" and is_marine:
             if env_cfg is None:
                 raise ConfigError("the lin encoders need the EnvConfig of the observations")

@@ -17,6 +17,7 @@ config or tensor shapes do not match the network or the env it is used with.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -32,10 +33,10 @@ from safetensors.torch import load_file, save_file
 
 from marineformer.algos.common.buffers import obs_to_tensor
 from marineformer.algos.common.distributions import scale_action
-from marineformer.config import EnvConfig
+from marineformer.config import EnvConfig, SensorConfig
 from marineformer.errors import CheckpointError, ConfigError, ObservationError
 from marineformer.nn.marineformer import ActorCritic, NetworkConfig, build_actor_critic
-from marineformer.spaces import OBS_KEYS, action_space, obs_shapes
+from marineformer.spaces import MEMORY_KEYS, OBS_KEYS, action_space, obs_shapes
 
 __all__ = [
     "env_layout",
@@ -52,9 +53,12 @@ __all__ = [
     "read_checkpoint",
     "resolve_checkpoint",
     "check_obs_layout",
+    "memory_env_config",
 ]
 
 CHECKPOINT_FORMAT = "marineformer-checkpoint/1"
+# the sensor settings that define the memory features (sensors.memory and memory_*)
+_MEMORY_FIELDS = tuple(f.name for f in dataclasses.fields(SensorConfig) if f.name.startswith("memory"))
 # the arithmetic a loaded policy's network runs in (MarineBatchPolicy.set_precision)
 PRECISIONS = {"float32": torch.float32, "float64": torch.float64}
 
@@ -126,17 +130,42 @@ def read_checkpoint(path: Path | str) -> Checkpoint:
 
 
 def check_obs_layout(ckpt: Checkpoint, env_cfg: EnvConfig) -> None:
+    """CheckpointError unless ``env_cfg`` makes the observations the checkpoint was trained on: the same
+    keys (the memory features too) with the same shapes."""
     trained = {k: tuple(v) for k, v in ckpt.config.get("obs_shapes", {}).items()}
     wanted = obs_shapes(env_cfg)
     for key in OBS_KEYS:
         if key not in trained:
             raise CheckpointError(f"{ckpt.path / 'config.json'}: obs_shapes lacks {key!r}")
+    if set(trained) != set(wanted):
+        memory = ckpt.env_cfg.sensors.memory
+        raise CheckpointError(
+            f"the checkpoint {ckpt.path} was trained {'with' if memory else 'without'} the memory features "
+            f"(observation keys {sorted(trained)}), this env gives {sorted(wanted)}: evaluate with "
+            f"sensors.memory={'true' if memory else 'false'} (config.json 'env.sensors', memory_env_config)"
+        )
+    if wanted.keys() & set(MEMORY_KEYS):  # the same shapes could come from other extents, ranges, horizons
+        differ = [n for n in _MEMORY_FIELDS if getattr(ckpt.env_cfg.sensors, n) != getattr(env_cfg.sensors, n)]
+        if differ:
+            raise CheckpointError(
+                f"the checkpoint {ckpt.path} was trained with other memory features ({', '.join(differ)}): "
+                "evaluate with its config.json 'env.sensors' (memory_env_config)"
+            )
+    for key in wanted:
         if trained[key] != wanted[key]:
             raise CheckpointError(
                 f"observation {key!r} has shape {wanted[key]} in this env but {trained[key]} in the "
                 f"checkpoint {ckpt.path}: evaluate with the sensor config it was trained with "
                 "(config.json 'env.sensors') or retrain"
             )
+
+
+def memory_env_config(env_cfg: EnvConfig, path: Path | str) -> EnvConfig:
+    """``env_cfg`` with the memory-feature settings (``sensors.memory*``) of the checkpoint at ``path``:
+    the env computes the ``mem_*`` features a policy reads, so it must compute them as in training."""
+    sensors = read_checkpoint(path).env_cfg.sensors
+    kept = {n: getattr(sensors, n) for n in _MEMORY_FIELDS}
+    return env_cfg.replace(sensors=dataclasses.replace(env_cfg.sensors, **kept)).validate()
 
 
 def build_from_checkpoint(ckpt: Checkpoint) -> ActorCritic:

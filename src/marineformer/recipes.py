@@ -40,6 +40,7 @@ __all__ = [
     "check_layout",
     "build_dataclass",
     "reward_config",
+    "sensor_config",
     "add_recipe_options",
 ]
 
@@ -94,10 +95,10 @@ def check_layout(
     algo_table: str,
     run_keys: set[str] | frozenset[str],
     *,
-    other_tables: tuple[str, ...] = ("network", "reward"),
+    other_tables: tuple[str, ...] = ("network", "reward", "sensors"),
 ) -> dict[str, Any]:
-    """The recipe's tables are [run], ``[algo_table]``, ``other_tables`` ([network] and [reward]
-    unless given, e.g. ``("oracle", "network")`` for distill) and [notes], and its [run] keys are
+    """The recipe's tables are [run], ``[algo_table]``, ``other_tables`` ([network], [reward] and [sensors]
+    unless given, e.g. ``("oracle", "network", "sensors")`` for distill) and [notes], and its [run] keys are
     among ``run_keys``; returns the [run] table. Anything else is one ConfigError."""
     tables = ["run", algo_table, *other_tables]
     unknown = sorted(set(recipe) - {*tables, "notes"})
@@ -182,6 +183,20 @@ def reward_config(recipe: dict[str, Any]) -> Any:
     if not values:
         return None
     return build_dataclass(RewardConfig, "reward", dict(values), base=RewardConfig())
+
+
+def sensor_config(recipe: dict[str, Any]) -> Any:
+    """The recipe's ``[sensors]`` table (e.g. ``memory = true``: the episode's maps as observation
+    features, docs/spec.md §8b) over the default :class:`~marineformer.config.SensorConfig`, or None
+    without one."""
+    from marineformer.config import SensorConfig
+
+    values = recipe.get("sensors")
+    if not values:
+        return None
+    if not isinstance(values, dict):
+        raise ConfigError("[sensors] should be a table")
+    return build_dataclass(SensorConfig, "sensors", dict(values), base=SensorConfig())
 
 
 def add_recipe_options(parser: Any, recipe_help: str, set_example: str) -> None:

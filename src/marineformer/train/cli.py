@@ -68,8 +68,10 @@ def recipe_configs(recipe: dict[str, Any]) -> tuple[dict[str, Any], DistillConfi
     from marineformer.algos.distill import teacher_configs
     from marineformer.recipes import build_dataclass, check_layout
 
-    run = check_layout(recipe, "distill", set(DISTILL_RUN_DEFAULTS), other_tables=("oracle", "network"))
-    for table in ("distill", "oracle", "network"):
+    run = check_layout(
+        recipe, "distill", set(DISTILL_RUN_DEFAULTS), other_tables=("oracle", "network", "sensors")
+    )
+    for table in ("distill", "oracle", "network", "sensors"):
         if not isinstance(recipe.get(table, {}), dict):
             raise ConfigError(f"[{table}] should be a table")
     settings = {**DISTILL_RUN_DEFAULTS, **run}
@@ -336,6 +338,14 @@ def _run_distill(args: argparse.Namespace) -> int:
             recipe[table] = {**values, key: value}
         settings, cfg, net_cfg = recipe_configs(recipe)
         teacher = str(recipe.get("oracle", {}).get("teacher", "privileged"))
+        from marineformer.recipes import sensor_config
+
+        sensors = sensor_config(recipe)  # [sensors] (the memory features); the test set's env otherwise
+        env_cfg = None
+        if sensors is not None:
+            from marineformer.config import env_config_for
+
+            env_cfg = env_config_for(settings["test_set"]).replace(sensors=sensors).validate()
         if settings["threads"] > 0:
             torch.set_num_threads(settings["threads"])
         d = distill(
@@ -350,7 +360,9 @@ def _run_distill(args: argparse.Namespace) -> int:
             checkpoint_minutes=float(settings["checkpoint_minutes"]),
             device=settings["device"],
             compile=settings["compile"],
-            recipe=recipe_record(args.config, list(args.set), settings, cfg, net_cfg, teacher),
+            env_cfg=env_cfg,
+            recipe=recipe_record(args.config, list(args.set), settings, cfg, net_cfg, teacher)
+            | ({"sensors": dict(recipe["sensors"])} if sensors is not None else {}),
         )
         out = new
     print(json.dumps({"out": str(out), "rounds": d.round, "labels": d.data.size, "env_steps": d.env_steps}))
@@ -517,14 +529,19 @@ def _train_command(args: argparse.Namespace) -> int:
     )
     if ppo_cfg.bc_coef > 0 and not args.demo_episodes and args.resume is None:
         raise ConfigError("ppo.bc_coef > 0 clones demonstrations: give --demo-episodes N (run.demo_episodes)")
-    from marineformer.recipes import reward_config
+    from marineformer.recipes import reward_config, sensor_config
 
-    reward = reward_config(recipe)
+    reward, sensors = reward_config(recipe), sensor_config(recipe)
     env_cfg = None
-    if reward is not None and args.resume is None:
+    if (reward is not None or sensors is not None) and args.resume is None:
         from marineformer.config import env_config_for as _env_for
 
-        env_cfg = _env_for(args.test_set).replace(reward=reward).validate()
+        env_cfg = _env_for(args.test_set)
+        if reward is not None:  # the recipe's [reward] table (ablations of the reward terms)
+            env_cfg = env_cfg.replace(reward=reward)
+        if sensors is not None:  # the recipe's [sensors] table (the memory features)
+            env_cfg = env_cfg.replace(sensors=sensors)
+        env_cfg = env_cfg.validate()
     ppo = train(
         out,
         env_cfg=env_cfg,
@@ -649,11 +666,12 @@ def _offpolicy_command(
     steps = settings["steps"]
     if resumed_cfg is not None and args.steps is None:
         steps = int(resumed_cfg.get("steps", steps))
-    from marineformer.recipes import reward_config
+    from marineformer.recipes import reward_config, sensor_config
 
     learner = train_offpolicy(
         out,
         reward=reward_config(recipe),
+        sensors=sensor_config(recipe),
         algo=settings["algo"],
         test_set=settings["test_set"],
         steps=steps,

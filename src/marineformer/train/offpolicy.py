@@ -160,6 +160,7 @@ def train_offpolicy(
     recipe: dict[str, Any] | None = None,
     max_phases: int | None = None,
     reward: Any = None,
+    sensors: Any = None,
     device: torch.device | str = "cpu",
     compile: bool = False,
     checkpoint_minutes: float = 10.0,
@@ -167,6 +168,8 @@ def train_offpolicy(
     """Train (or with ``resume`` continue, in ``out``) an off-policy run until ``steps`` env steps.
 
     ``device``, ``compile``, ``checkpoint_minutes``: as :func:`marineformer.train.ppo.train`'s.
+    ``reward``, ``sensors``: a new run's RewardConfig and SensorConfig (the recipe's [reward] and
+    [sensors] tables; None: the test set's).
     """
     from tqdm import tqdm
 
@@ -186,6 +189,8 @@ def train_offpolicy(
         env_cfg = env_config_for(test_set)
         if reward is not None:  # the recipe's [reward] table (ablations of the reward terms)
             env_cfg = env_cfg.replace(reward=reward).validate()
+        if sensors is not None:  # the recipe's [sensors] table (the memory features)
+            env_cfg = env_cfg.replace(sensors=sensors).validate()
     cfg = (cfg or OffPolicyConfig(algo=algo)).validate()
     if cfg.algo != algo:
         cfg = OffPolicyConfig.from_dict({**cfg.to_dict(), "algo": algo})

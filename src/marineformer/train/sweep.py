@@ -317,9 +317,10 @@ def check_recipe(recipe: dict[str, Any]) -> str:
         if key in run and (isinstance(run[key], bool) or not isinstance(run[key], int) or run[key] < 1):
             raise ConfigError(f"[run] {key}={run[key]!r} should be an integer >= 1")
     build_dataclass(dataclass_, table, values)
-    from marineformer.recipes import reward_config
+    from marineformer.recipes import reward_config, sensor_config
 
     reward_config(recipe)
+    sensor_config(recipe)
     if network:
         build_dataclass(NetworkConfig, "network", network)
     init = run.get("init")

@@ -22,7 +22,13 @@ from marineformer.spaces import MEMORY_KEYS, OBS_KEYS, obs_shapes, observation_s
 MODELS = Path(__file__).resolve().parents[1] / "models"
 BASE = env_config_for("test-2")
 MEM = BASE.replace(sensors__memory=True).validate()
-SHAPES = {"mem_cf": (8, 8, 2), "mem_cf_mask": (8, 8), "mem_so": (8, 3), "mem_so_mask": (8,), "mem_ao": (30, 6)}
+SHAPES = {
+    "mem_cf": (8, 8, 2),
+    "mem_cf_mask": (8, 8),
+    "mem_so": (8, 3),
+    "mem_so_mask": (8,),
+    "mem_ao": (30, 6),
+}
 
 
 def _actions(n: int, t: int) -> np.ndarray:
@@ -252,7 +258,9 @@ def test_nan_and_out_of_range_inputs_never_crash_and_give_finite_features():
             assert np.isfinite(out[k]).all(), k
     assert np.all(out["mem_ao"][:, 0] == 0) and np.all(out["mem_ao"][1:] == 0)
     assert np.abs(out["mem_ao"][0, 1]).max() > 0  # the valid report is forecast
-    assert mf.current_maps[0].rejected > 0 and mf.static_maps[0].rejected > 0 and mf.track_tables[0].rejected > 0
+    assert (
+        mf.current_maps[0].rejected > 0 and mf.static_maps[0].rejected > 0 and mf.track_tables[0].rejected > 0
+    )
 
 
 def test_the_features_are_deterministic():
@@ -420,7 +428,12 @@ def test_evaluate_builds_the_env_a_memory_checkpoint_was_trained_in(tmp_path: Pa
     from marineformer.policies.checkpoints import env_layout, write_checkpoint
 
     net = build_actor_critic(NetworkConfig(d_model=32, node_hidden=16), MEM, seed=1)
-    ckpt = write_checkpoint(tmp_path, 0, {"network": net.cfg.to_dict(), **env_layout(MEM)}, {"model.safetensors": net.state_dict()})
+    ckpt = write_checkpoint(
+        tmp_path,
+        0,
+        {"network": net.cfg.to_dict(), **env_layout(MEM)},
+        {"model.safetensors": net.state_dict()},
+    )
     seen = {}
 
     def run(policy, cfg, scenes, num_envs=64, indices=None, on_start=None):
@@ -450,4 +463,6 @@ def test_a_recipes_sensors_table_trains_a_memory_policy_that_loads_with_its_env(
     env = MarineNavVectorEnv(pol.env_cfg, 2, seed=0)
     obs, _ = env.reset()
     assert pol.act(obs).shape == (2, 2)
-    assert main(["train", "--set", "sensors.memroy=true", "--out", str(tmp_path / "bad"), "--steps", "32"]) == 2
+    assert (
+        main(["train", "--set", "sensors.memroy=true", "--out", str(tmp_path / "bad"), "--steps", "32"]) == 2
+    )

@@ -208,7 +208,7 @@ class SensorConfig:
         _check(self.memory_range > 0, "sensors.memory_range", "> 0", self.memory_range)
         h = tuple(self.memory_horizons)
         _check(
-            1 <= len(h) <= 16 and all(0 < x <= 60 and math.isfinite(x) for x in h) and list(h) == sorted(set(h)),
+            1 <= len(h) <= 16 and all(0 < x <= 60 for x in h) and list(h) == sorted(set(h)),
             "sensors.memory_horizons",
             "1 to 16 increasing times in (0, 60] s",
             self.memory_horizons,

@@ -48,7 +48,9 @@ import numpy as np
 
 from marineformer.config import EnvConfig
 
-__all__ = ["EGO_DIM", "OBS_KEYS", "MEMORY_KEYS", "observation_space", "action_space", "obs_shapes", "memory_shapes"]
+__all__ = [
+    "EGO_DIM", "OBS_KEYS", "MEMORY_KEYS", "observation_space", "action_space", "obs_shapes", "memory_shapes"
+]  # fmt: skip
 
 EGO_DIM = 9
 OBS_KEYS = ("ego", "so", "ao", "ao_mask", "cf")

@@ -270,7 +270,7 @@ def evaluate(
 
     if checkpoint is None and method in SHIPPED:  # a learned method alone: its shipped policy, or refused
         checkpoint = display_path(shipped_checkpoint(method))
-    if checkpoint is not None and method in METHOD_ARCH:  # the env makes the memory features it was trained with
+    if checkpoint is not None and method in METHOD_ARCH:  # the env makes the memory features of its training
         from marineformer.policies.checkpoints import memory_env_config
 
         cfg = memory_env_config(cfg, checkpoint)

@@ -2,16 +2,16 @@
 cannot remember, given to it with each observation (docs/spec.md §8b).
 
 :class:`MemoryFeatures` keeps, per env, the maps of this package (the current map, the static map,
-the track table) and the shipped learned forecaster, fed as :class:`~marineformer.baselines.mpc.MPCPolicy`
-feeds them: poses from ``ego`` (x, y, cos θ, sin θ), the flow grid, the sonar scan and the tracked
+the track table) and the shipped learned forecaster, fed as the MPC
+(:class:`~marineformer.baselines.mpc.MPCPolicy`) feeds them: poses from ``ego`` (x, y, cos θ, sin θ), the flow grid, the sonar scan and the tracked
 obstacles of every observation of the episode. From them, for each step's observation (the
 ``SensorConfig.memory_*`` settings; defaults in brackets), in the USV frame of that observation:
 
-- ``mem_cf`` (Gm, Gm, 2) [8] and ``mem_cf_mask`` (Gm, Gm): the current map's flow at the centres of a
-  grid of ``memory_extent`` [20 m] laid out as ``cf``'s (cell (i, j) at ((i+½)·Em/Gm − Em/2, (j+½)·Em/Gm − Em/2),
-  i along the heading), vectors in the USV axes; the mask is 1 where the map is trusted
-  (:attr:`CurrentMap.trusted`) and a sample lies near the point (:meth:`CurrentMap.supported`), the
-  vector 0 elsewhere;
+- ``mem_cf`` (Gm, Gm, 2) [8] and ``mem_cf_mask`` (Gm, Gm): the current map's flow at the centres of
+  a grid of ``memory_extent`` Em [20 m] laid out as ``cf``'s (cell (i, j) at ((i+½)·Em/Gm − Em/2,
+  (j+½)·Em/Gm − Em/2), i along the heading), vectors in the USV axes; the mask is 1 where the map
+  is trusted (:attr:`CurrentMap.trusted`) and a sample lies near the point
+  (:meth:`CurrentMap.supported`), the vector 0 elsewhere;
 - ``mem_so`` (D, 3) [8] and ``mem_so_mask`` (D,): the static map's discs whose surface is within
   ``memory_range`` [12 m] of the USV's centre, nearest surface first: (x, y, radius), zero rows beyond;
 - ``mem_ao`` (M, 2H): for each slot of ``ao``, the learned forecast of that obstacle's position at each
@@ -121,7 +121,9 @@ class MemoryFeatures:
         return out
 
     # -- the three parts ------------------------------------------------------------------------
-    def _current(self, i: int, cm: CurrentMap, here: np.ndarray, rot: np.ndarray, out: dict[str, np.ndarray]) -> None:
+    def _current(
+        self, i: int, cm: CurrentMap, here: np.ndarray, rot: np.ndarray, out: dict[str, np.ndarray]
+    ) -> None:
         if not cm.trusted:
             return
         pts = here + self._cells @ rot.T
@@ -139,7 +141,9 @@ class MemoryFeatures:
         if centre.shape[0] == 0:
             return
         gap = np.hypot(centre[:, 0] - here[0], centre[:, 1] - here[1]) - radius  # to the disc's surface
-        near = np.flatnonzero(np.isfinite(gap) & np.isfinite(centre).all(axis=1) & (gap <= self.cfg.sensors.memory_range))
+        near = np.flatnonzero(
+            np.isfinite(gap) & np.isfinite(centre).all(axis=1) & (gap <= self.cfg.sensors.memory_range)
+        )
         order = near[np.argsort(gap[near], kind="stable")][: self.cfg.sensors.memory_discs]
         k = order.shape[0]
         out["mem_so"][i, :k, 0:2] = (centre[order] - here) @ rot

@@ -102,7 +102,7 @@ def _check_memory_keys(cfg: NetworkConfig, obs_space: gym.spaces.Dict, env_cfg: 
     if (have and have != set(MEMORY_KEYS)) or bool(have) != want:
         raise ConfigError(
             f"the observation space has memory keys {sorted(have)} but its env config says "
-            f"sensors.memory={want}: build the space from the env config (marineformer.spaces.observation_space)"
+            f"sensors.memory={want}: build the space from the env config (spaces.observation_space)"
         )
     if have and cfg.arch not in ("marineformer", "gru"):
         raise ConfigError(

@@ -31,7 +31,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from marineformer.baselines.mpc import MPCParams, MPCPolicy, fit_singularity
+from marineformer.baselines.mpc import MPC_BEFORE_MAPS, MPCParams, MPCPolicy, fit_singularity
 from marineformer.baselines.oracle import obstacle_trajectories
 from marineformer.config import EnvConfig, env_config_for
 from marineformer.evaluation.episodes import run_episodes, summarise
@@ -46,6 +46,8 @@ from marineformer.sim.world import WorldParams, flow_from_grid, usv_move, world_
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "memory"
+# "today" in this study: the MPC before its maps (the maps became MPCParams' defaults after it)
+TODAY = MPCParams(**MPC_BEFORE_MAPS)
 
 
 # -- the MPC told the truth (the ceiling; analysis only) --------------------------------------------
@@ -63,7 +65,7 @@ class TruthMPC(MPCPolicy):
         truth: set[str],
         params: MPCParams | None = None,
     ) -> None:
-        super().__init__(cfg, num_envs, params)
+        super().__init__(cfg, num_envs, params or TODAY)
         self.scenes = scenes
         self.truth = truth
         self._scene: list[Scene | None] = [None] * num_envs
@@ -169,7 +171,7 @@ class LoggingMPC(MPCPolicy):
     """Today's MPC that keeps, per slot, every observation and plan of the episode it drives."""
 
     def __init__(self, cfg: EnvConfig, num_envs: int) -> None:
-        super().__init__(cfg, num_envs)
+        super().__init__(cfg, num_envs, TODAY)
         self.logs: dict[int, dict[str, list]] = {}
         self.slot_index = [-1] * num_envs
 
@@ -461,7 +463,7 @@ def static(sets: list[str], episodes: int) -> dict[str, Any]:
         for k, log in logs.items():
             sc = scenes[k]
             sm = StaticMap(cfg)
-            today = MPCPolicy(cfg, 1)
+            today = MPCPolicy(cfg, 1, TODAY)
             for t in range(log["ego"].shape[0]):
                 e = log["ego"][t].astype(np.float64)
                 sm.observe(e[0], e[1], e[7], e[8], log["so"][t])
@@ -616,8 +618,8 @@ TABLE_ROWS = (  # (report tag, what it is, the ceiling row it is measured agains
 
 def table(sets: list[str]) -> dict[str, Any]:
     """The MPC with each piece on val against today's (paired McNemar) and its ceiling's gain recovered;
-    reads results/memory/mpc-TAG-SET.json (scripts/mpc_variants.py --out), results/val/mpc-SET.json and
-    results/memory/ceiling.json."""
+    reads results/memory/mpc-TAG-SET.json (scripts/mpc_variants.py --out), results/memory/mpc-before-maps-SET.json
+    (today's: the MPC before its maps, as results/val/mpc-SET.json was) and results/memory/ceiling.json."""
     from marineformer.evaluation.episodes import paired_comparison
 
     ceil = json.loads((OUT / "ceiling.json").read_text())
@@ -628,7 +630,7 @@ def table(sets: list[str]) -> dict[str, Any]:
         + " |",
         "|---|" + "---|---|" * len(sets),
     ]
-    today = {s: json.loads((ROOT / "results" / "val" / f"mpc-{s}.json").read_text()) for s in sets}
+    today = {s: json.loads((OUT / f"mpc-before-maps-{s}.json").read_text()) for s in sets}
     cells = ["today (the latest grid's one-singularity fit, 8-step sonar discs, constant velocity)"]
     for s in sets:
         cells += [f"{100 * today[s]['summary']['success_rate']:.1f} %", "—"]

@@ -48,7 +48,7 @@ ROWS = [
     ("M-A-IQN + velocity (from scratch, {steps} env steps)", "m-a-iqn-vel", "models/m-a-iqn-vel", 82, 45.39, 78, 49.66),
     ("M-DQN + velocity (from scratch, {steps} env steps)", "m-dqn-vel", "models/m-dqn-vel", 83, 48.85, 73, 49.22),
     # not in the paper: receding-horizon planning on the observation alone (marineformer.baselines.mpc)
-    ("MPC (not in the paper)", "mpc", None, None, None, None, None),
+    ("MPC with its maps (not in the paper)", "mpc", None, None, None, None, None),
     ("PPO+GRU (from scratch, {steps} env steps)", "ppo-gru", "models/ppo-gru", 86, 61.90, 85, 63.86),
     # the paper's own recipe: PPO from scratch at its 8e7 env steps with the authors' PPO settings
     # (configs/mf-ppo-scratch.toml); "not yet run" until models/mf-ppo-scratch holds its reports
@@ -76,6 +76,7 @@ PENDING = {
 DENSITY_ROWS = [
     ("apf", None),
     ("orca", None),
+    ("mpc", None),  # the sensor-only MPC with its maps (not in the paper)
     # the best of Lin et al.'s agents on the validation sets (mean SR of val-1 and val-2)
     ("m-a-iqn-vel", "models/m-a-iqn-vel"),
     ("ppo-gru", "models/ppo-gru"),

@@ -8,7 +8,9 @@
     python scripts/mpc_variants.py --set val-2 --episodes 100 --privileged
     python scripts/mpc_variants.py --set val-1 --episodes 500 --privileged --recipe configs/mf-dagger.toml
 
-Each ``key=value`` overrides a field of ``MPCParams`` (values as Python literals). Without
+Each ``key=value`` overrides a field of ``MPCParams`` (values as Python literals), over its defaults
+(the maps, since 2026-12-25) or, with ``--before-maps``, over the MPC before them (``MPC_BEFORE_MAPS``:
+the base of every variant in docs/experiments.md up to 2026-12-25's "remember and predict"). Without
 ``--shield`` the MPC drives; with it the checkpoint drives under the MPC shield (``--handover``:
 the MPC takes every step with an obstacle near, the check aside); ``--privileged`` plays the
 sensor-level privileged planner (the ``sensor`` teacher of ``marineformer distill``) instead. Prints the summary that
@@ -22,7 +24,7 @@ import argparse
 import ast
 import json
 
-from marineformer.baselines.mpc import MPCParams, MPCPolicy, ShieldedPolicy
+from marineformer.baselines.mpc import MPC_BEFORE_MAPS, MPCParams, MPCPolicy, ShieldedPolicy
 from marineformer.config import VALIDATION_SETS, env_config_for
 from marineformer.evaluation.episodes import run_episodes, summarise, write_report
 from marineformer.policies.checkpoints import load_batch_policy
@@ -43,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
         "instead of the default sensor-level settings",
     )
     ap.add_argument("--out", default=None, help="write the report (every episode) here, for marineformer compare")
+    ap.add_argument(
+        "--before-maps", action="store_true", help="the overrides over the MPC before its maps (MPC_BEFORE_MAPS)"
+    )
     ap.add_argument("overrides", nargs="*", help="MPCParams fields, key=value")
     args = ap.parse_args(argv)
     if args.handover and args.shield is None:
@@ -54,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             kw[key] = ast.literal_eval(value)
         except (ValueError, SyntaxError):
             kw[key] = value  # a bare word: a string such as grid
-    params = MPCParams(**kw)
+    params = MPCParams(**((MPC_BEFORE_MAPS if args.before_maps else {}) | kw))
     cfg = env_config_for(args.set)
     scenes = [fixed_scene(args.set, k, cfg) for k in range(args.episodes)]
     n = min(64, args.episodes)
@@ -92,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     results = run_episodes(policy, cfg, scenes, num_envs=64)
     summary = summarise(results)
     head = {"set": args.set, "episodes": args.episodes, "shield": args.shield, "handover": args.handover,
-            "overrides": kw, "summary": summary}  # fmt: skip
+            "before_maps": args.before_maps, "overrides": kw, "summary": summary}  # fmt: skip
     print(json.dumps(head))
     if args.out:  # a report `marineformer compare` reads (paired by episode index)
         # "precision" as `marineformer eval` records it for the MPC (which plans in float64 whatever it says)

@@ -466,3 +466,36 @@ def test_a_recipes_sensors_table_trains_a_memory_policy_that_loads_with_its_env(
     assert (
         main(["train", "--set", "sensors.memroy=true", "--out", str(tmp_path / "bad"), "--steps", "32"]) == 2
     )
+
+
+def test_the_nodes_policy_keeps_the_maps_itself_and_acts_as_in_the_memory_env(tmp_path: Path):
+    """Issue 53.4: the ROS node (and a bag's replay) builds observations without the memory features;
+    ``make_node_policy`` wraps a memory checkpoint in MemoryPolicy, whose own maps give it the features,
+    so it takes the same actions on the plain observations as the policy on the memory env's, episode
+    after episode (its maps reset with the policy), and an unwrapped policy refuses them."""
+    from marineformer.policies.checkpoints import env_layout, load_batch_policy, write_checkpoint
+    from marineformer.policies.deployment import MemoryPolicy, make_node_policy
+
+    net = build_actor_critic(NetworkConfig(d_model=32, node_hidden=16), MEM, seed=3)
+    ckpt = write_checkpoint(
+        tmp_path, 0, {"network": net.cfg.to_dict(), **env_layout(MEM)}, {"model.safetensors": net.state_dict()}
+    )
+    node, _, node_cfg = make_node_policy(str(ckpt), BASE)
+    assert isinstance(node, MemoryPolicy) and node_cfg.sensors.memory
+    ref = load_batch_policy(ckpt, 1, env_cfg=MEM)
+    env = MarineNavEnv(MEM)
+    for episode in (0, 1):
+        obs, _ = env.reset(options={"episode": episode})
+        node.reset(np.ones(1, bool))
+        ref.reset(np.ones(1, bool))
+        for _ in range(12):
+            batch = {k: v[None] for k, v in obs.items()}
+            plain = {k: v for k, v in batch.items() if k not in MEMORY_KEYS}
+            a_ref, a_node = ref.act(batch), node.act(plain)
+            np.testing.assert_array_equal(a_node, a_ref)
+            obs, _, term, trunc, _ = env.step(a_ref[0])
+            if term or trunc:
+                break
+    assert node.memory.current_maps[0].n > 0  # it fed its own maps
+    with pytest.raises(Exception, match="mem_"):
+        ref.act(plain)

@@ -8,6 +8,8 @@
 * :func:`with_shield`: a policy under a named shield (:data:`SHIELDS`), as eval and the node take it;
 * :func:`mpc_params`: what ``-p mpc_params:=…`` (and ``--mpc-params``) means: ``MPCParams`` overrides
   for ``model:=mpc`` and ``shield:=mpc``, e.g. ``flow_model=map,static_model=map,forecast=learned``;
+* :class:`MemoryPolicy`: a policy trained with the memory features (``sensors.memory``) acting on
+  observations without them (the node's, a bag's): it keeps the maps itself, as the env does;
 * :func:`display_path`: a path as reports print it (relative to the working directory below it).
 """
 
@@ -27,6 +29,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SHIELDS",
+    "MemoryPolicy",
     "NodePolicy",
     "command_from_action",
     "default_model_dir",
@@ -109,7 +112,10 @@ def make_node_policy(
         ckpt_cfg = read_checkpoint(path).env_cfg
         # the checkpoint's sensors and limits, the requested test set's obstacles
         env_cfg = ckpt_cfg.replace(obstacles=cfg.obstacles).validate()
-        return load_batch_policy(path, 1, env_cfg), f"checkpoint {display_path(path)}", env_cfg
+        policy: Any = load_batch_policy(path, 1, env_cfg)
+        if env_cfg.sensors.memory:  # the node's observation has no maps: the policy keeps them
+            policy = MemoryPolicy(policy, env_cfg, 1)
+        return policy, f"checkpoint {display_path(path)}", env_cfg
     if "/" in spec or spec.startswith((".", "~")):
         raise CheckpointError(
             f"no policy directory at {spec!r}: give an existing checkpoint directory, 'default', or a method "
@@ -120,6 +126,39 @@ def make_node_policy(
 
         return MPCPolicy(cfg, 1, mpc), spec, cfg
     return make_policy(spec, cfg, 1), spec, cfg
+
+
+class MemoryPolicy:
+    """``inner`` (trained on observations with the memory features, :data:`marineformer.spaces.MEMORY_KEYS`)
+    acting on observations without them: a :class:`~marineformer.mapping.features.MemoryFeatures` of its
+    own folds each observation ``act`` gets into the envs' maps and adds the features, as the env does
+    with ``sensors.memory`` (so the node and a bag's replay act as ``marineformer eval``); ``reset``
+    forgets the envs' maps with their history. An observation that already has the features is passed
+    on as it is. Other attributes (``trace``, ``set_precision``, ...) are the inner policy's."""
+
+    def __init__(self, inner: BatchPolicy, cfg: EnvConfig, num_envs: int) -> None:
+        from marineformer.mapping.features import MemoryFeatures
+
+        self.inner = inner
+        self.memory = MemoryFeatures(cfg, num_envs)
+
+    def reset(self, env_mask: np.ndarray) -> None:
+        self.inner.reset(env_mask)
+        self.memory.reset(env_mask)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        from marineformer.spaces import MEMORY_KEYS
+
+        if all(k in obs for k in MEMORY_KEYS):
+            return self.inner.act(obs)
+        full = {k: np.asarray(v, np.float32) for k, v in obs.items()}
+        full.update(self.memory.observe(full))
+        return self.inner.act(full)
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "inner":  # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.inner, name)
 
 
 class NodePolicy(NamedTuple):

@@ -80,30 +80,12 @@ def _gn_circle(
             dx, dy = pts[i, 0] - cx, pts[i, 1] - cy
             d = math.hypot(dx, dy)
             dm = max(d, 1e-9)
-            j0, j1, j2, res = -dx / dm, -dy / dm, -1.0, d - r
-            a[0, 0] += j0 * j0
-            a[0, 1] += j0 * j1
-            a[0, 2] += j0 * j2
-            a[1, 1] += j1 * j1
-            a[1, 2] += j1 * j2
-            a[2, 2] += j2 * j2
-            g[0] -= j0 * res
-            g[1] -= j1 * res
-            g[2] -= j2 * res
+            _accumulate(a, g, -dx / dm, -dy / dm, -1.0, d - r)
         for i in range(m):
             qx, qy, sd = _seg_point(cx, cy, fa[i, 0], fa[i, 1], fb[i, 0], fb[i, 1])
             if sd < r:  # a free beam inside the circle: push it out
                 sm = max(sd, 1e-9)
-                j0, j1, j2, res = -(cx - qx) / sm, -(cy - qy) / sm, 1.0, r - sd
-                a[0, 0] += j0 * j0
-                a[0, 1] += j0 * j1
-                a[0, 2] += j0 * j2
-                a[1, 1] += j1 * j1
-                a[1, 2] += j1 * j2
-                a[2, 2] += j2 * j2
-                g[0] -= j0 * res
-                g[1] -= j1 * res
-                g[2] -= j2 * res
+                _accumulate(a, g, -(cx - qx) / sm, -(cy - qy) / sm, 1.0, r - sd)
         a[1, 0], a[2, 0], a[2, 1] = a[0, 1], a[0, 2], a[1, 2]
         tr = a[0, 0] + a[1, 1] + a[2, 2]
         for k in range(3):
@@ -121,6 +103,20 @@ def _gn_circle(
         sd = _seg_point(cx, cy, fa[i, 0], fa[i, 1], fb[i, 0], fb[i, 1])[2]
         depth = max(depth, r - sd) if i > 0 else r - sd
     return np.array([cx, cy]), r, math.sqrt(ss / max(n, 1)), depth
+
+
+@numba.njit(cache=True)
+def _accumulate(a: np.ndarray, g: np.ndarray, j0: float, j1: float, j2: float, res: float) -> None:
+    """Add one residual with Jacobian row (j0, j1, j2) to the normal equations (upper triangle of a, and g)."""
+    a[0, 0] += j0 * j0
+    a[0, 1] += j0 * j1
+    a[0, 2] += j0 * j2
+    a[1, 1] += j1 * j1
+    a[1, 2] += j1 * j2
+    a[2, 2] += j2 * j2
+    g[0] -= j0 * res
+    g[1] -= j1 * res
+    g[2] -= j2 * res
 
 
 @numba.njit(cache=True)

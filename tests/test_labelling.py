@@ -309,6 +309,7 @@ def test_steps_where_the_student_agrees_with_the_teacher_are_stored_without_a_la
         DistillConfig(agree_threshold=0.2).validate()  # needs chunks
 
 
+@pytest.mark.slow  # issue 54: 13-19 s (two rounds of a run); the restarts' own tests stay in the default tier
 def test_a_run_branched_after_round_0_takes_restarts_for_its_later_rounds_but_not_midway(tmp_path, monkeypatch):
     """``--resume DIR --restart-steps K`` (or ``--agree-threshold``): the rounds still to do collect
     with the new setting, so a copy of a run's round 0 branched that way is the run made with it

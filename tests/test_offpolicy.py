@@ -150,7 +150,9 @@ class Target(gym.Env):
         return np.array([self.x], np.float32), r, True, False, {}
 
 
-@pytest.mark.parametrize("learner", [SAC, TD3, ACIQN])
+@pytest.mark.parametrize(
+    "learner", [SAC, TD3, pytest.param(ACIQN, marks=pytest.mark.slow)]  # ACIQN 12-13 s: slow since issue 54
+)
 def test_each_agent_learns_a_small_task(learner: type) -> None:
     cfg = OffPolicyConfig(
         algo=learner.algo,

@@ -68,6 +68,7 @@ def _files(run: Path) -> dict[str, int]:
     return {str(p.relative_to(run)): p.stat().st_mtime_ns for p in sorted(run.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow  # issue 54: 31-38 s on the 2-core machine, most of it Ray and three trials; -m slow runs it
 def test_sweep_runs_resumes_and_never_reruns_a_done_trial(tmp_path: Path) -> None:
     """One sweep on a local Ray in which one trial starts anew and another resumes a run killed during
     its training (made beforehand by the trial function itself, without Ray, then set back to its first

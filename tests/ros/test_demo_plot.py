@@ -9,13 +9,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import pytest
 import ros_helpers as rh
 
 START, N = 10, 2  # test-2 episodes 10 and 11: apf hits a dynamic, then a static obstacle (short episodes)
 
 
 def test_plot_bag_draws_one_panel_per_episode_with_its_collision(
-    ros_install: Path, domain_id: int, tmp_path: Path
+    ros_install: Path, domain_id: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     sys.path.insert(0, str(rh.REPO / "scripts"))
     import matplotlib.pyplot as plt
@@ -36,9 +37,12 @@ def test_plot_bag_draws_one_panel_per_episode_with_its_collision(
     assert [(ep.end["outcome"], ep.end["hit"]) for ep in episodes] == [(e["outcome"], e["hit"]) for e in core]
     assert {e["hit"] for e in core} == {"static", "dynamic"}
 
+    built = []  # the figure plot_bag draws and saves (drawn once: its streamlines are most of the test)
+    real = run_episodes.bag_figure
+    monkeypatch.setattr(run_episodes, "bag_figure", lambda *a, **k: built.append(real(*a, **k)) or built[-1])
     png = run_episodes.plot_bag(bag, tmp_path / "bag.png", policy="apf")
     assert png.read_bytes()[:4] == b"\x89PNG"
-    fig = run_episodes.bag_figure(bag, policy="apf")
+    (fig,) = built
     try:
         panels = [a for a in fig.axes if a.get_label() != "<colorbar>"]
         bars = [a for a in fig.axes if a.get_label() == "<colorbar>"]

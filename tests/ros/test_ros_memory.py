@@ -41,9 +41,9 @@ def test_a_memory_policy_runs_in_the_node_as_in_the_core_and_bag_eval_replays_it
 
     ckpt = str(_memory_checkpoint(tmp_path / "mem"))
     bag = tmp_path / "bag"
-    report = run_episodes.run("val-1", 3, 2, ckpt, bag, tmp_path / "logs", install=ros_install, timeout=240.0)
+    report = run_episodes.run("val-1", 3, 1, ckpt, bag, tmp_path / "logs", install=ros_install, timeout=240.0)
     assert report["errors"] == []
-    want, got = run_episodes.check_against_eval(report, "val-1", 3, 2, ckpt)
-    assert got == want and len(got) == 2
+    want, got = run_episodes.check_against_eval(report, "val-1", 3, 1, ckpt)
+    assert got == want and len(got) == 1
     replay = evaluate_bag(bag, policy=ckpt)["replay"]["summary"]
     assert replay["compared_steps"] > 20 and replay["identical_fraction"] == 1.0

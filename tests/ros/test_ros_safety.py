@@ -28,6 +28,7 @@ def _ends(log: Path) -> list[tuple[int, str, int, str, int]]:
     return [(int(k), o, int(n), p, int(own)) for k, o, n, p, own in _END.findall(log.read_text())]
 
 
+@pytest.mark.slow  # issue 54: 22 s, most of it the killed reader's 20 s DDS lease; -m slow runs it
 def test_a_subscriber_killed_mid_run_does_not_disturb_the_episodes(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path
 ) -> None:
@@ -171,7 +172,9 @@ def test_a_deactivated_policy_brings_the_boat_to_rest(
             rh.stop(p)
 
 
-@pytest.mark.parametrize("how", ["lifecycle-shutdown", "SIGINT", "SIGTERM"])
+@pytest.mark.parametrize(
+    "how", ["lifecycle-shutdown", pytest.param("SIGINT", marks=pytest.mark.slow), "SIGTERM"]  # SIGINT: slow, issue 54
+)
 def test_a_policy_shut_down_or_stopped_sends_the_stop_command(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path, how: str
 ) -> None:

@@ -7,7 +7,9 @@ success_rate}`` for ``default``, ``default+shield-mpc`` and ``mpc``, and ``<set>
 seconds over the default policy's; issue 41's target: at least 10) and ``<set>.shield_ratio``.
 
 Usage: ``python bench/eval_cost.py --out results/bench-eval.json`` (about 6 minutes on one core for
-val-1 and val-2; other jobs on the machine change the seconds: compare within one invocation only).
+val-1 and val-2; other jobs on the machine change the seconds: compare within one invocation only);
+``--policy DIR`` times another checkpoint as "default" (e.g. one with the memory features, whose
+env keeps the episode's maps: issue 53).
 """
 
 from __future__ import annotations
@@ -28,10 +30,12 @@ def main() -> None:
     ap.add_argument("--sets", default="val-1,val-2", help="comma-separated sets (default: val-1,val-2)")
     ap.add_argument("--episodes", type=int, default=500)
     ap.add_argument("--out", type=Path, help="write the JSON here")
+    ap.add_argument("--policy", type=Path, default=None, help="a checkpoint directory (default: the default policy)")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    policy = MODELS_DIR / DEFAULT_POLICY
-    res: dict = {"policy": f"models/{DEFAULT_POLICY}", "episodes": args.episodes, "machine": machine()}
+    policy = args.policy or MODELS_DIR / DEFAULT_POLICY
+    name = str(args.policy) if args.policy else f"models/{DEFAULT_POLICY}"
+    res: dict = {"policy": name, "episodes": args.episodes, "machine": machine()}
     for s in args.sets.split(","):
         runs = {
             "default": evaluate("mf-dagger", s, episodes=args.episodes, checkpoint=policy),

@@ -69,17 +69,23 @@ def _pct(x: list[float]) -> dict[str, float]:
     }
 
 
-def inference_latency(policy, observations: list[dict], repeats: int = 1) -> dict[str, float]:
+def inference_latency(
+    policy, observations: list[dict], repeats: int = 1, starts: frozenset[int] = frozenset()
+) -> dict[str, float]:
+    """``policy.act`` timed over ``observations``, reset (untimed) at each index in ``starts``: an
+    episode's first step, so a policy that keeps maps (the MPC, a memory model) starts them afresh
+    as in the node."""
     import torch
     from marine_msgs_py.runtime import collect_between_steps
 
     torch.set_num_threads(1)
-    policy.reset(np.ones(1, bool))
     times = []
     gc.disable()  # the collector between calls, as in the timed lock-step loop
     try:
         for _ in range(repeats):
-            for obs in observations:
+            for i, obs in enumerate(observations):
+                if i == 0 or i in starts:
+                    policy.reset(np.ones(1, bool))
                 batch = {k: v[None] for k, v in obs.items()}
                 t0 = time.perf_counter()
                 policy.act(batch)
@@ -164,7 +170,8 @@ def lockstep_run(
     )
     core = SimCore(args.test_set, start=0, count=0)
     layout = SensorLayout.from_config(core.cfg)
-    observations = []
+    observations: list[dict] = []
+    starts: set[int] = set()  # the indices of episodes' first steps in observations
     lat, timeouts = [], 0
     try:
         t_wait = time.monotonic() + 30
@@ -185,6 +192,7 @@ def lockstep_run(
                 ep_pub.publish(codecs.encode_episode({"event": "start", "episode": k, "stamp_ns": stamp}))
                 ep_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=1.0))
                 goal_pub.publish(goal_message(core.payload(), stamp))
+                starts.add(len(observations))
             payload = core.payload()
             msgs = step_messages(payload, stamp, core.cfg)
             if len(observations) < 500:
@@ -226,6 +234,7 @@ def lockstep_run(
         "loop_rate": loop_rate,
         "node_side": dict(node_side),
         "observations": observations,
+        "starts": frozenset(starts),
         "core": core,
     }
 
@@ -299,25 +308,40 @@ def main(argv: list[str] | None = None) -> int:
     base = next(iter(runs))
     # what the node runs by default (a classical model's forward is the same either way)
     top = next((k for k in (f"{DEFAULT_EXECUTOR}/traced", f"{DEFAULT_EXECUTOR}/eager") if k in runs), base)
-    core, observations = runs[base]["core"], runs[base]["observations"]
+    core, observations, starts = (runs[base][k] for k in ("core", "observations", "starts"))
     for r in runs.values():
         r["p99"] = float(np.percentile(r["lat"], 99))
     policy, label, cfg = make_node_policy(args.model, core.cfg)
     from marineformer.baselines.mpc import MPCPolicy, ShieldedPolicy
-    from marineformer.policies.deployment import with_shield
+    from marineformer.policies.deployment import MemoryPolicy, with_shield
 
-    decision = {"mpc": inference_latency(MPCPolicy(cfg, 1), observations)}
+    decision = {"mpc": inference_latency(MPCPolicy(cfg, 1), observations, starts=starts)}
     if not isinstance(policy, MPCPolicy):
-        decision[f"{label} + shield mpc"] = inference_latency(ShieldedPolicy(policy, cfg, 1), observations)
+        decision[f"{label} + shield mpc"] = inference_latency(
+            ShieldedPolicy(policy, cfg, 1), observations, starts=starts
+        )
     if args.shield:
         policy = with_shield(policy, args.shield, cfg, 1)
         label += f" + shield {args.shield}"
     from marineformer.evaluation.episodes import cpu_name
 
-    inference = {label: inference_latency(policy, observations, repeats=4)}
+    inference = {label: inference_latency(policy, observations, repeats=4, starts=starts)}
     if hasattr(policy, "trace"):  # the node's default forward (the shield, if any, wraps it)
         traced, _, _ = make_node_policy(args.model, core.cfg)
-        inference[f"{label} (traced)"] = inference_latency(traced.trace(), observations, repeats=4)
+        inference[f"{label} (traced)"] = inference_latency(traced.trace(), observations, repeats=4, starts=starts)
+    if isinstance(policy := make_node_policy(args.model, core.cfg)[0], MemoryPolicy):
+        # a memory model: its network's forward alone, on the observations with their features
+        from marineformer.mapping.features import MemoryFeatures
+
+        memory, full = MemoryFeatures(core.cfg, 1), []
+        for i, obs in enumerate(observations):
+            if i == 0 or i in starts:
+                memory.reset(np.ones(1, bool))
+            batch = {k: np.asarray(v, np.float32)[None] for k, v in obs.items()}
+            full.append({k: v[0] for k, v in {**batch, **memory.observe(batch)}.items()})
+        inference[f"{label} (traced, network only)"] = inference_latency(
+            policy.trace().inner, full, repeats=4, starts=starts
+        )
 
     def forward_p99(run: str) -> float:
         """The bare forward the run's node acts with (its p99, measured in this process, this run)."""

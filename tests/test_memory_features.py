@@ -499,3 +499,15 @@ def test_the_nodes_policy_keeps_the_maps_itself_and_acts_as_in_the_memory_env(tm
     assert node.memory.current_maps[0].n > 0  # it fed its own maps
     with pytest.raises(Exception, match="mem_"):
         ref.act(plain)
+    # traced (the node's default forward), it is still the memory policy: same actions up to rounding
+    eager, _, _ = make_node_policy(str(ckpt), BASE)
+    traced = make_node_policy(str(ckpt), BASE)[0].trace()
+    assert isinstance(traced, MemoryPolicy) and traced.inner.traced
+    obs, _ = env.reset(options={"episode": 0})
+    for p in (eager, traced):
+        p.reset(np.ones(1, bool))
+    for _ in range(8):
+        plain = {k: v[None] for k, v in obs.items() if k not in MEMORY_KEYS}
+        a_eager, a_traced = eager.act(plain), traced.act(plain)
+        np.testing.assert_allclose(a_traced, a_eager, atol=1e-4)
+        obs, *_ = env.step(a_eager[0])

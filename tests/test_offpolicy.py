@@ -122,12 +122,12 @@ def test_critic_bootstraps_through_truncation_never_through_termination(
         rollout_steps=1,
         updates_per_rollout=4,
         reward_scale=1.0,
-        critic_lr=3e-3,
+        critic_lr=5e-3,
         actor_lr=1e-4,
-        tau=0.05,
+        tau=0.1,
     )
     agent = TD3(_vec(lambda: Chain(terminate)), cfg, MLP, seed=0)
-    agent.learn(1200)
+    agent.learn(500)  # 1.01-1.05 / 1.97-2.00 over seeds 0-2 (1,200 steps at tau 0.05: 2.5x the time)
     with torch.no_grad():
         feat = agent.critic.backbone.sequence(torch.tensor([[[0.75]]]), torch.ones(1, 1, dtype=torch.bool))
         q1, _ = agent.critic.q(feat, torch.zeros(1, 1, 1))

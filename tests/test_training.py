@@ -290,13 +290,7 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_keeps_the_recorded_total(tmp_path:
     out = tmp_path / "run"
     proc = _endless_run(out, checkpoint_every=64, sigint=signal.SIG_DFL)  # as a terminal starts it
 
-    def first_checkpoint() -> None:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None and not (out / "latest.json").exists():
-            time.sleep(0.2)
-        time.sleep(0.5)
-
-    err = _signal_when(proc, signal.SIGINT, first_checkpoint)
+    err = _signal_when(proc, signal.SIGINT, lambda: _first_checkpoint(proc, out))
     assert proc.returncode == 130, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "interrupted: saved" in lines[0] and f"--resume {out}" in lines[0], err
@@ -404,17 +398,27 @@ def test_the_mpc_labels_a_recorded_episode_as_it_drove_it(tmp_path: Path) -> Non
         behaviour_clone([bag], tmp_path / "bc2", labels="oracle")
 
 
+def _first_checkpoint(proc: subprocess.Popen, out: Path) -> None:
+    """Until the run has saved its first checkpoint (it is training), or ended, or 120 s."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not (out / "latest.json").exists():
+        time.sleep(0.2)
+    time.sleep(0.5)
+
+
 def test_sigterm_stops_a_run_like_ctrl_c(tmp_path: Path) -> None:
     """`kill PID` (SIGTERM) saves a checkpoint and ends with one line, also for a run started in the
     background, where SIGINT is ignored."""
     out = tmp_path / "run"
-    proc = _endless_run(out, checkpoint_every=100_000, sigint=signal.SIG_IGN)  # as `cmd &` starts it
+    proc = _endless_run(out, checkpoint_every=64, sigint=signal.SIG_IGN)  # as `cmd &` starts it
 
-    def running() -> None:
-        time.sleep(8)
+    def training() -> None:  # a fixed sleep was too short on a loaded machine (no step yet)
+        _first_checkpoint(proc, out)
         assert proc.poll() is None
+        first[0] = latest_config(out)["num_timesteps"]
 
-    err = _signal_when(proc, signal.SIGTERM, running)
+    first = [0]
+    err = _signal_when(proc, signal.SIGTERM, training)
     assert proc.returncode == 130, err
     assert "interrupted: saved" in err.strip().splitlines()[-1], err
-    assert latest_config(out)["num_timesteps"] > 0
+    assert latest_config(out)["num_timesteps"] >= first[0] > 0

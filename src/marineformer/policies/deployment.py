@@ -134,7 +134,7 @@ class MemoryPolicy:
     own folds each observation ``act`` gets into the envs' maps and adds the features, as the env does
     with ``sensors.memory`` (so the node and a bag's replay act as ``marineformer eval``); ``reset``
     forgets the envs' maps with their history. An observation that already has the features is passed
-    on as it is. Other attributes (``trace``, ``set_precision``, ...) are the inner policy's."""
+    on as it is. Other attributes (``set_precision``, ...) are the inner policy's."""
 
     def __init__(self, inner: BatchPolicy, cfg: EnvConfig, num_envs: int) -> None:
         from marineformer.mapping.features import MemoryFeatures
@@ -154,6 +154,11 @@ class MemoryPolicy:
         full = {k: np.asarray(v, np.float32) for k, v in obs.items()}
         full.update(self.memory.observe(full))
         return self.inner.act(full)
+
+    def trace(self) -> MemoryPolicy:
+        """The inner policy acts with its traced forward; the features stay as they are."""
+        self.inner.trace()
+        return self
 
     def __getattr__(self, name: str) -> Any:
         if name == "inner":  # not set yet (copy, unpickling): no recursion

@@ -157,7 +157,7 @@ class MemoryPolicy:
 
     def trace(self) -> MemoryPolicy:
         """The inner policy acts with its traced forward; the features stay as they are."""
-        self.inner.trace()
+        self.inner.trace()  # type: ignore[attr-defined]  # a learned policy (MarineBatchPolicy)
         return self
 
     def __getattr__(self, name: str) -> Any:

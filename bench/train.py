@@ -96,6 +96,14 @@ from marineformer.nn import NetworkConfig, build_actor_critic
 from marineformer.sim.vector_env import MarineNavVectorEnv
 
 
+def _no_log_folder(model) -> None:  # noqa: ANN001
+    """SB3 logs nothing here, but without a logger of its own ``learn`` makes an empty SB3-<time>
+    folder in the temporary directory on every call; give it one without a folder."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+
 def bench_env(num_envs: int, steps: int, seed: int) -> float:
     env = MarineNavVectorEnv(env_config_for("test-2"), num_envs=num_envs, seed=seed)
     env.reset(seed=seed)
@@ -194,6 +202,7 @@ def bench_sb3(args: argparse.Namespace, ppo_cfg: PPOConfig, net_cfg: NetworkConf
         verbose=0,
     )
     steps = ppo_cfg.n_steps * args.num_envs * max(1, round(args.steps / (ppo_cfg.n_steps * args.num_envs)))
+    _no_log_folder(model)
     t0 = time.perf_counter()
     model.learn(steps)
     total = time.perf_counter() - t0
@@ -359,6 +368,7 @@ def bench_offpolicy_sb3(args: argparse.Namespace, op_cfg: Any, net_cfg: NetworkC
     _timed(model, "collect_rollouts", acc)
     _timed(model, "train", acc)
     steps = _offpolicy_steps(args)
+    _no_log_folder(model)
     t0 = time.perf_counter()
     model.learn(steps)
     total = time.perf_counter() - t0

@@ -495,9 +495,10 @@ def default_sigint():
 
 @pytest.mark.parametrize(
     ("signame", "sigint"),
-    # SIGTERM with SIGINT at its default: slow since issue 54 (SIGTERM stays, in the harder case)
+    # slow since issue 54: SIGTERM with SIGINT at its default, and Ctrl-C (11 s; a Ctrl-C inside a
+    # collection stays in the default tier: test_ctrl_c_inside_a_fit_or_round_0s_collection_...)
     [
-        ("SIGINT", "SIG_DFL"),
+        pytest.param("SIGINT", "SIG_DFL", marks=pytest.mark.slow),
         pytest.param("SIGTERM", "SIG_DFL", marks=pytest.mark.slow),
         ("SIGTERM", "SIG_IGN"),
     ],

@@ -277,6 +277,7 @@ def test_baselines_turn_away_from_an_obstacle_ahead(policy_cls):
     assert np.all(np.abs(a) <= 0.1 + 1e-7)
 
 
+@pytest.mark.slow  # issue 54: 11 s; tests/test_models.py's shipped float64 rollouts stay; -m slow runs it
 def test_float64_policy_follows_float32_and_gives_the_same_rollouts_with_narrower_cpu_kernels(tmp_path):
     import os
     import subprocess

@@ -92,7 +92,9 @@ def _value_cfg(algo: str, **kw: float) -> OffPolicyConfig:
     return OffPolicyConfig(**{**base, **kw})  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("algo", ["dqn", "iqn"])
+@pytest.mark.parametrize(  # iqn: slow since issue 54 (6 s each; the targets are the learner's, dqn stays)
+    "algo", ["dqn", pytest.param("iqn", marks=pytest.mark.slow)]
+)
 @pytest.mark.parametrize("terminate, expected", [(True, 1.0), (False, 2.0)])
 def test_value_targets_bootstrap_through_truncation_only(algo: str, terminate: bool, expected: float) -> None:
     agent = ValueLearner(

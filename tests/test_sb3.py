@@ -44,6 +44,9 @@ def test_sb3_ppo_trains_on_the_native_vector_env():
 
     venv = SB3VecEnv(MarineNavVectorEnv(num_envs=4, seed=0))
     model = PPO("MultiInputPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no empty SB3-<time> folder in /tmp
     model.learn(256)
     assert model.num_timesteps >= 256
     action, _ = model.predict(venv.reset(), deterministic=True)
@@ -62,6 +65,7 @@ def _load_bench_train():
     return mod
 
 
+@pytest.mark.slow  # issue 54: 7.6 s; the SB3 PPO branch and adapters stay; -m slow runs it
 def test_bench_train_sac_branch_reports_positive_rates(tmp_path, monkeypatch):
     """bench/train.py --algo sac on a tiny budget: both learners train, the JSON has every rate."""
     import json

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import ros_helpers as rh
 
 sys.path.insert(0, str(rh.REPO / "scripts"))
@@ -195,6 +196,7 @@ def test_maps_are_published_recorded_and_start_afresh_each_episode_and_restarted
     assert values["pose_jumps"] == "0" and int(values["map_resets"]) >= 4
 
 
+@pytest.mark.slow  # issue 54: 12 s; the MPC's default is its maps, so test_ros_nodes.py's lock-step MPC case reproduces it in the default tier; -m slow runs it
 def test_lockstep_mpc_with_maps_reproduces_the_core_and_bag_eval_replays_it(
     ros_install: Path, domain_id: int, tmp_path: Path
 ) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import pytest
 import ros_helpers as rh
 
 sys.path.insert(0, str(rh.REPO / "scripts"))
@@ -29,6 +30,7 @@ def _memory_checkpoint(out: Path) -> Path:
     )
 
 
+@pytest.mark.slow  # issue 54: 17 s; tests/test_memory_features.py checks the node's MemoryPolicy against the memory env in the default tier; -m slow runs it
 def test_a_memory_policy_runs_in_the_node_as_in_the_core_and_bag_eval_replays_it(
     ros_install: Path, domain_id: int, tmp_path: Path
 ) -> None:

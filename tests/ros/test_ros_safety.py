@@ -95,7 +95,9 @@ def _at_rest(speeds: list[float], steps: int = 5) -> bool:
     return len(speeds) >= steps and all(v == 0.0 for v in speeds[-steps:])
 
 
-@pytest.mark.parametrize("lock_step", [False, True], ids=["free-running", "lock-step"])
+@pytest.mark.parametrize(  # lock-step: slow since issue 54 (7 s; free-running, where a boat meets it, stays)
+    "lock_step", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["free-running", "lock-step"]
+)
 def test_the_simulators_watchdog_brings_the_boat_to_rest_once_commands_stop(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path, lock_step: bool
 ) -> None:
@@ -204,7 +206,9 @@ def test_a_policy_shut_down_or_stopped_sends_the_stop_command(
         assert (stop.linear.x, stop.angular.z) == (0.0, 0.0)
 
 
-@pytest.mark.parametrize("lock_step", [False, True], ids=["free-running", "lock-step"])
+@pytest.mark.parametrize(  # free-running: slow since issue 54 (10 s; test_ros_nodes.py's sim-time cases stay)
+    "lock_step", [pytest.param(False, marks=pytest.mark.slow), True], ids=["free-running", "lock-step"]
+)
 def test_use_sim_time_on_every_node_is_harmless(
     ros_install: Path, ros_env: dict[str, str], tmp_path: Path, lock_step: bool
 ) -> None:

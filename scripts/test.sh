@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The test command: set-up (if needed), lint, type-check the core and the ROS packages, run the default test suite.
-# Extra arguments go to pytest (e.g. scripts/test.sh -m slow).
+# Extra arguments go to pytest (e.g. scripts/test.sh -m slow). The suite runs on two pytest-xdist workers, a
+# test file to a worker (its module fixtures are set up once); `-n 0` runs it in this one process.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
@@ -11,4 +12,4 @@ set +u
 source install/setup.bash
 set -u
 export PATH="$repo/.venv/bin:$PATH"
-.venv/bin/python -m pytest -q --durations=10 "$@"
+.venv/bin/python -m pytest -q --durations=10 -n 2 --dist loadfile "$@"

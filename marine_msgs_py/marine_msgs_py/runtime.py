@@ -25,12 +25,15 @@ import importlib
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable
 from typing import Any
 
 from marineformer.contract import topics
 
-__all__ = ["SPIN_PERIOD_S", "START_FAILED", "collect_between_steps", "declare", "msg_class", "run_node"]
+__all__ = [
+    "SPIN_PERIOD_S", "START_FAILED", "call_service", "collect_between_steps", "declare", "msg_class", "run_node",
+]  # fmt: skip
 
 START_FAILED = 2
 """Exit status of a node that could not start (its one-line reason is on stderr)."""
@@ -50,6 +53,32 @@ def collect_between_steps() -> None:
     t0, t1, t2 = gc.get_threshold()
     if c0 >= t0:
         gc.collect(2 if c1 >= t1 and c2 >= t2 else 1 if c1 >= t1 else 0)
+
+
+def call_service(
+    client: Any,
+    request: Any,
+    spin_until: Callable[[Any, float], object],
+    timeout: float,
+    attempt: float = 2.0,
+) -> Any:
+    """The answer of ``client`` to ``request``, sent again every ``attempt`` s that it goes unanswered,
+    until ``timeout`` s have passed (then None). Only for a request that may be sent twice (a query).
+
+    A client made just before its call can be told the service is ready (its request is matched) while
+    the server does not yet know the client's reply reader; the DDS drops that reply and the future
+    never completes (ros2/rmw_fastrtps#390, ros2/rmw_cyclonedds#187: more often on a loaded machine,
+    where discovery is slow). A second request, once discovery is through, is answered.
+    ``spin_until(future, seconds)`` spins the client's node until the future is done or the time is up.
+    """
+    end = time.monotonic() + timeout
+    while (left := end - time.monotonic()) > 0:
+        future = client.call_async(request)
+        spin_until(future, min(attempt, left))
+        if future.done() and future.result() is not None:
+            return future.result()
+        client.remove_pending_request(future)
+    return None
 
 
 def msg_class(name: str) -> type:

@@ -26,7 +26,7 @@ from typing import Any
 import rclpy
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
-from marine_msgs_py.runtime import START_FAILED, _raise_interrupt, declare
+from marine_msgs_py.runtime import START_FAILED, _raise_interrupt, call_service, declare
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -68,25 +68,31 @@ class LifecycleManager(Node):
         self.get = {n: self.create_client(GetState, f"{n}/get_state") for n in self.names}
         self.up: list[str] = []  # the nodes brought to active, in order
 
-    def _call(self, client: Any, request: Any, what: str) -> Any:
+    def _call(self, client: Any, request: Any, what: str, again: bool = True) -> Any:
+        """The node's answer; ``again``: the request may be sent again while unanswered (a query)."""
         if not client.wait_for_service(timeout_sec=self.timeout):
             raise ManagerError(
                 f"{what}: no {client.srv_name} within {self.timeout:g} s (is the node running?)"
             )
-        future = client.call_async(request)
-        self.executor_.spin_until_future_complete(future, timeout_sec=self.timeout)
-        if not future.done() or future.result() is None:
-            raise ManagerError(f"{what}: {client.srv_name} did not answer within {self.timeout:g} s")
-        return future.result()
+
+        def spin(future: Any, seconds: float) -> None:
+            self.executor_.spin_until_future_complete(future, timeout_sec=seconds)
+
+        attempt = 2.0 if again else self.timeout  # a transition is sent once
+        return call_service(client, request, spin, self.timeout, attempt=attempt)
 
     def state(self, name: str) -> int:
-        return int(self._call(self.get[name], GetState.Request(), f"{name}: get_state").current_state.id)
+        res = self._call(self.get[name], GetState.Request(), f"{name}: get_state")
+        if res is None:
+            raise ManagerError(f"{name}: {self.get[name].srv_name} did not answer within {self.timeout:g} s")
+        return int(res.current_state.id)
 
     def _transition(self, name: str, transition: int, goal: int, label: str) -> None:
         req = ChangeState.Request()
         req.transition.id = transition
-        res = self._call(self.change[name], req, f"{name}: {label}")
-        if not res.success or self.state(name) != goal:
+        res = self._call(self.change[name], req, f"{name}: {label}", again=False)
+        # an unanswered transition (its reply lost, call_service) is judged by the state it left
+        if (res is not None and not res.success) or self.state(name) != goal:
             raise ManagerError(f"{name}: {label} failed (see its log)")
         self.get_logger().info(f"{name}: {_DONE[label]}")
 

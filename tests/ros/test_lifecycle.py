@@ -8,33 +8,50 @@ import signal
 from pathlib import Path
 
 import ros_helpers as rh
-from test_ros_nodes import _probe, _sensor_msgs, _wait_topic
+from marine_msgs_py.runtime import call_service
+from test_ros_nodes import _probe, _query, _sensor_msgs, _wait_topic
 
 UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = 1, 2, 3, 4
+
+
+def _clients(node, name: str):
+    """The probe's get_state and change_state clients of a node, made together once and kept: a client
+    made just before its call can lose its request or its reply while discovery catches up
+    (marine_msgs_py.runtime.call_service), and a transition cannot simply be sent again."""
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    made = node.__dict__.setdefault("_lifecycle_clients", {})
+    if name not in made:
+        made[name] = (
+            node.create_client(GetState, f"/usv/{name}/get_state"),
+            node.create_client(ChangeState, f"/usv/{name}/change_state"),
+        )
+    return made[name]
 
 
 def _state(node, ex, name: str) -> int:
     from lifecycle_msgs.srv import GetState
 
-    cli = node.create_client(GetState, f"/usv/{name}/get_state")
+    cli = _clients(node, name)[0]
     assert cli.wait_for_service(timeout_sec=60.0), f"no /usv/{name}/get_state"
-    fut = cli.call_async(GetState.Request())
-    assert _wait_topic(node, ex, fut.done, 20.0)
-    node.destroy_client(cli)
-    return int(fut.result().current_state.id)
+    return int(_query(node, ex, cli, GetState.Request()).current_state.id)  # sent again if its reply is lost
+
+
+_GOAL = {1: INACTIVE, 2: UNCONFIGURED, 3: ACTIVE, 4: INACTIVE, 5: FINALIZED, 6: FINALIZED, 7: FINALIZED}
 
 
 def _change(node, ex, name: str, transition: int) -> bool:
     from lifecycle_msgs.srv import ChangeState
 
-    cli = node.create_client(ChangeState, f"/usv/{name}/change_state")
+    cli = _clients(node, name)[1]
     assert cli.wait_for_service(timeout_sec=60.0)
+    _state(node, ex, name)  # answered: the node knows this probe's clients, made with the change client
     req = ChangeState.Request()
     req.transition.id = transition
-    fut = cli.call_async(req)
-    assert _wait_topic(node, ex, fut.done, 60.0)
-    node.destroy_client(cli)
-    return bool(fut.result().success)
+    res = call_service(cli, req, lambda fut, s: _wait_topic(node, ex, fut.done, s), 60.0, attempt=60.0)
+    if res is None:  # its reply lost: the state it left says
+        return _state(node, ex, name) == _GOAL[transition]
+    return bool(res.success)
 
 
 def test_policy_node_waits_unconfigured_and_follows_its_transitions(

@@ -339,6 +339,15 @@ def _wait_topic(node, executor, pred, timeout: float) -> bool:
     return False
 
 
+def _query(node, ex, client, request, timeout: float = 20.0):
+    """A service's answer to a query, sent again while a reply is lost (marine_msgs_py.runtime.call_service)."""
+    from marine_msgs_py.runtime import call_service
+
+    res = call_service(client, request, lambda fut, s: _wait_topic(node, ex, fut.done, s), timeout)
+    assert res is not None, f"{client.srv_name} did not answer within {timeout:g} s"
+    return res
+
+
 @contextmanager
 def _probe(ros_env: dict[str, str]):
     """A probe node in its own context on the nodes' domain: yields (node, executor)."""
@@ -519,9 +528,8 @@ def test_policy_node_model_reports_what_it_resolved(
     ):  # fmt: skip
         cli = node.create_client(GetParameters, "/usv/policy_node/get_parameters")
         assert cli.wait_for_service(timeout_sec=10.0)
-        fut = cli.call_async(GetParameters.Request(names=["model"]))
-        assert _wait_topic(node, ex, fut.done, 10.0)
-        assert fut.result().values[0].string_value == "models/mf-ppo"
+        res = _query(node, ex, cli, GetParameters.Request(names=["model"]))
+        assert res.values[0].string_value == "models/mf-ppo"
         assert "checkpoint models/mf-ppo (traced)" in (tmp_path / "policy.log").read_text()  # its forward
         # what `ros2 param describe` shows: a description for each, read-only start-up ones, ranges
         from rcl_interfaces.srv import DescribeParameters, ListParameters
@@ -529,12 +537,8 @@ def test_policy_node_model_reports_what_it_resolved(
         lst = node.create_client(ListParameters, "/usv/policy_node/list_parameters")
         desc = node.create_client(DescribeParameters, "/usv/policy_node/describe_parameters")
         assert lst.wait_for_service(timeout_sec=10.0) and desc.wait_for_service(timeout_sec=10.0)
-        fut = lst.call_async(ListParameters.Request())
-        assert _wait_topic(node, ex, fut.done, 10.0)
-        names = [n for n in fut.result().result.names if n != "use_sim_time"]
-        fut = desc.call_async(DescribeParameters.Request(names=names))
-        assert _wait_topic(node, ex, fut.done, 10.0)
-        got = {d.name: d for d in fut.result().descriptors}
+        names = [n for n in _query(node, ex, lst, ListParameters.Request()).result.names if n != "use_sim_time"]
+        got = {d.name: d for d in _query(node, ex, desc, DescribeParameters.Request(names=names)).descriptors}
         want = {"model", "shield", "test_set", "control_rate", "stale_periods", "threads", "traced"}
         assert want <= set(got)
         assert got["traced"].read_only
@@ -947,9 +951,7 @@ def test_shipped_params_files_start_their_nodes(
         with _probe(ros_env) as (node, ex):
             cli = node.create_client(GetParameters, f"/usv/{exe}/get_parameters")
             assert cli.wait_for_service(timeout_sec=60.0), (tmp_path / "node.log").read_text()[-2000:]
-            fut = cli.call_async(GetParameters.Request(names=[name]))
-            assert _wait_topic(node, ex, fut.done, 10.0)
-            v = fut.result().values[0]
+            v = _query(node, ex, cli, GetParameters.Request(names=[name])).values[0]
             assert (v.double_value if isinstance(want, float) else v.integer_value) == want
             assert proc.poll() is None
     finally:

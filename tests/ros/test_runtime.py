@@ -1,10 +1,11 @@
-"""run_node: a shutdown that lands under a running callback is a normal stop, a real error is not."""
+"""run_node: a shutdown that lands under a running callback is a normal stop, a real error is not; call_service
+sends a query again while its reply is lost."""
 
 from __future__ import annotations
 
 import pytest
 import rclpy
-from marine_msgs_py.runtime import run_node
+from marine_msgs_py.runtime import call_service, run_node
 from std_msgs.msg import String
 
 
@@ -114,3 +115,34 @@ def test_collect_between_steps_runs_what_the_collector_is_due_for() -> None:
     finally:
         if was:
             gc.enable()
+
+
+class _LossyClient:
+    """A client whose first ``lost`` requests are never answered (their replies dropped), the rest at once."""
+
+    def __init__(self, lost: int) -> None:
+        from rclpy.task import Future
+
+        self.Future, self.lost, self.sent, self.pending = Future, lost, [], set()
+
+    def call_async(self, request):  # noqa: ANN001, ANN201
+        fut = self.Future()
+        self.sent.append(request)
+        self.pending.add(fut)
+        if len(self.sent) > self.lost:
+            fut.set_result(f"answer to #{len(self.sent)}")
+        return fut
+
+    def remove_pending_request(self, fut) -> None:  # noqa: ANN001
+        self.pending.remove(fut)
+
+
+def test_call_service_sends_a_query_again_while_its_reply_is_lost_and_gives_up_at_its_timeout() -> None:
+    waited: list[float] = []
+    cli = _LossyClient(lost=2)
+    assert call_service(cli, "q", lambda fut, s: waited.append(s), timeout=10.0, attempt=0.01) == "answer to #3"
+    assert cli.sent == ["q", "q", "q"] and len(cli.pending) == 1  # the lost ones forgotten, not left pending
+    assert waited and all(s <= 0.01 for s in waited)
+    cli = _LossyClient(lost=10**9)
+    assert call_service(cli, "q", lambda fut, s: None, timeout=0.05, attempt=0.01) is None
+    assert len(cli.sent) >= 2 and not cli.pending

@@ -261,4 +261,11 @@ def test_use_sim_time_on_every_node_is_harmless(
     assert [(e[0], e[1]) for e in ends] == [(k, ref["outcome"])], text[-2000:]
     if lock_step:
         assert ends[0][2] == ref["steps"]
-    assert len(stamps) > ref["steps"] and stamps == sorted(stamps)
+    # one tick a step, in order, none skipped, through the episode's end; a /clock reader matched a few ticks
+    # late (discovery on a loaded machine, the ticks before are not latched) sees the rest of them
+    from marineformer.config import env_config_for
+
+    dt_ns = round(env_config_for("test-1").world.dt * 1e9)
+    assert len(stamps) > ref["steps"] // 2, stamps
+    assert all(b - a == dt_ns for a, b in zip(stamps, stamps[1:])), stamps
+    assert stamps[-1] >= ends[0][2] * dt_ns, (stamps[-1], ends[0][2])  # it runs on past the last step

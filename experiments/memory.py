@@ -4,6 +4,7 @@
     python experiments/memory.py static   [--episodes 100]
     python experiments/memory.py forecast [--episodes 100]
     python experiments/memory.py ceiling  [--episodes 500]
+    python experiments/memory.py label-spread [--episodes 100]
 
 Research code kept outside the package; its results go to ``results/memory/``. On the
 validation sets only (docs/spec.md §7: choices are made there).
@@ -18,6 +19,11 @@ validation sets only (docs/spec.md §7: choices are made there).
 - ``forecast``: ADE / FDE of the traffic forecasts at 2, 5 and 15 s.
 - ``ceiling``: the MPC told the truth of the current, the static obstacles within 5 m and the
   tracked obstacles' future, one at a time and together (:class:`TruthMPC`).
+- ``label-spread``: what part of the MPC teacher's labels no student can fit. The MPC (MPCParams'
+  defaults, seed 0) drives; a second one with seed 1 is fed the same observations and told the
+  same applied actions, so the two differ only in their noise draws, which a student never sees
+  (:class:`ShadowMPC`). Half the mean squared difference of their actions (summed over the two
+  action dimensions, the fit's loss) is the loss floor of a student that predicts their mean.
 """
 
 from __future__ import annotations
@@ -189,6 +195,57 @@ class LoggingMPC(MPCPolicy):
                 log[key].append(np.array(obs[key][i]))
             log["plan"].append(self._plans[i].copy())
         return out
+
+
+class ShadowMPC(MPCPolicy):
+    """The default MPC (seed 0) that drives, with a second (seed 1) labelling the same steps."""
+
+    def __init__(self, cfg: EnvConfig, num_envs: int) -> None:
+        super().__init__(cfg, num_envs, MPCParams(seed=0))
+        self.other = MPCPolicy(cfg, num_envs, MPCParams(seed=1))
+        self.slot_index = [-1] * num_envs
+        self.sq: dict[int, list[float]] = {}
+
+    def on_start(self, env: MarineNavVectorEnv, slot: int, index: int) -> None:
+        self.slot_index[slot] = index
+        self.sq[index] = []
+
+    def reset(self, env_mask: np.ndarray) -> None:
+        super().reset(env_mask)
+        self.other.reset(env_mask)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        out = super().act(obs)
+        o = self.other
+        o.remember(obs)
+        for i, k in enumerate(self.slot_index):
+            b = o.plan(obs, i)
+            o.applied(i, out[i])  # the step that happened: the driver's action
+            if k >= 0:
+                self.sq[k].append(float(np.square(np.asarray(b, np.float64) - out[i]).sum()))
+        o.step_done()
+        return out
+
+
+def label_spread(sets: list[str], episodes: int, num_envs: int = 32) -> dict[str, Any]:
+    res: dict[str, Any] = {}
+    for name in sets:
+        cfg = env_config_for(name)
+        scenes = [fixed_scene(name, k, cfg) for k in range(episodes)]
+        pol = ShadowMPC(cfg, min(num_envs, episodes))
+        runs = run_episodes(pol, cfg, scenes, num_envs=num_envs, on_start=pol.on_start)
+        sq = np.concatenate([np.asarray(pol.sq[r["index"]][: r["steps"]]) for r in runs])
+        res[name] = {
+            "episodes": episodes,
+            "steps": int(sq.size),
+            "success_rate": summarise(runs)["success_rate"],
+            "mean_sq_difference": float(sq.mean()),
+            "loss_floor": float(sq.mean() / 2),
+            "steps_that_differ": float(np.mean(sq > 1e-6)),
+        }
+        print(f"{name}: {sq.size} steps, half the mean squared difference of two seeds' labels "
+              f"{sq.mean() / 2:.6f} ({np.mean(sq > 1e-6):.1%} of steps differ)")  # fmt: skip
+    return res
 
 
 def drive_logs(
@@ -672,7 +729,9 @@ def table(sets: list[str]) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("section", choices=["current", "static", "forecast", "ceiling", "local-current", "table"])
+    ap.add_argument(
+        "section", choices=["current", "static", "forecast", "ceiling", "local-current", "table", "label-spread"]
+    )
     ap.add_argument("--sets", nargs="+", default=["val-1", "val-2"])
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--out", default=None)
@@ -690,6 +749,8 @@ def main(argv: list[str] | None = None) -> int:
         res = table(args.sets)
     elif args.section == "local-current":
         res = local_current(args.sets, args.episodes)
+    elif args.section == "label-spread":
+        res = label_spread(args.sets, args.episodes)
     else:
         res = ceiling(args.sets, args.episodes)
     OUT.mkdir(parents=True, exist_ok=True)

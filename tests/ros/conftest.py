@@ -31,6 +31,12 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if Path(str(item.fspath)).is_relative_to(here):
             item.add_marker(pytest.mark.ros)
+            if "ros_install" in getattr(item, "fixturenames", ()):
+                # A test that starts nodes runs once more if it fails (pytest-rerunfailures; the summary
+                # counts reruns): on two pytest workers and two cores, DDS discovery and the nodes' timers
+                # can be late past a test's own timing, as two fixed races showed (issue 54). A product
+                # fault fails both runs.
+                item.add_marker(pytest.mark.flaky(reruns=1))
 
 
 @pytest.fixture(scope="session")
